@@ -1,0 +1,133 @@
+"""Command line: ``jaxface reconstruct|demo|info``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+
+import numpy as np
+
+
+def _add_rbf_args(p):
+    from .kernels import KERNELS
+
+    p.add_argument("--method", default="rbf", help="reconstruction method (default: rbf)")
+    p.add_argument("--kernel", default="linear", help=f"RBF kernel: {', '.join(KERNELS)}")
+    p.add_argument("--epsilon", type=float, default=None,
+                   help="shape parameter of gaussian/multiquadric/... kernels (1/mesh units)")
+    p.add_argument("--smoothing", type=float, default=0.0, help="RBF smoothing >= 0")
+    p.add_argument("--neutral-frame", type=int, default=0, help="neutral frame index (default 0)")
+    p.add_argument("--no-cross-map", action="store_true",
+                   help="markers are already in mesh space: skip the cross-mapping RBF")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _rec_kwargs(a):
+    return dict(method=a.method, kernel=a.kernel, epsilon=a.epsilon, smoothing=a.smoothing,
+                neutral_frame=a.neutral_frame, cross_map=not a.no_cross_map)
+
+
+def cmd_reconstruct(a) -> int:
+    from . import Reconstructor, load_mesh, load_rig, load_take
+
+    t0 = time.perf_counter()
+    mesh = load_mesh(a.mesh)
+    rig = load_rig(a.rig, mesh)
+    take = load_take(a.take)
+    rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
+    t1 = time.perf_counter()
+    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress)
+    t2 = time.perf_counter()
+    print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "
+          f"kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct {t2 - t1:.2f} s "
+          f"({take.n_frames / max(t2 - t1, 1e-9):.0f} frames/s)")
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from . import Reconstructor, synth
+    from .metrics import covered_mask, summarize, vertex_errors
+
+    t0 = time.perf_counter()
+    sc = synth.demo_scene(n_frames=a.frames, noise_mm=a.noise_mm, seed=a.seed)
+    rec = Reconstructor(sc.mesh, sc.rig, method=a.method, kernel=a.kernel, epsilon=a.epsilon,
+                        smoothing=a.smoothing)
+    t1 = time.perf_counter()
+    rec.reconstruct_to_h5(sc.take, a.output, progress=not a.no_progress)
+    t2 = time.perf_counter()
+    from .io.h5 import open_result
+
+    with open_result(a.output) as r:
+        P = r.vertices[()]
+    err = vertex_errors(P, sc.truth(), "cm")
+    cov = covered_mask(sc.mesh.vertices, rec.control_points, 15.0, "cm")
+    s_all, s_cov = summarize(err), summarize(err, cov)
+    print(f"jaxface demo: {sc.take.n_frames} frames, {sc.mesh.n_vertices} vertices, "
+          f"{sc.rig.n_markers} markers -> {a.output}")
+    print(f"  method {a.method}, kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct+write "
+          f"{t2 - t1:.2f} s")
+    print(f"  error vs ground truth: mean {s_all['mean']:.2f} mm, p95 {s_all['p95']:.2f} mm, "
+          f"max {s_all['max']:.2f} mm (all vertices); covered face ({int(cov.sum())} vertices) "
+          f"mean {s_cov['mean']:.2f} mm, p95 {s_cov['p95']:.2f} mm")
+    return 0
+
+
+def cmd_info(a) -> int:
+    from .io.h5 import info
+
+    print(info(a.file))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    ap = argparse.ArgumentParser(prog="jaxface", description=__doc__)
+    ap.add_argument("--version", action="version", version=f"jaxface {__version__}")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("reconstruct", help="reconstruct a take on a mesh, streamed to HDF5")
+    p.add_argument("take", help="take file (.trc, .h5)")
+    p.add_argument("--mesh", required=True, help="mesh file (.obj, .ply, .vtk, .vtp, .stl)")
+    p.add_argument("--rig", required=True, help="rig JSON file")
+    p.add_argument("-o", "--output", required=True, help="output .h5")
+    _add_rbf_args(p)
+    p.set_defaults(func=cmd_reconstruct)
+
+    p = sub.add_parser("demo", help="reconstruct the embedded procedural demo take")
+    p.add_argument("-o", "--output", default="demo.h5")
+    p.add_argument("--frames", type=int, default=600)
+    p.add_argument("--noise-mm", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+    _add_rbf_args(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("info", help="describe a jaxface HDF5 file")
+    p.add_argument("file")
+    p.set_defaults(func=cmd_info)
+    return ap
+
+
+def main(argv=None) -> int:
+    from .errors import JaxfaceError
+
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    warnings.simplefilter("default")
+    try:
+        return int(a.func(a) or 0)
+    except JaxfaceError as exc:
+        print(f"jaxface {a.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, np.linalg.LinAlgError) as exc:
+        print(f"jaxface {a.cmd}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

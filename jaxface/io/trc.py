@@ -1,0 +1,104 @@
+"""TRC (OpenSim / Motion Analysis, PathFileType 4) reader and writer. Empty cells are NaN."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..errors import FileFormatError
+from ..take import Take
+from ..units import normalize_unit
+
+
+def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
+    """Read a TRC file. ``units`` overrides the header's Units entry."""
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            lines = fh.read().splitlines()
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read ({exc})") from None
+    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+        raise FileFormatError(
+            f"{path}: not a TRC file (expected 'PathFileType' on line 1 and a 5-line header)"
+        )
+    keys = lines[1].split("\t")
+    vals = lines[2].split("\t")
+    if len(vals) < len(keys):
+        raise FileFormatError(f"{path}:3: header has {len(vals)} values for {len(keys)} keys")
+    header = {k.strip(): v.strip() for k, v in zip(keys, vals, strict=False)}
+    try:
+        fps = float(header.get("DataRate") or header.get("CameraRate"))
+        n_frames = int(header["NumFrames"])
+        n_markers = int(header["NumMarkers"])
+    except (KeyError, TypeError, ValueError):
+        raise FileFormatError(
+            f"{path}:2-3: header needs DataRate, NumFrames and NumMarkers, got {header}"
+        ) from None
+    unit = units or header.get("Units", "")
+    if not unit:
+        raise FileFormatError(f"{path}: header has no Units; pass units='mm' (or cm, m)")
+    unit = normalize_unit(unit, f"{path}: Units")
+    cells = lines[3].split("\t")
+    if len(cells) < 2 or cells[0].strip() != "Frame#":
+        raise FileFormatError(f"{path}:4: expected 'Frame#<TAB>Time<TAB>names...'")
+    names = [c.strip() for c in cells[2:] if c.strip()]
+    if len(names) != n_markers:
+        raise FileFormatError(
+            f"{path}:4: header says NumMarkers={n_markers}, line 4 names {len(names)} markers"
+        )
+    data_lines = [(i + 1, ln) for i, ln in enumerate(lines[5:], start=5) if ln.strip()]
+    ncol = 2 + 3 * n_markers
+    markers = np.full((len(data_lines), n_markers, 3), np.nan, np.float32)
+    for row, (lineno, ln) in enumerate(data_lines):
+        parts = ln.split("\t")
+        if len(parts) > ncol and any(p.strip() for p in parts[ncol:]):
+            raise FileFormatError(
+                f"{path}:{lineno}: {len(parts)} columns, expected {ncol} (frame, time, xyz each)"
+            )
+        if len(parts) < 2:
+            raise FileFormatError(f"{path}:{lineno}: truncated data row")
+        parts = parts[:ncol] + [""] * (ncol - len(parts))
+        try:
+            vals = np.array([float(p) if p.strip() else np.nan for p in parts[2:]], np.float64)
+        except ValueError:
+            bad = next(p for p in parts[2:] if p.strip() and not _isfloat(p))
+            raise FileFormatError(f"{path}:{lineno}: not a number: {bad!r}") from None
+        markers[row] = vals.reshape(n_markers, 3)
+    if len(data_lines) != n_frames:
+        raise FileFormatError(
+            f"{path}: header says NumFrames={n_frames} but the file holds {len(data_lines)} "
+            "data rows (truncated file?)"
+        )
+    if n_frames == 0:
+        raise FileFormatError(f"{path}: no data rows")
+    return Take(markers, tuple(names), fps, unit, {"source": path, "format": "trc"})
+
+
+def _isfloat(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def write_trc(path: str | os.PathLike, take: Take) -> None:
+    """Write ``take`` as TRC (NaN written as empty cells). Numbers use 9 significant digits,
+    enough to round-trip float32 exactly."""
+    path = os.fspath(path)
+    T, M, _ = take.markers.shape
+    with open(path, "w") as fh:
+        fh.write(f"PathFileType\t4\t(X/Y/Z)\t{os.path.basename(path)}\n")
+        fh.write(
+            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\t"
+            "OrigDataStartFrame\tOrigNumFrames\n"
+        )
+        fh.write(f"{take.fps:g}\t{take.fps:g}\t{T}\t{M}\t{take.units}\t{take.fps:g}\t1\t{T}\n")
+        fh.write("Frame#\tTime\t" + "\t".join(f"{n}\t\t" for n in take.names) + "\n")
+        fh.write("\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, M + 1)) + "\n\n")
+        for t in range(T):
+            vals = take.markers[t].ravel()
+            txt = ["" if np.isnan(v) else f"{v:.9g}" for v in vals]
+            fh.write(f"{t + 1}\t{t / take.fps:.6f}\t" + "\t".join(txt) + "\n")

@@ -1,0 +1,105 @@
+"""Radial basis kernels, written once for numpy (fit, float64) and jax.numpy (apply, float32).
+
+Each kernel is a function of the scaled distance ``s``: for the polyharmonic kernels (linear,
+thin-plate, cubic) ``s = r / scale`` with the centres' own scale (they are scale invariant with an
+affine term, so this only helps conditioning); for kernels with a shape parameter ``s = epsilon*r``
+with ``r`` in mesh units (so ``1/epsilon`` is a length in mesh units; for Wendland C2 it is the
+support radius).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import JaxfaceError
+
+
+@dataclass(frozen=True)
+class Kernel:
+    name: str
+    fn: Callable  # fn(s, xp) -> phi
+    min_degree: int  # smallest polynomial degree that makes the system solvable
+    needs_epsilon: bool
+    doc: str
+
+    def __call__(self, s, xp=np):
+        return self.fn(s, xp)
+
+
+def _linear(s, xp):
+    return -s
+
+
+def _tps(s, xp):
+    safe = xp.where(s > 0, s, 1.0)
+    return xp.where(s > 0, s * s * xp.log(safe), 0.0)
+
+
+def _cubic(s, xp):
+    return s * s * s
+
+
+def _gaussian(s, xp):
+    return xp.exp(-s * s)
+
+
+def _mq(s, xp):
+    return -xp.sqrt(1.0 + s * s)
+
+
+def _imq(s, xp):
+    return 1.0 / xp.sqrt(1.0 + s * s)
+
+
+def _iq(s, xp):
+    return 1.0 / (1.0 + s * s)
+
+
+def _wendland(s, xp):
+    t = xp.clip(1.0 - s, 0.0, None)
+    t2 = t * t
+    return t2 * t2 * (4.0 * s + 1.0)
+
+
+KERNELS: dict[str, Kernel] = {
+    k.name: k
+    for k in [
+        Kernel("linear", _linear, 0, False, "-r, the 3-D biharmonic (polyharmonic k=1)"),
+        Kernel("thin_plate_spline", _tps, 1, False, "r^2 log r"),
+        Kernel("cubic", _cubic, 1, False, "r^3 (3-D triharmonic)"),
+        Kernel("gaussian", _gaussian, -1, True, "exp(-(eps r)^2)"),
+        Kernel("multiquadric", _mq, 0, True, "-sqrt(1 + (eps r)^2)"),
+        Kernel("inverse_multiquadric", _imq, -1, True, "1/sqrt(1 + (eps r)^2)"),
+        Kernel("inverse_quadratic", _iq, -1, True, "1/(1 + (eps r)^2)"),
+        Kernel("wendland_c2", _wendland, -1, True, "(1-eps r)_+^4 (4 eps r + 1), support 1/eps"),
+    ]
+}
+_ALIASES = {
+    "r": "linear",
+    "biharmonic": "linear",
+    "tps": "thin_plate_spline",
+    "thin_plate": "thin_plate_spline",
+    "thin-plate": "thin_plate_spline",
+    "thinplate": "thin_plate_spline",
+    "triharmonic": "cubic",
+    "mq": "multiquadric",
+    "imq": "inverse_multiquadric",
+    "inverse-multiquadric": "inverse_multiquadric",
+    "wendland": "wendland_c2",
+    "wendland-c2": "wendland_c2",
+}
+
+
+def get_kernel(name: str) -> Kernel:
+    if isinstance(name, Kernel):
+        return name
+    key = str(name).strip().lower()
+    key = _ALIASES.get(key, key)
+    if key not in KERNELS:
+        raise JaxfaceError(
+            f"kernel: unknown kernel {name!r}; expected one of {', '.join(KERNELS)}"
+        )
+    return KERNELS[key]

@@ -1,0 +1,389 @@
+"""Precompute once, then apply fast: the :class:`Reconstructor`.
+
+Build (float64, numpy/scipy, once per mesh + rig + method): control points, one-ring adjacency,
+the deformation RBF system and the method's folded (V, M) operator ``W``.
+
+Per take (float64, tiny): unit conversion, marker matching, the cross-mapping RBF ``g`` fitted from
+the actor's neutral markers ``A_0`` to the control points ``C`` (paper §4.3.1), and the calibrated
+base mesh.
+
+Apply (float32, JAX, jitted): for a chunk of frames ``A`` (Tc, M, 3)
+
+    D = g(A) - g(A_0)                (cross map; D = A - A_0 when cross_map=False)
+    D[missing] = masked RBF fill     (only when the chunk has gaps)
+    P = base + W @ D                 (one GEMM; (Tc, V, 3) out)
+
+Chunks have a fixed number of frames (from a memory budget, rounded to a power of two), so a
+second take of another length reuses the compiled function.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import JaxfaceError, SingularSystemError
+from .kernels import get_kernel
+from .mesh import Mesh
+from .methods import BuildContext, build_method
+from .rbf import RBFSystem, build_rbf, n_poly, poly_matrix
+from .rig import Rig
+from .take import Take, match_rig
+
+
+class CrossMapParams(NamedTuple):
+    a0: jax.Array  # (M,3) neutral markers, mesh units
+    shift: jax.Array  # (3,)
+    inv_scale: jax.Array  # ()
+    centers_n: jax.Array  # (M,3) normalised neutral markers
+    phi0: jax.Array  # (M,M) kernel between neutral markers
+    lam: jax.Array  # (M,3)
+    lin: jax.Array  # (3,3) linear part of the affine term (normalised coordinates)
+    kscale: jax.Array  # ()
+
+
+class FillParams(NamedTuple):
+    K: jax.Array  # (M,M) deformation kernel matrix on control points (+ smoothing)
+    P: jax.Array  # (M,n_poly)
+
+
+def _kernel_fn(name):
+    k = get_kernel(name)
+    return lambda s: k(s, jnp)
+
+
+def _cross_delta(cm: CrossMapParams, A, kernel: str):
+    """g(A) - g(A_0) for A (Tc,M,3); exactly zero for markers equal to their neutral position."""
+    phi = _kernel_fn(kernel)
+    An = (A - cm.shift) * cm.inv_scale
+    r = jnp.sqrt(jnp.sum((An[:, :, None, :] - cm.centers_n[None, None, :, :]) ** 2, axis=-1))
+    same = jnp.all(A == cm.a0[None], axis=-1)  # (Tc,M)
+    dphi = jnp.where(same[:, :, None], 0.0, phi(r * cm.kscale) - cm.phi0[None])
+    dlin = (A - cm.a0[None]) * cm.inv_scale
+    return jnp.einsum("tmi,id->tmd", dphi, cm.lam) + dlin @ cm.lin
+
+
+def _fill_missing(fp: FillParams, D, present):
+    """Replace missing rows of D by the RBF through the present control points (per frame)."""
+    Tc, M, _ = D.shape
+    P = fp.P.shape[1]
+    pp = present[:, :, None] & present[:, None, :]
+    eye = jnp.eye(M, dtype=D.dtype)
+    Kt = jnp.where(pp, fp.K[None], 0.0) + eye[None] * (~present)[:, :, None]
+    Pt = jnp.where(present[:, :, None], fp.P[None], 0.0)
+    top = jnp.concatenate([Kt, Pt], axis=2)
+    bot = jnp.concatenate([jnp.swapaxes(Pt, 1, 2), jnp.zeros((Tc, P, P), D.dtype)], axis=2)
+    A = jnp.concatenate([top, bot], axis=1)
+    rhs = jnp.concatenate([jnp.where(present[:, :, None], D, 0.0),
+                           jnp.zeros((Tc, P, 3), D.dtype)], axis=1)
+    coef = jnp.linalg.solve(A, rhs)
+    full = jnp.einsum("mi,tid->tmd", fp.K, coef[:, :M]) + jnp.einsum(
+        "mp,tpd->tmd", fp.P, coef[:, M:]
+    )
+    return jnp.where(present[:, :, None], D, full)
+
+
+@partial(jax.jit, static_argnames=("kernel", "cross", "masked"))
+def reconstruct_chunk(W, base, cm, fp, A, present, *, kernel: str, cross: bool, masked: bool):
+    """Vertices (Tc, V, 3) for markers ``A`` (Tc, M, 3) in mesh units (pure, jitted)."""
+    A = jnp.where(present[:, :, None], A, cm.a0[None])
+    if cross:
+        D = _cross_delta(cm, A, kernel)
+    else:
+        D = A - cm.a0[None]
+    if masked:
+        D = _fill_missing(fp, D, present)
+    return base[None] + jnp.einsum("vm,tmk->tvk", W, D)
+
+
+def _pow2_floor(n: int) -> int:
+    return 1 << max(0, int(n).bit_length() - 1)
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedTake:
+    markers: np.ndarray  # (T,M,3) float32 in mesh units, rig order
+    present: np.ndarray  # (T,M) bool
+    cm: CrossMapParams
+    base: jax.Array  # (V,3) f32
+    n_frames: int
+    fps: float
+    take: Take  # converted, matched
+
+
+class Reconstructor:
+    """Precomputed reconstruction of takes on one mesh with one rig.
+
+    Parameters
+    ----------
+    mesh, rig : the face mesh and the marker rig (rig units = mesh units).
+    method : ``"rbf"`` (more in :func:`jaxface.methods.available`).
+    kernel, epsilon, smoothing, degree : the deformation RBF from control points to vertices.
+    cross_map : fit the cross-mapping RBF from the neutral markers to the control points
+        (set ``False`` when the markers are already in mesh space).
+    cross_kernel, cross_epsilon, cross_smoothing : the cross-mapping RBF (default: as above).
+    neutral_frame : frame of each take whose markers define the neutral pose.
+    calibrate : subtract the neutral-frame deformation (paper Eq. 1).
+    chunk_bytes : memory budget of one output chunk (frames x V x 3 float32).
+    **method_options : passed to the method builder.
+    """
+
+    def __init__(
+        self,
+        mesh: Mesh,
+        rig: Rig,
+        method: str = "rbf",
+        kernel: str = "linear",
+        *,
+        epsilon: float | None = None,
+        smoothing: float = 0.0,
+        degree: int = 1,
+        cross_map: bool = True,
+        cross_kernel: str | None = None,
+        cross_epsilon: float | None = None,
+        cross_smoothing: float = 0.0,
+        neutral_frame: int = 0,
+        calibrate: bool = True,
+        chunk_bytes: int = 16 << 20,
+        **method_options,
+    ):
+        if not isinstance(mesh, Mesh):
+            raise JaxfaceError(f"mesh: expected a jaxface.Mesh, got {type(mesh).__name__}")
+        if not isinstance(rig, Rig):
+            raise JaxfaceError(f"rig: expected a jaxface.Rig, got {type(rig).__name__}")
+        if not isinstance(neutral_frame, int | np.integer) or neutral_frame < 0:
+            raise JaxfaceError(f"neutral_frame: expected an int >= 0, got {neutral_frame!r}")
+        if chunk_bytes <= 0:
+            raise JaxfaceError(f"chunk_bytes: expected a positive byte count, got {chunk_bytes}")
+        t0 = time.perf_counter()
+        rig = rig.resolve(mesh.faces)
+        rig.check_mesh(mesh.n_vertices)
+        self.mesh, self.rig = mesh, rig
+        self.method = method
+        self.kernel = get_kernel(kernel).name
+        self.cross_map = bool(cross_map)
+        self.cross_kernel = get_kernel(cross_kernel or kernel).name
+        self.cross_epsilon = cross_epsilon if cross_epsilon is not None else epsilon
+        self.cross_smoothing = float(cross_smoothing)
+        self.neutral_frame = int(neutral_frame)
+        self.calibrate = bool(calibrate)
+        self.chunk_bytes = int(chunk_bytes)
+        self.params = dict(
+            epsilon=epsilon, smoothing=smoothing, degree=degree, cross_map=self.cross_map,
+            cross_kernel=self.cross_kernel, cross_epsilon=self.cross_epsilon,
+            cross_smoothing=self.cross_smoothing, neutral_frame=self.neutral_frame,
+            calibrate=self.calibrate, **method_options,
+        )
+        if self.cross_map:
+            get_kernel(self.cross_kernel)  # validate early
+            if get_kernel(self.cross_kernel).needs_epsilon and self.cross_epsilon is None:
+                raise JaxfaceError(
+                    f"cross_epsilon: kernel {self.cross_kernel!r} needs a shape parameter"
+                )
+        X = mesh.vertices
+        self.control_points = rig.control_points(X)
+        self.adjacency = mesh.adjacency  # one-ring CSR, built once (used by later methods)
+        self.rbf: RBFSystem = build_rbf(
+            self.control_points, self.kernel, epsilon=epsilon, smoothing=smoothing,
+            degree=degree, labels=rig.marker_names, what="deformation RBF",
+        )
+        ctx = BuildContext(mesh, rig, self.control_points, self.rbf, self.kernel,
+                           dict(epsilon=epsilon, smoothing=smoothing, degree=degree))
+        op = build_method(method, ctx, **method_options)
+        if op.W.shape != (mesh.n_vertices, rig.n_markers):
+            raise AssertionError(f"method {method!r} built W of shape {op.W.shape}")
+        self.W = op.W
+        self.W0 = op.W if op.W0 is None else op.W0
+        self.method_info = op.info
+        # device copies (float32)
+        self._W = jnp.asarray(self.W, jnp.float32)
+        self._rest = np.asarray(X, np.float32)
+        K = self.rbf.kernel_matrix(self.control_points) + np.diag(self.rbf.smoothing)
+        Pm = poly_matrix(self.rbf.normalize(self.control_points), self.rbf.degree)
+        self._fill = FillParams(jnp.asarray(K, jnp.float32), jnp.asarray(Pm, jnp.float32))
+        self.build_seconds = time.perf_counter() - t0
+        V = mesh.n_vertices
+        self.chunk_frames = int(min(1024, _pow2_floor(max(1, self.chunk_bytes // (V * 12)))))
+
+    # ------------------------------------------------------------------ info
+    @property
+    def n_vertices(self) -> int:
+        return self.mesh.n_vertices
+
+    @property
+    def n_markers(self) -> int:
+        return self.rig.n_markers
+
+    def __repr__(self) -> str:
+        return (f"Reconstructor(method={self.method!r}, kernel={self.kernel!r}, "
+                f"V={self.n_vertices}, M={self.n_markers}, chunk={self.chunk_frames} frames)")
+
+    def attrs(self) -> dict:
+        return {"method": self.method, "kernel": self.kernel, "params": self.params}
+
+    # ------------------------------------------------------------------ per take
+    def prepare(self, take: Take) -> PreparedTake:
+        """Convert, match and validate a take; fit its cross map (float64)."""
+        if not isinstance(take, Take):
+            raise JaxfaceError(f"take: expected a jaxface.Take, got {type(take).__name__}")
+        take = match_rig(take.to_units(self.rig.units), self.rig.marker_names)
+        T = take.n_frames
+        nf = self.neutral_frame
+        if nf >= T:
+            raise JaxfaceError(
+                f"neutral_frame: frame {nf} requested but the take has only {T} frames"
+            )
+        present = ~take.missing
+        if not present[nf].all():
+            lacking = [n for n, p in zip(self.rig.marker_names, present[nf], strict=True) if not p]
+            raise JaxfaceError(
+                f"neutral_frame: markers missing in neutral frame {nf}: {', '.join(lacking)}"
+            )
+        self._check_gaps(present)
+        A0 = take.markers[nf].astype(np.float64)
+        C = self.control_points
+        if self.cross_map:
+            cm_sys = build_rbf(
+                A0, self.cross_kernel, epsilon=self.cross_epsilon, smoothing=self.cross_smoothing,
+                degree=1, labels=self.rig.marker_names, what="cross-mapping RBF (neutral markers)",
+            )
+            coef = cm_sys.solve(C)
+            M = C.shape[0]
+            lam, beta = coef[:M], coef[M:]
+            g0 = cm_sys.evaluate(A0, coef)
+            a0f = A0.astype(np.float32)
+            cn = (a0f.astype(np.float64) - cm_sys.shift) / cm_sys.scale
+            phi0 = cm_sys.kernel(
+                np.sqrt(((cn[:, None] - cn[None]) ** 2).sum(-1)) * cm_sys.kscale, np
+            )
+            cm = CrossMapParams(
+                jnp.asarray(a0f), jnp.asarray(cm_sys.shift, jnp.float32),
+                jnp.asarray(1.0 / cm_sys.scale, jnp.float32), jnp.asarray(cn, jnp.float32),
+                jnp.asarray(phi0, jnp.float32), jnp.asarray(lam, jnp.float32),
+                jnp.asarray(beta[1:4], jnp.float32), jnp.asarray(cm_sys.kscale, jnp.float32),
+            )
+        else:
+            g0 = A0
+            z = jnp.zeros((0,), jnp.float32)
+            cm = CrossMapParams(jnp.asarray(A0, jnp.float32), z, z, z, z, z, z, z)
+        base = self.mesh.vertices + (self.W - (self.W0 if self.calibrate else 0.0)) @ (g0 - C)
+        return PreparedTake(
+            take.markers, present, cm, jnp.asarray(base, jnp.float32), T, take.fps, take
+        )
+
+    def _check_gaps(self, present: np.ndarray) -> None:
+        need = n_poly(self.rbf.degree)
+        partial_rows = ~present.all(axis=1)
+        if not partial_rows.any():
+            return
+        masks, first = np.unique(present[partial_rows], axis=0, return_index=True)
+        frames = np.nonzero(partial_rows)[0][first]
+        for mask, t in zip(masks, frames, strict=True):
+            k = int(mask.sum())
+            if k < max(need, 1):
+                raise JaxfaceError(
+                    f"take: frame {int(t)} has {k} markers present; the affine term needs at "
+                    f"least {need} not in a common plane (gap filling arrives with --fill)"
+                )
+            try:
+                build_rbf(self.control_points[mask], self.kernel, epsilon=self.rbf.epsilon,
+                          smoothing=self.rbf.smoothing[mask], degree=self.rbf.degree,
+                          labels=[n for n, p in zip(self.rig.marker_names, mask, strict=True)
+                                  if p], what=f"take: frame {int(t)} (markers present)")
+            except SingularSystemError as exc:
+                raise JaxfaceError(str(exc)) from None
+
+    # ------------------------------------------------------------------ apply
+    def _chunk_size(self, T: int) -> int:
+        Tc = self.chunk_frames
+        if T < Tc:  # bucket short takes to a power of two
+            Tc = 1 << max(0, (T - 1).bit_length())
+        return Tc
+
+    def iter_chunks(self, take: Take | PreparedTake, progress=None):
+        """Yield ``(start, vertices (n, V, 3) float32)`` chunk by chunk (double-buffered)."""
+        pt = take if isinstance(take, PreparedTake) else self.prepare(take)
+        T = pt.n_frames
+        Tc = self._chunk_size(T)
+        A = pt.markers
+        pres = pt.present
+        bar = _progress(progress, T)
+        pending: deque = deque()
+
+        def submit(s):
+            a = A[s : s + Tc]
+            p = pres[s : s + Tc]
+            n = a.shape[0]
+            if n < Tc:  # pad the last chunk with the neutral frame
+                a = np.concatenate([a, np.repeat(A[self.neutral_frame][None], Tc - n, 0)])
+                p = np.concatenate([p, np.ones((Tc - n, a.shape[1]), bool)])
+            masked = not p.all()
+            r = reconstruct_chunk(self._W, pt.base, pt.cm, self._fill, a, p,
+                                  kernel=self.cross_kernel, cross=self.cross_map, masked=masked)
+            pending.append((s, n, r))
+
+        starts = list(range(0, T, Tc))
+        try:
+            for i, s in enumerate(starts):
+                submit(s)
+                if i == 0 and len(starts) > 1:
+                    continue
+                s0, n0, r0 = pending.popleft()
+                yield s0, np.asarray(r0)[:n0]
+                if bar is not None:
+                    bar.update(n0)
+            while pending:
+                s0, n0, r0 = pending.popleft()
+                yield s0, np.asarray(r0)[:n0]
+                if bar is not None:
+                    bar.update(n0)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def reconstruct(self, take: Take, out: np.ndarray | None = None, progress=None) -> np.ndarray:
+        """Absolute vertex positions (T, V, 3) float32 in mesh units for every frame."""
+        pt = self.prepare(take)
+        shape = (pt.n_frames, self.n_vertices, 3)
+        if out is None:
+            out = np.empty(shape, np.float32)
+        elif out.shape != shape or out.dtype != np.float32:
+            raise JaxfaceError(f"out: expected a float32 array of shape {shape}, got "
+                               f"{out.dtype} {out.shape}")
+        for s, block in self.iter_chunks(pt, progress):
+            out[s : s + block.shape[0]] = block
+        return out
+
+    def reconstruct_to_h5(self, take: Take, path: str | os.PathLike, progress=None,
+                          extra_attrs: dict | None = None) -> str:
+        """Stream the reconstruction into a jaxface HDF5 file (layout v1); returns the path."""
+        from .io.h5 import ResultWriter
+
+        pt = self.prepare(take)
+        attrs = self.attrs()
+        attrs.update(extra_attrs or {})
+        with ResultWriter(
+            path, rest_vertices=self.mesh.vertices, faces=self.mesh.faces, n_frames=pt.n_frames,
+            units=self.rig.units, fps=pt.fps, take=pt.take,
+            control_points=self.control_points, attrs=attrs,
+        ) as w:
+            for s, block in self.iter_chunks(pt, progress):
+                w.write(s, block)
+        return os.fspath(path)
+
+
+def _progress(progress, total):
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", desc="reconstruct", leave=False,
+                disable=None if progress == "auto" else False)

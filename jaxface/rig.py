@@ -1,0 +1,289 @@
+"""Marker rigs: which point of the mesh each marker belongs to.
+
+A marker sits on a vertex or at barycentric coordinates on a polygon face. Internally every
+marker is an *anchor*: up to K mesh vertices with weights that sum to one, so a control point is
+``C[m] = sum_k weights[m, k] * X[vertices[m, k]]``.
+
+Rig file (JSON)::
+
+    {"format": "jaxface-rig", "version": 1, "units": "cm",
+     "markers": {"Chin": 1234, "Lcheek": {"face": 77, "bary": [0.2, 0.3, 0.5]}}}
+
+``bary`` holds one weight per corner of face ``face`` (3 for a triangle, 4 for a quad).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import JaxfaceError, RigError
+from .units import normalize_unit
+
+RIG_FORMAT = "jaxface-rig"
+RIG_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class Rig:
+    """Marker names and their anchors on the mesh.
+
+    ``marker_vertices`` is (M,) int for markers on vertices, or (M,K) int together with
+    ``marker_weights`` (M,K) for barycentric anchors (unused slots: weight 0).
+    """
+
+    marker_names: tuple[str, ...]
+    marker_vertices: np.ndarray
+    marker_weights: np.ndarray | None = None
+    units: str = "cm"
+    regions: dict[str, Any] | None = None
+    stabilize: list[str] | None = None
+    pinned: dict[str, Any] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+    #: face anchors {name: (face, bary)} not yet resolved against a mesh (see :meth:`resolve`)
+    face_anchors: dict[str, tuple[int, list[float]]] = field(default_factory=dict)
+
+    def __post_init__(self):
+        names = tuple(str(n) for n in self.marker_names)
+        if len(names) == 0:
+            raise RigError("rig: expected at least one marker, got none")
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise RigError(f"rig: duplicate marker names {dup}")
+        idx = np.asarray(self.marker_vertices)
+        if idx.ndim == 1:
+            idx = idx[:, None]
+        if idx.ndim != 2 or idx.shape[0] != len(names):
+            raise RigError(
+                f"rig.marker_vertices: expected ({len(names)},) or ({len(names)}, K) ints, "
+                f"got shape {np.shape(self.marker_vertices)}"
+            )
+        if not np.issubdtype(idx.dtype, np.integer):
+            raise RigError(f"rig.marker_vertices: expected integers, got dtype {idx.dtype}")
+        if self.marker_weights is None:
+            w = np.zeros(idx.shape, np.float64)
+            w[:, 0] = 1.0
+        else:
+            w = np.asarray(self.marker_weights, np.float64)
+            if w.shape != idx.shape:
+                raise RigError(
+                    f"rig.marker_weights: expected shape {idx.shape} like marker_vertices, "
+                    f"got {w.shape}"
+                )
+            if not np.all(np.isfinite(w)):
+                raise RigError("rig.marker_weights: expected finite weights, got NaN or inf")
+            s = w.sum(axis=1)
+            bad = np.nonzero(np.abs(s - 1.0) > 1e-6)[0]
+            if bad.size:
+                raise RigError(
+                    f"rig: barycentric weights of marker {names[bad[0]]!r} sum to {s[bad[0]]:.6g},"
+                    " expected 1"
+                )
+        if idx.min() < 0:
+            bad = names[int(np.nonzero((idx < 0).any(axis=1))[0][0])]
+            raise RigError(f"rig: marker {bad!r} has a negative vertex index")
+        idx = idx.astype(np.int64)
+        idx.setflags(write=False)
+        w.setflags(write=False)
+        object.__setattr__(self, "marker_names", names)
+        object.__setattr__(self, "marker_vertices", idx)
+        object.__setattr__(self, "marker_weights", w)
+        object.__setattr__(self, "units", normalize_unit(self.units, "rig.units"))
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.marker_names)
+
+    def __repr__(self) -> str:
+        return f"Rig(M={self.n_markers}, units={self.units!r})"
+
+    def index(self, name: str) -> int:
+        try:
+            return self.marker_names.index(name)
+        except ValueError:
+            raise RigError(f"rig: no marker named {name!r}") from None
+
+    def resolve(self, faces) -> Rig:
+        """Resolve ``{"face", "bary"}`` anchors against the polygon ``faces`` of a mesh."""
+        if not self.face_anchors:
+            return self
+        faces = np.asarray(faces)
+        rows = []
+        for name, idx, w in zip(
+            self.marker_names, self.marker_vertices, self.marker_weights, strict=True
+        ):
+            if name in self.face_anchors:
+                fi, bary = self.face_anchors[name]
+                rows.append(_face_anchor(name, fi, bary, faces, "rig"))
+            else:
+                rows.append((list(idx), list(w)))
+        idx, w = _pack(rows)
+        return Rig(self.marker_names, idx, w, units=self.units, regions=self.regions,
+                   stabilize=self.stabilize, pinned=self.pinned, extra=self.extra)
+
+    def check_mesh(self, n_vertices: int) -> None:
+        """Raise when an anchor vertex is out of range for a mesh of ``n_vertices``."""
+        used = self.marker_weights != 0
+        bad = np.nonzero(((self.marker_vertices >= n_vertices) & used).any(axis=1))[0]
+        if bad.size:
+            m = int(bad[0])
+            raise RigError(
+                f"rig: marker {self.marker_names[m]!r} refers to vertex "
+                f"{int(self.marker_vertices[m].max())}, out of range for a mesh of "
+                f"{n_vertices} vertices"
+            )
+
+    def control_points(self, vertices: np.ndarray) -> np.ndarray:
+        """Control points (M,3) on a mesh with rest ``vertices`` (V,3)."""
+        if self.face_anchors:
+            raise RigError(
+                "rig: face anchors are not resolved; call rig.resolve(mesh.faces) first"
+            )
+        vertices = np.asarray(vertices, np.float64)
+        self.check_mesh(vertices.shape[0])
+        return np.einsum("mk,mkd->md", self.marker_weights, vertices[self.marker_vertices])
+
+    def subset(self, names) -> Rig:
+        sel = [self.index(n) for n in names]
+        return Rig(
+            tuple(self.marker_names[i] for i in sel),
+            self.marker_vertices[sel],
+            self.marker_weights[sel],
+            units=self.units,
+            regions=self.regions,
+            stabilize=self.stabilize,
+            pinned=self.pinned,
+            extra=self.extra,
+            face_anchors={n: self.face_anchors[n] for n in names if n in self.face_anchors},
+        )
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict:
+        markers: dict[str, Any] = {}
+        for name, idx, w in zip(
+            self.marker_names, self.marker_vertices, self.marker_weights, strict=True
+        ):
+            nz = w != 0
+            if name in self.face_anchors:
+                fi, bary = self.face_anchors[name]
+                markers[name] = {"face": int(fi), "bary": [float(b) for b in bary]}
+            elif nz.sum() == 1 and np.isclose(w[nz][0], 1.0):
+                markers[name] = int(idx[nz][0])
+            else:
+                entry = {"vertices": [int(i) for i in idx], "weights": [float(x) for x in w]}
+                markers[name] = entry
+        d: dict[str, Any] = {
+            "format": RIG_FORMAT,
+            "version": RIG_VERSION,
+            "units": self.units,
+            "markers": markers,
+        }
+        if self.regions is not None:
+            d["regions"] = self.regions
+        if self.stabilize is not None:
+            d["stabilize"] = list(self.stabilize)
+        if self.pinned is not None:
+            d["pinned"] = self.pinned
+        d.update(self.extra)
+        return d
+
+    def save(self, path: str | os.PathLike) -> None:
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=1)
+
+
+def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig") -> Rig:
+    """Build a :class:`Rig` from the JSON structure. ``faces`` resolves ``{"face", "bary"}``."""
+    if not isinstance(d, dict):
+        raise RigError(f"{source}: expected a JSON object, got {type(d).__name__}")
+    fmt = d.get("format", RIG_FORMAT)
+    if fmt != RIG_FORMAT:
+        raise RigError(f"{source}: format is {fmt!r}, expected {RIG_FORMAT!r}")
+    ver = d.get("version", RIG_VERSION)
+    if ver != RIG_VERSION:
+        raise RigError(f"{source}: version {ver!r} not supported, expected {RIG_VERSION}")
+    if "units" not in d:
+        raise RigError(f"{source}: 'units' is missing (expected 'mm', 'cm' or 'm')")
+    markers = d.get("markers")
+    if not isinstance(markers, dict) or not markers:
+        raise RigError(f"{source}: 'markers' must be a non-empty object of name -> anchor")
+    names, rows, pending = [], [], {}
+    for name, a in markers.items():
+        names.append(name)
+        if isinstance(a, bool) or not isinstance(a, int | dict):
+            raise RigError(
+                f"{source}: marker {name!r}: expected a vertex index or "
+                f'{{"face": F, "bary": [...]}}, got {a!r}'
+            )
+        if isinstance(a, int):
+            rows.append(([a], [1.0]))
+        elif "face" in a:
+            bary = [float(x) for x in a.get("bary", [])]
+            if faces is None:
+                pending[name] = (a["face"], bary)
+                rows.append(([0] * len(bary), [1.0 / max(len(bary), 1)] * len(bary)))
+            else:
+                rows.append(_face_anchor(name, a["face"], bary, faces, source))
+        elif "vertices" in a:
+            rows.append(([int(i) for i in a["vertices"]], [float(x) for x in a["weights"]]))
+        else:
+            raise RigError(f"{source}: marker {name!r}: expected 'face'+'bary' or a vertex index")
+    idx, w = _pack(rows)
+    known = {"format", "version", "units", "markers", "regions", "stabilize", "pinned"}
+    return Rig(
+        tuple(names),
+        idx,
+        w,
+        units=d["units"],
+        regions=d.get("regions"),
+        stabilize=d.get("stabilize"),
+        pinned=d.get("pinned"),
+        extra={k_: v for k_, v in d.items() if k_ not in known},
+        face_anchors=pending,
+    )
+
+
+def _face_anchor(name, fi, bary, faces, source):
+    if isinstance(fi, bool) or not isinstance(fi, int | np.integer) or not 0 <= fi < len(faces):
+        raise RigError(
+            f"{source}: marker {name!r}: face {fi!r} out of range for {len(faces)} faces"
+        )
+    corners = [int(c) for c in faces[fi] if c >= 0]
+    if len(bary) != len(corners):
+        raise RigError(
+            f"{source}: marker {name!r}: face {fi} has {len(corners)} corners, "
+            f"bary has {len(bary)} weights"
+        )
+    return corners, list(bary)
+
+
+def _pack(rows):
+    k = max(len(r[0]) for r in rows)
+    idx = np.zeros((len(rows), k), np.int64)
+    w = np.zeros((len(rows), k))
+    for i, (ii, ww) in enumerate(rows):
+        if len(ii) != len(ww):
+            raise RigError(f"rig: anchor {i} has {len(ii)} vertices but {len(ww)} weights")
+        idx[i, : len(ii)] = ii
+        w[i, : len(ww)] = ww
+    return idx, w
+
+
+def load_rig(path: str | os.PathLike, mesh=None) -> Rig:
+    """Read a rig JSON file. Pass ``mesh`` when markers use ``{"face", "bary"}`` anchors."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise JaxfaceError(f"rig: file not found: {path}")
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except json.JSONDecodeError as exc:
+        raise RigError(f"{path}: not valid JSON ({exc})") from None
+    rig = rig_from_dict(d, None if mesh is None else mesh.faces, source=path)
+    if mesh is not None:
+        rig.check_mesh(mesh.n_vertices)
+    return rig

@@ -1,0 +1,124 @@
+"""MoCap takes: T frames x M markers x 3, NaN where a marker was not seen."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ._typing import Markers
+from .errors import JaxfaceError
+from .units import normalize_unit, scale_factor
+
+
+@dataclass(frozen=True, eq=False)
+class Take:
+    """A marker take. ``markers`` (T,M,3) float32 with NaN for missing samples."""
+
+    markers: Markers
+    names: tuple[str, ...]
+    fps: float = 60.0
+    units: str = "mm"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        m = np.asarray(self.markers)
+        if m.ndim != 3 or m.shape[2] != 3:
+            raise JaxfaceError(f"take.markers: expected shape (T, M, 3), got {m.shape}")
+        if not np.issubdtype(m.dtype, np.number):
+            raise JaxfaceError(f"take.markers: expected a float array, got dtype {m.dtype}")
+        if m.shape[0] == 0:
+            raise JaxfaceError("take.markers: expected at least one frame, got 0")
+        m = np.ascontiguousarray(m, dtype=np.float32)
+        if np.isinf(m).any():
+            raise JaxfaceError("take.markers: expected finite values or NaN, got inf")
+        names = tuple(str(n) for n in self.names)
+        if len(names) != m.shape[1]:
+            raise JaxfaceError(
+                f"take.names: expected {m.shape[1]} names (one per marker), got {len(names)}"
+            )
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise JaxfaceError(f"take.names: duplicate marker names {dup}")
+        fps = float(self.fps)
+        if not np.isfinite(fps) or fps <= 0:
+            raise JaxfaceError(f"take.fps: expected a positive frame rate, got {self.fps!r}")
+        m.setflags(write=False)
+        object.__setattr__(self, "markers", m)
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "fps", fps)
+        object.__setattr__(self, "units", normalize_unit(self.units, "take.units"))
+
+    @property
+    def n_frames(self) -> int:
+        return self.markers.shape[0]
+
+    @property
+    def n_markers(self) -> int:
+        return self.markers.shape[1]
+
+    @property
+    def missing(self) -> np.ndarray:
+        """(T,M) bool: True where a marker sample is missing."""
+        return np.isnan(self.markers).any(axis=2)
+
+    def __repr__(self) -> str:
+        return (
+            f"Take(T={self.n_frames}, M={self.n_markers}, fps={self.fps:g}, "
+            f"units={self.units!r}, missing={int(self.missing.sum())})"
+        )
+
+    def to_units(self, units: str) -> Take:
+        s = scale_factor(self.units, units)
+        if s == 1.0:
+            return Take(self.markers, self.names, self.fps, normalize_unit(units), self.meta)
+        return Take(self.markers * np.float32(s), self.names, self.fps, units, self.meta)
+
+    def select(self, names, *, what: str = "rig") -> Take:
+        """Reorder/subset to ``names``. Missing names are an error that lists them."""
+        pos = {n: i for i, n in enumerate(self.names)}
+        lacking = [n for n in names if n not in pos]
+        if lacking:
+            raise JaxfaceError(
+                f"take: the {what} names {len(lacking)} marker(s) the take lacks: "
+                f"{', '.join(lacking)}"
+            )
+        sel = [pos[n] for n in names]
+        return Take(self.markers[:, sel], tuple(names), self.fps, self.units, self.meta)
+
+    def frames(self, start: int = 0, stop: int | None = None, step: int = 1) -> Take:
+        return Take(self.markers[start:stop:step], self.names, self.fps / step, self.units,
+                    self.meta)
+
+
+def match_rig(take: Take, rig_names, *, warn: bool = True) -> Take:
+    """Select the rig's markers from ``take`` in rig order; warn about extra take markers."""
+    extra = [n for n in take.names if n not in set(rig_names)]
+    if extra and warn:
+        warnings.warn(
+            f"take has {len(extra)} marker(s) the rig does not name; ignored: "
+            + ", ".join(extra[:10])
+            + (" ..." if len(extra) > 10 else ""),
+            stacklevel=3,
+        )
+    return take.select(rig_names)
+
+
+def load_take(path: str | os.PathLike, **kwargs) -> Take:
+    """Read a take, choosing the reader by extension (.trc, .h5/.hdf5)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise JaxfaceError(f"take: file not found: {path}")
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".trc":
+        from .io.trc import read_trc
+
+        return read_trc(path, **kwargs)
+    if ext in (".h5", ".hdf5"):
+        from .io.h5 import read_take
+
+        return read_take(path)
+    raise JaxfaceError(f"take: unsupported extension {ext!r}; expected .trc, .h5")
