@@ -63,12 +63,12 @@ def _kernel_fn(name):
 def _cross_delta(cm: CrossMapParams, A, kernel: str):
     """g(A) - g(A_0) for A (Tc,M,3); exactly zero for markers equal to their neutral position."""
     phi = _kernel_fn(kernel)
-    An = (A - cm.shift) * cm.inv_scale
+    An = (A - cm.shift[None, None, :]) * cm.inv_scale
     r = jnp.sqrt(jnp.sum((An[:, :, None, :] - cm.centers_n[None, None, :, :]) ** 2, axis=-1))
     same = jnp.all(A == cm.a0[None], axis=-1)  # (Tc,M)
     dphi = jnp.where(same[:, :, None], 0.0, phi(r * cm.kscale) - cm.phi0[None])
     dlin = (A - cm.a0[None]) * cm.inv_scale
-    return jnp.einsum("tmi,id->tmd", dphi, cm.lam) + dlin @ cm.lin
+    return jnp.einsum("tmi,id->tmd", dphi, cm.lam) + jnp.einsum("tmi,id->tmd", dlin, cm.lin)
 
 
 def _fill_missing(fp: FillParams, D, present):
@@ -76,8 +76,8 @@ def _fill_missing(fp: FillParams, D, present):
     Tc, M, _ = D.shape
     P = fp.P.shape[1]
     pp = present[:, :, None] & present[:, None, :]
-    eye = jnp.eye(M, dtype=D.dtype)
-    Kt = jnp.where(pp, fp.K[None], 0.0) + eye[None] * (~present)[:, :, None]
+    eye = jnp.eye(M, dtype=bool)
+    Kt = jnp.where(pp, fp.K[None], jnp.where(eye[None] & ~pp, 1.0, 0.0).astype(D.dtype))
     Pt = jnp.where(present[:, :, None], fp.P[None], 0.0)
     top = jnp.concatenate([Kt, Pt], axis=2)
     bot = jnp.concatenate([jnp.swapaxes(Pt, 1, 2), jnp.zeros((Tc, P, P), D.dtype)], axis=2)
@@ -182,12 +182,6 @@ class Reconstructor:
             cross_smoothing=self.cross_smoothing, neutral_frame=self.neutral_frame,
             calibrate=self.calibrate, **method_options,
         )
-        if self.cross_map:
-            get_kernel(self.cross_kernel)  # validate early
-            if get_kernel(self.cross_kernel).needs_epsilon and self.cross_epsilon is None:
-                raise JaxfaceError(
-                    f"cross_epsilon: kernel {self.cross_kernel!r} needs a shape parameter"
-                )
         X = mesh.vertices
         self.control_points = rig.control_points(X)
         self.adjacency = mesh.adjacency  # one-ring CSR, built once (used by later methods)
@@ -195,6 +189,11 @@ class Reconstructor:
             self.control_points, self.kernel, epsilon=epsilon, smoothing=smoothing,
             degree=degree, labels=rig.marker_names, what="deformation RBF",
         )
+        if self.cross_map:
+            if get_kernel(self.cross_kernel).needs_epsilon and self.cross_epsilon is None:
+                raise JaxfaceError(
+                    f"cross_epsilon: kernel {self.cross_kernel!r} needs a shape parameter"
+                )
         ctx = BuildContext(mesh, rig, self.control_points, self.rbf, self.kernel,
                            dict(epsilon=epsilon, smoothing=smoothing, degree=degree))
         op = build_method(method, ctx, **method_options)

@@ -1,0 +1,45 @@
+import os
+import pathlib
+
+import jax
+import numpy as np
+import pytest
+
+# Tests run with x64 enabled and strict dtype and rank promotion, so that any silent promotion
+# inside jaxface's jitted code fails here.
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_dtype_promotion", "strict")
+jax.config.update("jax_numpy_rank_promotion", "raise")
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SHARED = pathlib.Path(os.environ.get("JAXFACE_SHARED", ROOT.parent / "shared")) / "data"
+ICT = SHARED / "ict"
+ANIMFACE = SHARED / "animface"
+
+needs_ict = pytest.mark.skipif(not (ICT / "ict_face.npz").exists(),
+                               reason="../shared/data/ict not present")
+needs_animface = pytest.mark.skipif(not (ANIMFACE / "JawMoCap.trc").exists(),
+                                    reason="../shared/data/animface not present")
+
+
+@pytest.fixture(scope="session")
+def demo():
+    import jaxface
+
+    return jaxface.synth.demo_scene(n_frames=120, noise_mm=0.0)
+
+
+@pytest.fixture(scope="session")
+def demo_rec(demo):
+    import jaxface
+
+    return jaxface.Reconstructor(demo.mesh, demo.rig)
+
+
+@pytest.fixture(scope="session")
+def ict():
+    d = np.load(ICT / "ict_face.npz")
+    import json
+
+    lm = json.loads((ICT / "landmarks_multipie68.json").read_text())
+    return d, lm

@@ -1,0 +1,253 @@
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface.kernels import KERNELS
+from jaxface.pipeline import reconstruct_chunk
+from jaxface.rbf import build_rbf
+
+EPS = {"gaussian": 0.15, "multiquadric": 0.3, "inverse_multiquadric": 0.3,
+       "inverse_quadratic": 0.3, "wendland_c2": 1 / 12.0}
+
+
+def _mesh_space_take(demo, frames):
+    """Markers exactly at the control points of a moved mesh, in mesh units (cm)."""
+    idx = demo.rig.marker_vertices[:, 0]
+    return jaxface.Take(frames[:, idx].astype(np.float32), demo.rig.marker_names, 60.0, "cm")
+
+
+@pytest.mark.parametrize("kernel", list(KERNELS))
+def test_exact_at_control_points_every_kernel(demo, kernel):
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, kernel=kernel, epsilon=EPS.get(kernel),
+                                cross_map=False)
+    idx = demo.rig.marker_vertices[:, 0]
+    # the float64 operator interpolates: rows at control vertices are unit vectors
+    np.testing.assert_allclose(rec.W[idx], np.eye(len(idx)), atol=1e-6)
+    truth = demo.truth(0, 40)
+    P = rec.reconstruct(_mesh_space_take(demo, truth))
+    np.testing.assert_allclose(P[:, idx], truth[:, idx], atol=2e-5)
+
+
+@pytest.mark.parametrize("kernel", ["linear", "thin_plate_spline", "cubic", "multiquadric"])
+def test_affine_motion_reproduced(demo, kernel):
+    rng = np.random.default_rng(3)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, kernel=kernel, epsilon=EPS.get(kernel),
+                                cross_map=False)
+    X = demo.mesh.vertices
+    frames = [X]  # neutral frame: the rest pose
+    for _ in range(5):
+        L = np.eye(3) + 0.1 * rng.normal(size=(3, 3))
+        b = rng.normal(size=3)
+        frames.append(X @ L.T + b)
+    frames = np.stack(frames)
+    P = rec.reconstruct(_mesh_space_take(demo, frames))
+    np.testing.assert_allclose(P, frames, atol=5e-5)
+
+
+def test_rigid_motion_of_markers_moves_mesh_rigidly(demo, demo_rec):
+    from scipy.spatial.transform import Rotation
+
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False)
+    X = demo.mesh.vertices
+    R = Rotation.from_euler("xyz", [10, -25, 5], degrees=True).as_matrix()
+    frames = np.stack([X, X @ R.T + [1.0, -2.0, 0.5]])
+    P = rec.reconstruct(_mesh_space_take(demo, frames))
+    np.testing.assert_allclose(P, frames, atol=5e-5)
+
+
+def test_cross_map_absorbs_capture_transform(demo, demo_rec):
+    """Markers in a scaled/rotated/shifted capture space give the same mesh as in mesh space."""
+    truth = demo.truth(0, 30)
+    cross = demo_rec.reconstruct(jaxface.Take(
+        jaxface.synth.to_capture(truth[:, demo.rig.marker_vertices[:, 0]].reshape(-1, 3))
+        .reshape(30, -1, 3).astype(np.float32), demo.rig.marker_names, 60.0, "mm"))
+    direct = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False).reconstruct(
+        _mesh_space_take(demo, truth))
+    np.testing.assert_allclose(cross, direct, atol=1e-4)
+
+
+def test_neutral_frame_reproduces_rest_mesh(demo, demo_rec):
+    P = demo_rec.reconstruct(demo.take)
+    np.testing.assert_array_equal(P[0], demo_rec._rest)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, neutral_frame=50)
+    P = rec.reconstruct(demo.take)
+    np.testing.assert_array_equal(P[50], rec._rest)
+
+
+def test_calibration_removes_smoothing_offset(demo):
+    # noisy markers: the capture-to-mesh map is no longer exactly affine, so smoothing matters
+    noisy = np.random.default_rng(0).normal(0, 0.5, demo.take.markers.shape)
+    take = jaxface.Take(demo.take.markers + noisy, demo.take.names, 60.0, "mm")
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_smoothing=0.05)
+    P = rec.reconstruct(take)
+    np.testing.assert_array_equal(P[0], rec._rest)
+    raw = jaxface.Reconstructor(demo.mesh, demo.rig, cross_smoothing=0.05, calibrate=False)
+    Praw = raw.reconstruct(take)
+    assert np.abs(Praw[0] - rec._rest).max() > 1e-4  # V_i != 0 with smoothing
+    # P' = P - V_i with V_i = P_neutral - X  (Eq. 1)
+    np.testing.assert_allclose(P, Praw - (Praw[0] - demo.mesh.vertices)[None], atol=2e-5)
+
+
+def test_chunked_equals_unchunked(demo):
+    big = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=1 << 30)
+    small = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=7 * demo.mesh.n_vertices * 12)
+    assert small.chunk_frames == 4
+    # float32 GEMMs of other shapes round differently: agree to 0.5 micrometre (cm units)
+    np.testing.assert_allclose(small.reconstruct(demo.take), big.reconstruct(demo.take),
+                               atol=5e-5, rtol=0)
+
+
+def _reference_f64(demo, rec, take):
+    """Independent float64 numpy reconstruction from the public RBF pieces."""
+    t = take.to_units("cm")
+    A = t.markers.astype(np.float64)
+    C = rec.control_points
+    cm = build_rbf(A[0], "linear")
+    coef = cm.solve(C)
+    g = np.stack([cm.evaluate(a, coef) for a in A])
+    W = build_rbf(C, "linear").operator(demo.mesh.vertices)
+    return demo.mesh.vertices[None] + np.einsum("vm,tmk->tvk", W, g - g[0:1])
+
+
+def test_float32_agrees_with_float64(demo, demo_rec):
+    P = demo_rec.reconstruct(demo.take)
+    ref = _reference_f64(demo, demo_rec, demo.take)
+    err = np.abs(P - ref).max()
+    # stated tolerance: 1e-4 mesh units (1 micrometre in cm) on a 16 cm face
+    assert err < 1e-4, err
+
+
+def test_no_recompile_for_second_take_of_other_length(demo):
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    rec.reconstruct(demo.take)  # 120 frames, chunks of 16
+    n = reconstruct_chunk._cache_size()
+    rec.reconstruct(demo.take.frames(0, 77))
+    rec.reconstruct(demo.take.frames(0, 101))
+    assert reconstruct_chunk._cache_size() == n
+    # a second reconstructor on the same mesh and rig shares the compiled function too
+    rec2 = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    rec2.reconstruct(demo.take.frames(0, 55))
+    assert reconstruct_chunk._cache_size() == n
+
+
+def test_streamed_h5_equals_in_memory(tmp_path, demo, demo_rec):
+    import h5py
+
+    P = demo_rec.reconstruct(demo.take)
+    out = tmp_path / "o.h5"
+    demo_rec.reconstruct_to_h5(demo.take, out)
+    with h5py.File(out, "r") as f:
+        assert f.attrs["format"] == "jaxface" and f.attrs["version"] == 1
+        assert f.attrs["units"] == "cm" and f.attrs["fps"] == 60.0
+        np.testing.assert_array_equal(f["animation/vertices"][()], P)
+        assert f["animation/vertices"].chunks[0] >= 1
+        assert f["animation/vertices"].attrs["method"] == "rbf"
+        assert f["mesh/faces"].dtype == np.int32
+        assert [n.decode() for n in f["take/names"][()]] == list(demo.rig.marker_names)
+    assert not list(tmp_path.glob(".*partial*"))
+    t = jaxface.load_take(out)
+    assert t.names == demo.rig.marker_names
+
+
+def test_interrupted_write_leaves_no_file(tmp_path, demo, demo_rec, monkeypatch):
+    out = tmp_path / "o.h5"
+
+    def boom(*a, **k):
+        yield 0, np.zeros((1, demo.mesh.n_vertices, 3), np.float32)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo_rec, "iter_chunks", boom)
+    with pytest.raises(KeyboardInterrupt):
+        demo_rec.reconstruct_to_h5(demo.take, out)
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_unit_conversion_of_take(demo, demo_rec):
+    P_mm = demo_rec.reconstruct(demo.take)
+    t_m = jaxface.Take(demo.take.markers / 1000.0, demo.take.names, 60.0, "m")
+    # float32 inputs of ~1.5 m differ in their last bit between m and mm: 0.5 micrometre
+    np.testing.assert_allclose(demo_rec.reconstruct(t_m), P_mm, atol=5e-5)
+    # markers in mesh space given in mm map to the same mesh as in cm
+    truth = demo.truth(0, 10)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False)
+    t_cm = _mesh_space_take(demo, truth)
+    t_mm = jaxface.Take(t_cm.markers * 10, t_cm.names, 60.0, "mm")
+    np.testing.assert_allclose(rec.reconstruct(t_mm), rec.reconstruct(t_cm), atol=2e-5)
+
+
+def test_singular_rig_errors(demo):
+    X = demo.mesh.vertices
+    # coplanar: four markers on vertices with the same z
+    flat = np.nonzero(np.abs(X[:, 2] - X[:, 2].max()) < 1e-9)[0]
+    plane = np.argsort(np.abs(X[:, 2] - np.median(X[:, 2])))[:4]
+    Xp = X.copy()
+    Xp[plane, 2] = Xp[plane[0], 2]
+    mesh = jaxface.Mesh(Xp, demo.mesh.faces)
+    rig = jaxface.Rig(tuple("abcd"), plane)
+    with pytest.raises(jaxface.SingularSystemError, match="lie on a plane.*rank of the polynomial"):
+        jaxface.Reconstructor(mesh, rig)
+    del flat
+    rig = jaxface.Rig(("a", "b", "c", "d", "e"), [0, 10, 200, 900, 0])
+    with pytest.raises(jaxface.SingularSystemError, match="'a' and 'e' coincide"):
+        jaxface.Reconstructor(demo.mesh, rig)
+    rig = jaxface.Rig(("a", "b", "c"), [0, 10, 200])
+    with pytest.raises(jaxface.SingularSystemError, match="need at least 4 points not in a common plane"):
+        jaxface.Reconstructor(demo.mesh, rig)
+
+
+def test_kernel_parameter_errors(demo):
+    with pytest.raises(ValueError, match="kernel 'gaussian' needs a shape parameter epsilon"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="gaussian")
+    with pytest.raises(ValueError, match="unknown kernel 'spline'"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="spline")
+    with pytest.raises(ValueError, match="needs a polynomial of degree >= 1"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="thin_plate_spline", degree=0)
+    with pytest.raises(ValueError, match="smoothing must be >= 0"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=-1)
+    with pytest.raises(ValueError, match="unknown method 'magic'"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, method="magic")
+
+
+def test_take_rig_mismatch(demo, demo_rec):
+    t = demo.take.select(demo.take.names[:-2])
+    with pytest.raises(ValueError, match="names 2 marker.*the take lacks: Jaw2_R, Temple_L"
+                       if demo.take.names[-2:] == ("Jaw2_R", "Temple_L") else "take lacks"):
+        demo_rec.reconstruct(t)
+    extra = jaxface.Take(np.concatenate([demo.take.markers, demo.take.markers[:, :1]], 1),
+                         demo.take.names + ("Stray",), 60.0, "mm")
+    with pytest.warns(UserWarning, match="ignored: Stray"):
+        P = demo_rec.reconstruct(extra)
+    np.testing.assert_array_equal(P, demo_rec.reconstruct(demo.take))
+    with pytest.raises(ValueError, match="neutral_frame: frame 500 requested but the take has"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, neutral_frame=500).reconstruct(demo.take)
+
+
+def test_missing_markers_equal_fresh_fit_on_present(demo):
+    """A gap is reconstructed from the markers present (masked solve == fresh fit)."""
+    truth = demo.truth(0, 20)
+    take = _mesh_space_take(demo, truth)
+    m = take.markers.copy()
+    drop = [3, 17, 42]
+    m[5:9, drop] = np.nan
+    gap = jaxface.Take(m, take.names, 60.0, "cm")
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False)
+    P = rec.reconstruct(gap)
+    keep = [i for i in range(demo.rig.n_markers) if i not in drop]
+    sub = jaxface.Reconstructor(demo.mesh, demo.rig.subset([demo.rig.marker_names[i]
+                                                             for i in keep]), cross_map=False)
+    Psub = sub.reconstruct(take.select([take.names[i] for i in keep]))
+    np.testing.assert_allclose(P[5:9], Psub[5:9], atol=2e-4)
+    np.testing.assert_allclose(P[:5], rec.reconstruct(take)[:5], atol=1e-6)
+    assert np.isfinite(P).all()
+
+
+def test_gap_errors(demo, demo_rec):
+    m = demo.take.markers.copy()
+    m[0, 4] = np.nan
+    with pytest.raises(ValueError, match="markers missing in neutral frame 0: EyeIn_L"
+                       if demo.take.names[4] == "EyeIn_L" else "missing in neutral frame 0"):
+        demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
+    m = demo.take.markers.copy()
+    m[7, 3:] = np.nan
+    with pytest.raises(ValueError, match="frame 7 has 3 markers present"):
+        demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
