@@ -64,7 +64,9 @@ def _cross_delta(cm: CrossMapParams, A, kernel: str):
     """g(A) - g(A_0) for A (Tc,M,3); exactly zero for markers equal to their neutral position."""
     phi = _kernel_fn(kernel)
     An = (A - cm.shift[None, None, :]) * cm.inv_scale
-    r = jnp.sqrt(jnp.sum((An[:, :, None, :] - cm.centers_n[None, None, :, :]) ** 2, axis=-1))
+    # per coordinate, so that no trailing axis of length 3 spoils vectorisation
+    r2 = sum((An[:, :, None, k] - cm.centers_n[None, None, :, k]) ** 2 for k in range(3))
+    r = jnp.sqrt(r2)
     same = jnp.all(A == cm.a0[None], axis=-1)  # (Tc,M)
     dphi = jnp.where(same[:, :, None], 0.0, phi(r * cm.kscale) - cm.phi0[None])
     dlin = (A - cm.a0[None]) * cm.inv_scale
@@ -152,7 +154,7 @@ class Reconstructor:
         cross_smoothing: float = 0.0,
         neutral_frame: int = 0,
         calibrate: bool = True,
-        chunk_bytes: int = 16 << 20,
+        chunk_bytes: int = 4 << 20,
         **method_options,
     ):
         if not isinstance(mesh, Mesh):

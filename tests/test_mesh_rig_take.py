@@ -5,7 +5,7 @@ import pytest
 
 import jaxface
 from jaxface.io.trc import read_trc, write_trc
-from jaxface.mesh import boundary_loops, one_ring_adjacency, triangulate
+from jaxface.mesh import one_ring_adjacency, triangulate
 
 
 def test_one_ring_quads_have_no_diagonals():

@@ -191,7 +191,7 @@ def test_singular_rig_errors(demo):
     with pytest.raises(jaxface.SingularSystemError, match="'a' and 'e' coincide"):
         jaxface.Reconstructor(demo.mesh, rig)
     rig = jaxface.Rig(("a", "b", "c"), [0, 10, 200])
-    with pytest.raises(jaxface.SingularSystemError, match="need at least 4 points not in a common plane"):
+    with pytest.raises(jaxface.SingularSystemError, match="need at least 4 points not in a common"):
         jaxface.Reconstructor(demo.mesh, rig)
 
 

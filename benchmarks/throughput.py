@@ -1,0 +1,244 @@
+#!/usr/bin/env python
+"""Throughput of whole-take reconstruction against the named baselines, in one run.
+
+    python benchmarks/throughput.py [--quick] [--json benchmarks/results/throughput.json]
+
+For V ~ 5,000 and ~25,000 vertices (procedural face), M = 60 markers, T = 3,600 frames:
+  (a) scipy RBFInterpolator refitted per frame (timed on a subset of frames, per frame)
+  (b) scipy RBFInterpolator fitted once with all frames as columns
+  (c) numpy: precomputed W, one GEMM into a preallocated (V, 3T) output (BLAS natural layout)
+  (d) jaxface in memory: Reconstructor.reconstruct -> (T, V, 3), fresh output and out=
+  (e) jaxface streamed to HDF5 (T = 3,600, and T = 36,000 in a child process for peak RSS)
+      against plain h5py writing the same bytes into a contiguous dataset
+and a large square float32 matmul for this machine's GEMM peak. Medians of several runs;
+compile time reported separately; every JAX result is block_until_ready'd (np.asarray).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def median_time(fn, repeat=3):
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def gemm_peak(n=4096, repeat=3):
+    a = np.random.rand(n, n).astype(np.float32)
+    b = np.random.rand(n, n).astype(np.float32)
+    a @ b
+    t = median_time(lambda: a @ b, repeat)
+    return 2 * n**3 / t / 1e9
+
+
+def scene(V_target, T, M=60, seed=0):
+    import jaxface
+    from jaxface.synth import procedural_face, procedural_rig
+
+    spacing = 0.3 * np.sqrt(3054 / V_target)
+    mesh = procedural_face(spacing)
+    rig = procedural_rig(mesh)
+    assert rig.n_markers == M
+    rng = np.random.default_rng(seed)
+    cp = rig.control_points(mesh.vertices)
+    t = np.arange(T)[:, None, None] / 60.0
+    phase = rng.uniform(0, 2 * np.pi, (1, M, 3))
+    freq = rng.uniform(0.2, 2.0, (1, M, 3))
+    disp = 0.3 * np.sin(2 * np.pi * freq * t + phase)
+    disp[0] = 0
+    markers = jaxface.synth.to_capture((cp[None] + disp).reshape(-1, 3)).reshape(T, M, 3)
+    take = jaxface.Take(markers.astype(np.float32), rig.marker_names, 60.0, "mm")
+    return mesh, rig, take
+
+
+def rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def bench_size(V_target, T, peak, quick, tmpdir):
+    import h5py
+    import jax
+    from scipy.interpolate import RBFInterpolator
+
+    import jaxface
+
+    mesh, rig, take = scene(V_target, T)
+    V, M = mesh.n_vertices, rig.n_markers
+    flops = 2.0 * V * M * 3 * T
+    rows = {}
+    t0 = time.perf_counter()
+    rec = jaxface.Reconstructor(mesh, rig)
+    build = time.perf_counter() - t0
+    # mesh-space control-point motion for the baselines: the cross map in float64
+    pt = rec.prepare(take)
+    C = rec.control_points
+    A = pt.markers.astype(np.float64)
+    cm = jaxface.build_rbf(A[0], "linear")
+    coef = cm.solve(C)
+    Ct = np.stack([cm.evaluate(a, coef) for a in A])  # (T,M,3)
+    X = mesh.vertices
+
+    # (a) refit per frame (a subset of frames; reported per frame and scaled to T)
+    n_a = 5 if quick else 20
+    def run_a():
+        for t in range(n_a):
+            RBFInterpolator(C, Ct[t] - C, kernel="linear")(X)
+    ta = median_time(run_a, 1 if quick else 3) / n_a * T
+    rows["a_scipy_refit_per_frame"] = ta
+
+    # (b) scipy fitted once, all frames as columns
+    if not quick or V < 10000:
+        D = (Ct - C[None]).transpose(1, 0, 2).reshape(M, 3 * T)
+        def run_b():
+            RBFInterpolator(C, D, kernel="linear")(X)
+        rows["b_scipy_fit_once"] = median_time(run_b, 1 if quick else 2)
+
+    # (c) numpy precomputed W (float32), preallocated (V, 3T) output
+    W32 = rec.W.astype(np.float32)
+    D32 = np.ascontiguousarray((Ct - Ct[0:1]).transpose(1, 0, 2).reshape(M, 3 * T), np.float32)
+    outc = np.empty((V, 3 * T), np.float32)
+    np.matmul(W32, D32, out=outc)
+    rows["c_numpy_gemm_preallocated"] = median_time(lambda: np.matmul(W32, D32, out=outc), 5)
+
+    # (d) jaxface in memory
+    t0 = time.perf_counter()
+    first = rec.reconstruct(take)
+    first_call = time.perf_counter() - t0
+    rows["d_jaxface_in_memory"] = median_time(lambda: rec.reconstruct(take), 5)
+    outd = np.empty_like(first)
+    rows["d_jaxface_in_memory_out"] = median_time(lambda: rec.reconstruct(take, out=outd), 5)
+    compile_s = max(0.0, first_call - rows["d_jaxface_in_memory"])
+    err = float(np.abs(first - (X[None] + np.einsum("vm,tmk->tvk", rec.W,
+                                                    Ct - Ct[0:1]))).max())
+    first = outd = None
+
+    # (e) streamed to HDF5 vs plain h5py contiguous write of the same bytes
+    path = os.path.join(tmpdir, "stream.h5")
+    rows["e_jaxface_streamed_h5"] = median_time(lambda: rec.reconstruct_to_h5(take, path), 3)
+    block = np.ones((rec.chunk_frames, V, 3), np.float32)
+    def plain():
+        with h5py.File(os.path.join(tmpdir, "plain.h5"), "w") as f:
+            d = f.create_dataset("v", shape=(T, V, 3), dtype=np.float32)
+            for s in range(0, T, block.shape[0]):
+                n = min(block.shape[0], T - s)
+                d[s : s + n] = block[:n]
+    rows["e_h5py_plain_contiguous"] = median_time(plain, 3)
+    for p in ("stream.h5", "plain.h5"):
+        if os.path.exists(os.path.join(tmpdir, p)):
+            os.remove(os.path.join(tmpdir, p))
+    jax.clear_caches()
+    return {
+        "V": V, "M": M, "T": T, "build_s": build, "compile_s": compile_s,
+        "chunk_frames": rec.chunk_frames, "max_abs_vs_f64_cm": err, "flops": flops,
+        "times_s": rows, "gemm_peak_gflops": peak,
+    }
+
+
+def stream_child(V_target, T, path):
+    """Run in a child: stream a long take to HDF5 and report wall time and peak RSS."""
+    import h5py
+
+    import jaxface
+
+    mesh, rig, take = scene(V_target, T)
+    rec = jaxface.Reconstructor(mesh, rig)
+    rec.reconstruct(take.frames(0, 64))  # compile
+    base = rss_mb()
+    t = time.perf_counter()
+    rec.reconstruct_to_h5(take, path)
+    dt = time.perf_counter() - t
+    rss = rss_mb()
+    os.remove(path)
+    block = np.ones((rec.chunk_frames, mesh.n_vertices, 3), np.float32)
+    t = time.perf_counter()
+    with h5py.File(path, "w") as f:
+        d = f.create_dataset("v", shape=(T, mesh.n_vertices, 3), dtype=np.float32)
+        for s in range(0, T, block.shape[0]):
+            n = min(block.shape[0], T - s)
+            d[s : s + n] = block[:n]
+    dplain = time.perf_counter() - t
+    os.remove(path)
+    return {"V": mesh.n_vertices, "T": T, "stream_s": dt, "plain_h5py_s": dplain,
+            "peak_rss_mb": rss, "rss_before_stream_mb": base,
+            "bytes": T * mesh.n_vertices * 12}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
+    ap.add_argument("--json", default="benchmarks/results/throughput.json")
+    ap.add_argument("--child", nargs=3, metavar=("V", "T", "PATH"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        print(json.dumps(stream_child(int(a.child[0]), int(a.child[1]), a.child[2])))
+        return 0
+    sizes = [(2000, 600)] if a.quick else [(5000, 3600), (25000, 3600)]
+    long_T = 3000 if a.quick else 36000
+    long_V = 2000 if a.quick else 25000
+    peak = gemm_peak(1024 if a.quick else 4096)
+    results = {"gemm_peak_gflops": peak, "sizes": [], "env": {
+        "cpus": os.cpu_count(), "numpy": np.__version__}}
+    import jax
+
+    results["env"]["jax"] = jax.__version__
+    results["env"]["device"] = str(jax.devices()[0])
+    with tempfile.TemporaryDirectory(dir=os.environ.get("JAXFACE_BENCH_TMP")) as tmp:
+        for V, T in sizes:
+            results["sizes"].append(bench_size(V, T, peak, a.quick, tmp))
+        out = subprocess.run(
+            [sys.executable, __file__, "--child", str(long_V), str(long_T),
+             os.path.join(tmp, "long.h5")], capture_output=True, text=True, check=True)
+        results["long_stream"] = json.loads(out.stdout.strip().splitlines()[-1])
+
+    print(f"\nGEMM peak (numpy float32 square matmul): {peak:.1f} GFLOP/s; "
+          f"device {results['env']['device']}, {os.cpu_count()} CPUs\n")
+    print("| V | T | baseline | time (s) | frames/s | GFLOP/s | % peak | vs (c) numpy |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in results["sizes"]:
+        c = r["times_s"]["c_numpy_gemm_preallocated"]
+        for k, t in r["times_s"].items():
+            gf = r["flops"] / t / 1e9
+            print(f"| {r['V']} | {r['T']} | {k} | {t:.3f} | {r['T'] / t:,.0f} | {gf:.1f} | "
+                  f"{100 * gf / peak:.0f}% | {t / c:.2f}x |")
+    print("\n| V | build (s) | compile (s) | chunk (frames) | jaxface vs (a) | (d) vs (c) | "
+          "(d, out=) vs (c) | streamed vs plain h5py | max abs vs f64 (cm) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in results["sizes"]:
+        ts = r["times_s"]
+        print(f"| {r['V']} | {r['build_s']:.2f} | {r['compile_s']:.2f} | {r['chunk_frames']} | "
+              f"{ts['a_scipy_refit_per_frame'] / ts['d_jaxface_in_memory']:.0f}x faster | "
+              f"{ts['d_jaxface_in_memory'] / ts['c_numpy_gemm_preallocated']:.2f}x | "
+              f"{ts['d_jaxface_in_memory_out'] / ts['c_numpy_gemm_preallocated']:.2f}x | "
+              f"{ts['e_h5py_plain_contiguous'] / ts['e_jaxface_streamed_h5']:.0%} of plain "
+              f"speed | {r['max_abs_vs_f64_cm']:.2e} |")
+    ls = results["long_stream"]
+    gb = ls["bytes"] / 1e9
+    print(f"\nLong take streamed to HDF5: V={ls['V']}, T={ls['T']} ({gb:.1f} GB): "
+          f"{ls['stream_s']:.1f} s ({ls['T'] / ls['stream_s']:,.0f} frames/s, "
+          f"{gb / ls['stream_s']:.2f} GB/s) vs plain h5py {ls['plain_h5py_s']:.1f} s -> "
+          f"{ls['plain_h5py_s'] / ls['stream_s']:.0%} of plain h5py speed; "
+          f"peak RSS {ls['peak_rss_mb']:.0f} MB")
+    os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
+    with open(a.json, "w") as fh:
+        json.dump(results, fh, indent=1)
+    print(f"\nwrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,42 @@
+import json
+
+import numpy as np
+
+import jaxface
+from jaxface.cli import main
+from jaxface.io.trc import write_trc
+from jaxface.mesh import save_obj
+
+
+def test_demo_runs(tmp_path, capsys):
+    out = tmp_path / "demo.h5"
+    assert main(["demo", "-o", str(out), "--frames", "90", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "error vs ground truth: mean" in text and out.exists()
+    with jaxface.open_result(out) as r:
+        assert r.vertices.shape[0] == 90
+    assert main(["info", str(out)]) == 0
+    assert "/animation/vertices: (90," in capsys.readouterr().out
+
+
+def test_reconstruct_cli_matches_api(tmp_path, demo, demo_rec, capsys):
+    save_obj(tmp_path / "face.obj", demo.mesh.vertices, demo.mesh.faces)
+    (tmp_path / "rig.json").write_text(json.dumps(demo.rig.to_dict()))
+    write_trc(tmp_path / "take.trc", demo.take)
+    out = tmp_path / "o.h5"
+    rc = main(["reconstruct", str(tmp_path / "take.trc"), "--mesh", str(tmp_path / "face.obj"),
+               "--rig", str(tmp_path / "rig.json"), "-o", str(out), "--no-progress"])
+    assert rc == 0
+    assert "120 frames x 3054 vertices" in capsys.readouterr().out
+    with jaxface.open_result(out) as r:
+        np.testing.assert_allclose(r.vertices[()], demo_rec.reconstruct(demo.take), atol=1e-5)
+
+
+def test_cli_errors_are_clear(tmp_path, capsys):
+    (tmp_path / "bad.trc").write_text("garbage\n")
+    rc = main(["reconstruct", str(tmp_path / "bad.trc"), "--mesh", "nope.obj", "--rig", "r.json",
+               "-o", str(tmp_path / "o.h5")])
+    assert rc == 2
+    assert "mesh: file not found: nope.obj" in capsys.readouterr().err
+    assert main(["info", str(tmp_path / "bad.trc")]) == 2
+    assert "not a readable HDF5 file" in capsys.readouterr().err
