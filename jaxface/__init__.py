@@ -17,6 +17,7 @@ from .io.h5 import open_result
 from .kernels import KERNELS, get_kernel
 from .mesh import Mesh, load_mesh, one_ring_adjacency
 from .methods import available as available_methods
+from .methods.onering import muscle_weights, ring_average
 from .muscle import LinearMuscle
 from .pipeline import Reconstructor
 from .rbf import build_rbf, rbf_operator
@@ -26,6 +27,6 @@ from .take import Take, load_take
 __all__ = [
     "FileFormatError", "JaxfaceError", "KERNELS", "LinearMuscle", "Mesh", "Reconstructor", "Rig",
     "RigError", "SingularSystemError", "Take", "__version__", "available_methods", "build_rbf",
-    "get_kernel", "load_mesh", "load_rig", "load_take", "one_ring_adjacency", "open_result",
-    "rbf_operator", "synth",
+    "get_kernel", "load_mesh", "load_rig", "load_take", "muscle_weights", "one_ring_adjacency",
+    "open_result", "rbf_operator", "ring_average", "synth",
 ]

@@ -21,12 +21,27 @@ def _add_rbf_args(p):
     p.add_argument("--neutral-frame", type=int, default=0, help="neutral frame index (default 0)")
     p.add_argument("--no-cross-map", action="store_true",
                    help="markers are already in mesh space: skip the cross-mapping RBF")
+    p.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
+                   help="onering: which motion V_j Eq. 5 subtracts (default neutral)")
+    p.add_argument("--iterations", type=int, default=None, help="onering smooth: iterations k")
+    p.add_argument("--apply", choices=["auto", "folded", "sparse"], default=None,
+                   help="onering: folded dense operator or sparse ring average per frame")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _method_options(a) -> dict:
+    opts = {}
+    for key in ("reading", "iterations", "apply"):
+        val = getattr(a, key, None)
+        if val is not None:
+            opts[key] = val
+    return opts
 
 
 def _rec_kwargs(a):
     return dict(method=a.method, kernel=a.kernel, epsilon=a.epsilon, smoothing=a.smoothing,
-                neutral_frame=a.neutral_frame, cross_map=not a.no_cross_map)
+                neutral_frame=a.neutral_frame, cross_map=not a.no_cross_map,
+                **_method_options(a))
 
 
 def cmd_reconstruct(a) -> int:
@@ -53,7 +68,7 @@ def cmd_demo(a) -> int:
     t0 = time.perf_counter()
     sc = synth.demo_scene(n_frames=a.frames, noise_mm=a.noise_mm, seed=a.seed)
     rec = Reconstructor(sc.mesh, sc.rig, method=a.method, kernel=a.kernel, epsilon=a.epsilon,
-                        smoothing=a.smoothing)
+                        smoothing=a.smoothing, **_method_options(a))
     t1 = time.perf_counter()
     rec.reconstruct_to_h5(sc.take, a.output, progress=not a.no_progress)
     t2 = time.perf_counter()

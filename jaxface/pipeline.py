@@ -50,6 +50,18 @@ class CrossMapParams(NamedTuple):
     kscale: jax.Array  # ()
 
 
+class SparsePost(NamedTuple):
+    rows: jax.Array  # (nnz,) int32
+    cols: jax.Array
+    vals: jax.Array  # (nnz,) f32
+
+
+def _ring(sp_: SparsePost, U):
+    """(A U) for U (Tc, V, 3) with the sparse ring average A (scatter-add)."""
+    contrib = U[:, sp_.cols, :] * sp_.vals[None, :, None]
+    return jnp.zeros_like(U).at[:, sp_.rows, :].add(contrib)
+
+
 class FillParams(NamedTuple):
     K: jax.Array  # (M,M) deformation kernel matrix on control points (+ smoothing)
     P: jax.Array  # (M,n_poly)
@@ -93,9 +105,14 @@ def _fill_missing(fp: FillParams, D, present):
     return jnp.where(present[:, :, None], D, full)
 
 
-@partial(jax.jit, static_argnames=("kernel", "cross", "masked"))
-def reconstruct_chunk(W, base, cm, fp, A, present, *, kernel: str, cross: bool, masked: bool):
-    """Vertices (Tc, V, 3) for markers ``A`` (Tc, M, 3) in mesh units (pure, jitted)."""
+@partial(jax.jit, static_argnames=("kernel", "cross", "masked", "post"))
+def reconstruct_chunk(W, base, cm, fp, A, present, sp_=None, *, kernel: str, cross: bool,
+                      masked: bool, post: tuple | None = None):
+    """Vertices (Tc, V, 3) for markers ``A`` (Tc, M, 3) in mesh units (pure, jitted).
+
+    ``post`` = ("smooth", k) or ("current", 1) applies the sparse one-ring average ``sp_`` per
+    frame after the GEMM (the unfolded form of ``method="onering"``).
+    """
     A = jnp.where(present[:, :, None], A, cm.a0[None])
     if cross:
         D = _cross_delta(cm, A, kernel)
@@ -103,7 +120,15 @@ def reconstruct_chunk(W, base, cm, fp, A, present, *, kernel: str, cross: bool, 
         D = A - cm.a0[None]
     if masked:
         D = _fill_missing(fp, D, present)
-    return base[None] + jnp.einsum("vm,tmk->tvk", W, D)
+    U = jnp.einsum("vm,tmk->tvk", W, D)
+    if post is not None:
+        kind, k = post
+        if kind == "smooth":
+            for _ in range(k):
+                U = _ring(sp_, U)
+        else:
+            U = U - _ring(sp_, U)
+    return base[None] + U
 
 
 def _pow2_floor(n: int) -> int:
@@ -205,7 +230,15 @@ class Reconstructor:
         self.W0 = op.W if op.W0 is None else op.W0
         self.method_info = op.info
         # device copies (float32)
-        self._W = jnp.asarray(self.W, jnp.float32)
+        if op.sparse is not None:
+            self._W = jnp.asarray(op.sparse["W_pre"], jnp.float32)
+            self._post = (op.sparse["kind"], int(op.sparse["k"]))
+            self._sp = SparsePost(jnp.asarray(op.sparse["rows"], jnp.int32),
+                                  jnp.asarray(op.sparse["cols"], jnp.int32),
+                                  jnp.asarray(op.sparse["vals"], jnp.float32))
+        else:
+            self._W = jnp.asarray(self.W, jnp.float32)
+            self._post, self._sp = None, None
         self._rest = np.asarray(X, np.float32)
         K = self.rbf.kernel_matrix(self.control_points) + np.diag(self.rbf.smoothing)
         Pm = poly_matrix(self.rbf.normalize(self.control_points), self.rbf.degree)
@@ -327,8 +360,9 @@ class Reconstructor:
                 a = np.concatenate([a, np.repeat(A[self.neutral_frame][None], Tc - n, 0)])
                 p = np.concatenate([p, np.ones((Tc - n, a.shape[1]), bool)])
             masked = not p.all()
-            r = reconstruct_chunk(self._W, pt.base, pt.cm, self._fill, a, p,
-                                  kernel=self.cross_kernel, cross=self.cross_map, masked=masked)
+            r = reconstruct_chunk(self._W, pt.base, pt.cm, self._fill, a, p, self._sp,
+                                  kernel=self.cross_kernel, cross=self.cross_map, masked=masked,
+                                  post=self._post)
             pending.append((s, n, r))
 
         starts = list(range(0, T, Tc))

@@ -33,6 +33,9 @@ class MethodOperator:
     W: np.ndarray  # (V, M) float64
     W0: np.ndarray | None = None  # None: same as W (full neutral calibration)
     info: dict = field(default_factory=dict)
+    #: optional sparse per-frame form: {"kind": "smooth"|"current", "k", "rows", "cols", "vals",
+    #: "W_pre"}: the device computes U = W_pre D, then applies the sparse ring average k times
+    sparse: dict | None = None
 
 
 _BUILDERS: dict[str, Callable[..., MethodOperator]] = {}
@@ -52,7 +55,7 @@ def available() -> list[str]:
 
 
 def _load():
-    from . import rbf  # noqa: F401
+    from . import onering, rbf  # noqa: F401
 
 
 def build_method(name: str, ctx: BuildContext, **options) -> MethodOperator:
