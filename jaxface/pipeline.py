@@ -105,14 +105,7 @@ def _fill_missing(fp: FillParams, D, present):
     return jnp.where(present[:, :, None], D, full)
 
 
-@partial(jax.jit, static_argnames=("kernel", "cross", "masked", "post"))
-def reconstruct_chunk(W, base, cm, fp, A, present, sp_=None, *, kernel: str, cross: bool,
-                      masked: bool, post: tuple | None = None):
-    """Vertices (Tc, V, 3) for markers ``A`` (Tc, M, 3) in mesh units (pure, jitted).
-
-    ``post`` = ("smooth", k) or ("current", 1) applies the sparse one-ring average ``sp_`` per
-    frame after the GEMM (the unfolded form of ``method="onering"``).
-    """
+def _motion(cm, fp, A, present, kernel, cross, masked):
     A = jnp.where(present[:, :, None], A, cm.a0[None])
     if cross:
         D = _cross_delta(cm, A, kernel)
@@ -120,7 +113,14 @@ def reconstruct_chunk(W, base, cm, fp, A, present, sp_=None, *, kernel: str, cro
         D = A - cm.a0[None]
     if masked:
         D = _fill_missing(fp, D, present)
-    U = jnp.einsum("vm,tmk->tvk", W, D)
+    return D
+
+
+def _deform(WT, base, D, sp_, post):
+    # (3 Tc, M) @ (M, V): the GEMM's natural layout, then interleave x, y, z in cache
+    Tc, M, _ = D.shape
+    G = jnp.swapaxes(D, 1, 2).reshape(Tc * 3, M) @ WT
+    U = jnp.swapaxes(G.reshape(Tc, 3, -1), 1, 2)
     if post is not None:
         kind, k = post
         if kind == "smooth":
@@ -129,6 +129,32 @@ def reconstruct_chunk(W, base, cm, fp, A, present, sp_=None, *, kernel: str, cro
         else:
             U = U - _ring(sp_, U)
     return base[None] + U
+
+
+@partial(jax.jit, static_argnames=("kernel", "cross", "masked"))
+def marker_motion(cm, fp, A, present, *, kernel: str, cross: bool, masked: bool):
+    """Control-point motion D (S, M, 3) = g(A) - g(A_0) for markers A (S, M, 3), gaps filled."""
+    return _motion(cm, fp, A, present, kernel, cross, masked)
+
+
+@partial(jax.jit, static_argnames=("frames", "post"))
+def deform_chunk(WT, base, D, index, sp_=None, *, frames: int, post: tuple | None = None):
+    """Vertices (frames, V, 3) for rows [index*frames, (index+1)*frames) of D."""
+    Dc = jax.lax.dynamic_slice_in_dim(D, index * frames, frames, axis=0)
+    return _deform(WT, base, Dc, sp_, post)
+
+
+@partial(jax.jit, static_argnames=("kernel", "cross", "masked", "post"))
+def reconstruct_chunk(WT, base, cm, fp, A, present, sp_=None, *, kernel: str, cross: bool,
+                      masked: bool, post: tuple | None = None):
+    """Vertices (Tc, V, 3) for markers ``A`` (Tc, M, 3) in mesh units: the whole pipeline as one
+    pure jitted function (``WT`` is the transposed (M, V) operator).
+
+    ``post`` = ("smooth", k) or ("current", 1) applies the sparse one-ring average ``sp_`` per
+    frame after the GEMM (the unfolded form of ``method="onering"``).
+    """
+    D = _motion(cm, fp, A, present, kernel, cross, masked)
+    return _deform(WT, base, D, sp_, post)
 
 
 def _pow2_floor(n: int) -> int:
@@ -231,13 +257,13 @@ class Reconstructor:
         self.method_info = op.info
         # device copies (float32)
         if op.sparse is not None:
-            self._W = jnp.asarray(op.sparse["W_pre"], jnp.float32)
+            self._W = jnp.asarray(op.sparse["W_pre"].T, jnp.float32)
             self._post = (op.sparse["kind"], int(op.sparse["k"]))
             self._sp = SparsePost(jnp.asarray(op.sparse["rows"], jnp.int32),
                                   jnp.asarray(op.sparse["cols"], jnp.int32),
                                   jnp.asarray(op.sparse["vals"], jnp.float32))
         else:
-            self._W = jnp.asarray(self.W, jnp.float32)
+            self._W = jnp.asarray(self.W.T, jnp.float32)  # (M, V): see _deform
             self._post, self._sp = None, None
         self._rest = np.asarray(X, np.float32)
         K = self.rbf.kernel_matrix(self.control_points) + np.diag(self.rbf.smoothing)
@@ -246,6 +272,8 @@ class Reconstructor:
         self.build_seconds = time.perf_counter() - t0
         V = mesh.n_vertices
         self.chunk_frames = int(min(1024, _pow2_floor(max(1, self.chunk_bytes // (V * 12)))))
+        self.motion_frames = 256
+        self.pipeline_depth = 3  # chunks in flight (measured best for streaming to HDF5)
 
     # ------------------------------------------------------------------ info
     @property
@@ -337,39 +365,49 @@ class Reconstructor:
 
     # ------------------------------------------------------------------ apply
     def _chunk_size(self, T: int) -> int:
-        Tc = self.chunk_frames
-        if T < Tc:  # bucket short takes to a power of two
-            Tc = 1 << max(0, (T - 1).bit_length())
-        return Tc
+        # fixed per reconstructor (from the memory budget): short takes are padded, so no take
+        # length ever triggers a recompile
+        return self.chunk_frames
+
+    def _super_size(self, T: int, Tc: int) -> int:
+        """Frames per marker-motion call: a fixed multiple of Tc."""
+        return Tc * max(1, -(-self.motion_frames // Tc))
 
     def iter_chunks(self, take: Take | PreparedTake, progress=None):
-        """Yield ``(start, vertices (n, V, 3) float32)`` chunk by chunk (double-buffered)."""
+        """Yield ``(start, vertices (n, V, 3) float32)`` chunk by chunk (double-buffered).
+
+        Marker motion is computed per super-chunk of S frames (one small jitted call), then
+        the vertices per chunk of Tc frames (one GEMM each); all shapes are fixed, so takes of
+        any length reuse the compiled functions.
+        """
         pt = take if isinstance(take, PreparedTake) else self.prepare(take)
         T = pt.n_frames
         Tc = self._chunk_size(T)
+        S = self._super_size(T, Tc)
         A = pt.markers
         pres = pt.present
         bar = _progress(progress, T)
         pending: deque = deque()
 
-        def submit(s):
-            a = A[s : s + Tc]
-            p = pres[s : s + Tc]
-            n = a.shape[0]
-            if n < Tc:  # pad the last chunk with the neutral frame
-                a = np.concatenate([a, np.repeat(A[self.neutral_frame][None], Tc - n, 0)])
-                p = np.concatenate([p, np.ones((Tc - n, a.shape[1]), bool)])
-            masked = not p.all()
-            r = reconstruct_chunk(self._W, pt.base, pt.cm, self._fill, a, p, self._sp,
-                                  kernel=self.cross_kernel, cross=self.cross_map, masked=masked,
-                                  post=self._post)
-            pending.append((s, n, r))
+        def chunks():
+            for s in range(0, T, S):
+                a = A[s : s + S]
+                p = pres[s : s + S]
+                n = a.shape[0]
+                if n < S:  # pad with the neutral frame
+                    a = np.concatenate([a, np.repeat(A[self.neutral_frame][None], S - n, 0)])
+                    p = np.concatenate([p, np.ones((S - n, a.shape[1]), bool)])
+                D = marker_motion(pt.cm, self._fill, a, p, kernel=self.cross_kernel,
+                                  cross=self.cross_map, masked=not p.all())
+                for j in range(-(-n // Tc)):
+                    r = deform_chunk(self._W, pt.base, D, j, self._sp, frames=Tc,
+                                     post=self._post)
+                    yield s + j * Tc, min(Tc, n - j * Tc), r
 
-        starts = list(range(0, T, Tc))
         try:
-            for i, s in enumerate(starts):
-                submit(s)
-                if i == 0 and len(starts) > 1:
+            for item in chunks():
+                pending.append(item)
+                if len(pending) < self.pipeline_depth:
                     continue
                 s0, n0, r0 = pending.popleft()
                 yield s0, np.asarray(r0)[:n0]
@@ -409,6 +447,7 @@ class Reconstructor:
             path, rest_vertices=self.mesh.vertices, faces=self.mesh.faces, n_frames=pt.n_frames,
             units=self.rig.units, fps=pt.fps, take=pt.take,
             control_points=self.control_points, attrs=attrs,
+            chunk_frames=self._chunk_size(pt.n_frames),
         ) as w:
             for s, block in self.iter_chunks(pt, progress):
                 w.write(s, block)

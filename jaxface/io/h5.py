@@ -57,6 +57,7 @@ class ResultWriter:
         control_points=None,
         attrs: dict | None = None,
         extra: dict[str, np.ndarray] | None = None,
+        chunk_frames: int | None = None,
     ):
         self.path = os.fspath(path)
         d = os.path.dirname(os.path.abspath(self.path))
@@ -91,12 +92,15 @@ class ResultWriter:
         for key, val in (extra or {}).items():
             f.create_dataset(key, data=val)
         g = f.require_group("animation")
+        cf = int(chunk_frames or frame_chunk(V))
+        self.chunk_frames = max(1, min(cf, max(1, n_frames)))
         self.dset = g.create_dataset(
             "vertices",
             shape=(n_frames, V, 3),
             dtype=np.float32,
-            chunks=(min(frame_chunk(V), max(1, n_frames)), V, 3),
+            chunks=(self.chunk_frames, V, 3),
         )
+        self._direct = self.dset.compression is None and not self.dset.shuffle
         a = dict(attrs or {})
         for k in ("method", "kernel"):
             self.dset.attrs[k] = str(a.pop(k, ""))
@@ -107,8 +111,19 @@ class ResultWriter:
         self.written = 0
 
     def write(self, start: int, block: np.ndarray) -> None:
-        self.dset[start : start + block.shape[0]] = block
-        self.written = max(self.written, start + block.shape[0])
+        """Write frames [start, start + len(block)). Blocks that are whole HDF5 chunks (or the
+        last, partial one) go straight to the file (``write_direct_chunk``, no chunk cache)."""
+        n = block.shape[0]
+        cf = self.chunk_frames
+        T = self.dset.shape[0]
+        if self._direct and start % cf == 0 and (n == cf or start + n == T) and n <= cf:
+            b = np.ascontiguousarray(block, dtype=np.float32)
+            if n < cf:
+                b = np.concatenate([b, np.zeros((cf - n,) + b.shape[1:], np.float32)])
+            self.dset.id.write_direct_chunk((start, 0, 0), b)
+        else:
+            self.dset[start : start + n] = block
+        self.written = max(self.written, start + n)
 
     def close(self, ok: bool = True) -> None:
         if self.f is None:
