@@ -26,12 +26,14 @@ def _add_rbf_args(p):
     p.add_argument("--iterations", type=int, default=None, help="onering smooth: iterations k")
     p.add_argument("--apply", choices=["auto", "folded", "sparse"], default=None,
                    help="onering: folded dense operator or sparse ring average per frame")
+    p.add_argument("--blend-width", type=float, default=None,
+                   help="regions: seam blend band width in mesh units (default 0: hard borders)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _method_options(a) -> dict:
     opts = {}
-    for key in ("reading", "iterations", "apply"):
+    for key in ("reading", "iterations", "apply", "blend_width"):
         val = getattr(a, key, None)
         if val is not None:
             opts[key] = val
@@ -89,6 +91,34 @@ def cmd_demo(a) -> int:
     return 0
 
 
+def cmd_regions(a) -> int:
+    import json
+
+    from . import load_mesh, load_rig
+    from .regions import REGION_NAMES, build_regions, region_labels, regions_to_spec
+
+    mesh = load_mesh(a.mesh)
+    rig = load_rig(a.rig, mesh)
+    regs = build_regions(mesh, rig)
+    d = rig.to_dict()
+    d["regions"] = regions_to_spec(regs, rig)
+    with open(a.output, "w") as fh:
+        json.dump(d, fh, indent=1)
+    for name, r in regs.items():
+        print(f"  {name:11s} {r.vertices.size:6d} vertices, driven by {len(r.markers)} markers")
+    if a.png:
+        from .viz import render_frame
+
+        lab = region_labels(mesh, regs)
+        render_frame(mesh.vertices, mesh.faces, a.png, scalars=lab.astype(float),
+                     clim=(0, len(REGION_NAMES) - 1), scalar_title="region " +
+                     " ".join(f"{i}={n}" for i, n in enumerate(REGION_NAMES)),
+                     markers=rig.control_points(mesh.vertices), cmap="Set1")
+        print(f"  picture: {a.png}")
+    print(f"{a.output}: rig with built regions")
+    return 0
+
+
 def cmd_info(a) -> int:
     from .io.h5 import info
 
@@ -118,6 +148,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     _add_rbf_args(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("regions", help="build the model divisions and write them into the rig")
+    p.add_argument("--mesh", required=True)
+    p.add_argument("--rig", required=True)
+    p.add_argument("-o", "--output", required=True, help="rig JSON with vertex lists")
+    p.add_argument("--png", default=None, help="draw the regions (PyVista off-screen)")
+    p.set_defaults(func=cmd_regions)
 
     p = sub.add_parser("info", help="describe a jaxface HDF5 file")
     p.add_argument("file")

@@ -43,3 +43,36 @@ def summarize(err_mm: np.ndarray, mask=None) -> dict:
         "max": float(e.max()),
         "n": int(e.size),
     }
+
+
+def border_steps(adjacency, labels, displacement, names=None, reference=None) -> dict:
+    """Largest step (mesh units) across each region border, over all frames.
+
+    ``displacement`` (T,V,3) or (V,3): vertex motion; ``labels`` (V,) region of each vertex. The
+    step of an edge (i, j) is ``|(u_i - u_j) - (r_i - r_j)|`` with ``r`` a smooth reference motion
+    (e.g. the global RBF; zero when not given), so genuine motion gradients do not count as steps.
+    Edges inside one region give the ``"interior"`` value (its 99th percentile and max).
+    """
+    import scipy.sparse as sp
+
+    u = np.asarray(displacement, np.float64)
+    if u.ndim == 2:
+        u = u[None]
+    if reference is not None:
+        r = np.asarray(reference, np.float64)
+        u = u - (r if r.ndim == 3 else r[None])
+    A = sp.triu(adjacency, k=1).tocoo()
+    i, j = A.row, A.col
+    step = np.linalg.norm(u[:, i] - u[:, j], axis=-1).max(axis=0)  # (E,)
+    li, lj = labels[i], labels[j]
+    out = {}
+    inner = li == lj
+    if inner.any():
+        out["interior"] = {"p99": float(np.percentile(step[inner], 99)),
+                           "max": float(step[inner].max())}
+    for a, b in sorted({tuple(sorted((int(x), int(y)))) for x, y in zip(li[~inner], lj[~inner],
+                                                                        strict=True)}):
+        m = ((li == a) & (lj == b)) | ((li == b) & (lj == a))
+        key = f"{names[a]}|{names[b]}" if names is not None else f"{a}|{b}"
+        out[key] = float(step[m].max())
+    return out

@@ -121,6 +121,17 @@ _add("Temple", 7.0, 3.0)
 LOWER_LIP_MARKERS = ("LowerLip_M", "LowerLip1_L", "LowerLip1_R", "LowerLip2_L", "LowerLip2_R")
 UPPER_LIP_MARKERS = ("UpperLip_M", "UpperLip1_L", "UpperLip1_R", "UpperLip2_L", "UpperLip2_R")
 
+#: the paper's default divisions for the demo rig: the lower lip driven by the lower-lip, mouth
+#: corner and chin markers only; the eyes and the upper face by all markers
+DEMO_REGIONS = {
+    "lower_lip": {"markers": [*LOWER_LIP_MARKERS, "MouthCorner_L", "MouthCorner_R", "ChinUp",
+                              "Chin_M", "Chin_L", "Chin_R"],
+                  "around": list(LOWER_LIP_MARKERS)},
+    "left_eye": {"markers": "all", "around": ["EyeUp_L", "EyeDown_L", "EyeIn_L", "EyeOut_L"]},
+    "right_eye": {"markers": "all", "around": ["EyeUp_R", "EyeDown_R", "EyeIn_R", "EyeOut_R"]},
+    "upper_face": {"markers": "all"},
+}
+
 
 def procedural_rig(mesh: Mesh) -> Rig:
     """60 markers on vertices of :func:`procedural_face`, upper and lower lip contours included."""
@@ -134,7 +145,7 @@ def procedural_rig(mesh: Mesh) -> Rig:
             d = np.where(V[:, 1] < MOUTH_Y, d, np.inf)
         names.append(name)
         idx.append(int(np.argmin(d)))
-    return Rig(tuple(names), np.asarray(idx), units="cm")
+    return Rig(tuple(names), np.asarray(idx), units="cm", regions=DEMO_REGIONS)
 
 
 def _smoothstep(t):

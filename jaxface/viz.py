@@ -21,7 +21,7 @@ VIEWS = {"front": (0.0, 0.0), "three-quarter": (35.0, 10.0), "profile": (90.0, 0
 
 def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim=None,
                  scalar_title="error (mm)", view="front", window_size=(800, 800),
-                 labels=None, color="#e8c4a8"):
+                 labels=None, color="#e8c4a8", cmap="inferno"):
     """Render one frame; returns the image (H, W, 3) uint8 and writes ``path`` when given.
 
     The face looks toward +Z with Y up (ICT / Maya convention); ``view`` turns the camera about Y.
@@ -36,7 +36,7 @@ def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim
     pl.set_background("white")
     if scalars is not None:
         poly["scalars"] = np.asarray(scalars, np.float64)
-        pl.add_mesh(poly, scalars="scalars", cmap="inferno", clim=clim, smooth_shading=True,
+        pl.add_mesh(poly, scalars="scalars", cmap=cmap, clim=clim, smooth_shading=True,
                     scalar_bar_args={"title": scalar_title, "color": "black"})
     else:
         pl.add_mesh(poly, color=color, smooth_shading=True, specular=0.2)
