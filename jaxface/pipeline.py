@@ -20,6 +20,8 @@ second take of another length reuses the compiled function.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -449,9 +451,41 @@ class Reconstructor:
             control_points=self.control_points, attrs=attrs,
             chunk_frames=self._chunk_size(pt.n_frames),
         ) as w:
-            for s, block in self.iter_chunks(pt, progress):
-                w.write(s, block)
+            _write_overlapped(w, self.iter_chunks(pt, progress))
         return os.fspath(path)
+
+
+def _write_overlapped(writer, chunks, depth: int = 4) -> None:
+    """Write chunks from a bounded queue in a second thread, so that HDF5 I/O (which releases
+    the GIL) overlaps with dispatching and copying the next chunks. Errors in either thread
+    propagate; memory stays bounded by ``depth`` chunks."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    failure: list[BaseException] = []
+
+    def work():
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            if failure:
+                continue  # drain after an error
+            try:
+                writer.write(*item)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                failure.append(exc)
+
+    th = threading.Thread(target=work, name="jaxface-h5-writer", daemon=True)
+    th.start()
+    try:
+        for item in chunks:
+            if failure:
+                break
+            q.put(item)
+    finally:
+        q.put(None)
+        th.join()
+    if failure:
+        raise failure[0]
 
 
 def _progress(progress, total):

@@ -251,3 +251,15 @@ def test_gap_errors(demo, demo_rec):
     m[7, 3:] = np.nan
     with pytest.raises(ValueError, match="frame 7 has 3 markers present"):
         demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
+
+
+def test_write_failure_propagates_and_leaves_no_file(tmp_path, demo, demo_rec, monkeypatch):
+    from jaxface.io import h5
+
+    def fail(self, start, block):
+        raise OSError("disk full (simulated)")
+
+    monkeypatch.setattr(h5.ResultWriter, "write", fail)
+    with pytest.raises(OSError, match="disk full"):
+        demo_rec.reconstruct_to_h5(demo.take, tmp_path / "o.h5")
+    assert not list(tmp_path.iterdir())
