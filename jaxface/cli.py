@@ -119,6 +119,61 @@ def cmd_regions(a) -> int:
     return 0
 
 
+def cmd_synth(a) -> int:
+    from . import load_rig
+    from .blendshapes import load_blendshapes, load_curves_arg, synthesize, write_truth
+    from .errors import JaxfaceError
+    from .io.h5 import write_take
+    from .io.trc import write_trc
+
+    model = load_blendshapes(a.blendshapes, full_mesh=a.full_mesh)
+    if a.layout == "demo":
+        from .synth import procedural_rig
+
+        if a.blendshapes != "demo":
+            raise JaxfaceError("layout: 'demo' only fits --blendshapes demo")
+        rig = procedural_rig(model.mesh)
+    else:
+        rig = load_rig(a.layout, model.mesh)
+    W, segs, fps = load_curves_arg(model, a.curves, a.fps)
+    deg, mm = 0.0, 0.0
+    if a.head_motion:
+        try:
+            deg, mm = (float(x) for x in a.head_motion.split(","))
+        except ValueError:
+            raise JaxfaceError(f"--head-motion: expected DEG,MM, got {a.head_motion!r}") from None
+    st = synthesize(model, rig, W, fps=fps, noise_mm=a.noise_mm, head_deg=deg, head_mm=mm,
+                    drop=a.drop, seed=a.seed, segments=segs)
+    write_truth(a.output, model, st, rig)
+    if a.take_out:
+        if a.take_out.lower().endswith(".trc"):
+            write_trc(a.take_out, st.take)
+        else:
+            write_take(a.take_out, st.take)
+    print(f"{a.output}: {W.shape[0]} frames of dense truth, {model.mesh.n_vertices} vertices; "
+          f"take {a.take_out or '(inside truth file)'}: {rig.n_markers} markers, noise "
+          f"{a.noise_mm} mm, head motion {deg} deg / {mm} mm, drop {a.drop:.0%}")
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+    import json
+
+    from .evaluate import evaluate, format_summary, heatmap, load_region_masks
+
+    masks = load_region_masks(a.region_mask) if a.region_mask else None
+    r = evaluate(a.result, a.truth, masks, covered_mm=a.covered_mm)
+    print(format_summary(r))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(r, fh, indent=1)
+        print(f"wrote {a.json}")
+    if a.png:
+        heatmap(a.result, a.truth, r["worst_frame"], a.png)
+        print(f"heat map of frame {r['worst_frame']}: {a.png}")
+    return 0
+
+
 def cmd_info(a) -> int:
     from .io.h5 import info
 
@@ -155,6 +210,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="rig JSON with vertex lists")
     p.add_argument("--png", default=None, help="draw the regions (PyVista off-screen)")
     p.set_defaults(func=cmd_regions)
+
+    p = sub.add_parser("synth", help="synthetic take + dense truth from blendshapes")
+    p.add_argument("--blendshapes", required=True, help="ICT-style .npz, or 'demo'")
+    p.add_argument("--curves", default="preset:each",
+                   help="CURVES.json, or preset:each / preset:performance")
+    p.add_argument("--layout", required=True, help="LAYOUT.json (marker -> vertex), or 'demo'")
+    p.add_argument("-o", "--output", required=True, help="truth .h5")
+    p.add_argument("--take-out", default=None, help="take file (.trc or .h5)")
+    p.add_argument("--noise-mm", type=float, default=0.0)
+    p.add_argument("--head-motion", default=None, metavar="DEG,MM")
+    p.add_argument("--drop", type=float, default=0.0, help="fraction of samples dropped")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--fps", type=float, default=60.0)
+    p.add_argument("--full-mesh", action="store_true",
+                   help="use every vertex of the .npz, not only its face region")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("evaluate", help="errors of a result against dense truth (mm)")
+    p.add_argument("result")
+    p.add_argument("--truth", required=True)
+    p.add_argument("--region-mask", default=None, help="JSON: region name -> vertex list")
+    p.add_argument("--covered-mm", type=float, default=15.0)
+    p.add_argument("--json", default=None)
+    p.add_argument("--png", default=None, help="heat map of the worst frame")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("info", help="describe a jaxface HDF5 file")
     p.add_argument("file")

@@ -68,6 +68,37 @@ class MouthFrame:
         return ph - np.interp(pu, self.mid_u, self.mid_h)
 
 
+def slit_arcs(mesh: Mesh, frame: MouthFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Split the slit loop at the mouth corners (extremes along u): (upper arc, lower arc)."""
+    lp = frame.slit
+    X = mesh.vertices
+    u = (X[lp] - frame.origin) @ frame.u
+    a, b = sorted((int(np.argmin(u)), int(np.argmax(u))))
+    arc1, arc2 = lp[a : b + 1], np.concatenate([lp[b:], lp[: a + 1]])
+    h1 = frame.height_above(X[arc1]).mean() + ((X[arc1] - frame.origin) @ frame.up).mean()
+    h2 = frame.height_above(X[arc2]).mean() + ((X[arc2] - frame.origin) @ frame.up).mean()
+    return (arc1, arc2) if h1 > h2 else (arc2, arc1)
+
+
+def lower_side(mesh: Mesh, frame: MouthFrame, graph=None) -> np.ndarray:
+    """(V,) bool: vertices on the lower-lip side of the mouth.
+
+    With a slit, a vertex is on the lower side when the surface path to the slit's lower arc is
+    shorter than to its upper arc (robust for lips that curl inward); without a slit (connected
+    lips), when it lies below the cut surface through the mouth corners and the lip line.
+    """
+    X = mesh.vertices
+    if frame.slit is None:
+        return frame.height_above(X) < 0
+    up, lo = slit_arcs(mesh, frame)
+    g = edge_graph(mesh) if graph is None else graph
+    # the corners belong to both arcs: leave them out of the seeds
+    d_up = geodesic_from(mesh, up[1:-1], g)
+    d_lo = geodesic_from(mesh, lo[1:-1], g)
+    far = ~np.isfinite(d_up) & ~np.isfinite(d_lo)
+    return np.where(far, frame.height_above(X) < 0, d_lo < d_up)
+
+
 def find_mouth_slit(mesh: Mesh, lip_points: np.ndarray) -> np.ndarray | None:
     """The boundary loop between the lips: the loop (not the longest) nearest the lip points."""
     loops = mesh.boundary_loops
@@ -249,9 +280,7 @@ def _auto_lower_lip(mesh, rig, s, cp, anchor, ai, graph, spec):
         half_width = 0.5 * np.ptp((lower_pts - frame.origin) @ frame.u)
     radius = float(s.get("radius", s.get("radius_factor", 0.5) * half_width))
     d = geodesic_from(mesh, anchor[ai], graph, limit=radius * 1.01)
-    h = frame.height_above(X)
-    margin = float(s.get("margin", 0.0))
-    return np.nonzero((d <= radius) & (h < -margin))[0]
+    return np.nonzero((d <= radius) & lower_side(mesh, frame, graph))[0]
 
 
 def region_labels(mesh: Mesh, regions: dict[str, Region]) -> np.ndarray:

@@ -201,7 +201,7 @@ def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig")
     if not isinstance(d, dict):
         raise RigError(f"{source}: expected a JSON object, got {type(d).__name__}")
     fmt = d.get("format", RIG_FORMAT)
-    if fmt != RIG_FORMAT:
+    if fmt not in (RIG_FORMAT, "jaxface-layout"):
         raise RigError(f"{source}: format is {fmt!r}, expected {RIG_FORMAT!r}")
     ver = d.get("version", RIG_VERSION)
     if ver != RIG_VERSION:
@@ -233,7 +233,7 @@ def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig")
         else:
             raise RigError(f"{source}: marker {name!r}: expected 'face'+'bary' or a vertex index")
     idx, w = _pack(rows)
-    known = {"format", "version", "units", "markers", "regions", "stabilize", "pinned"}
+    known = {"format", "version", "units", "markers", "regions", "stabilize", "pinned", "mesh"}
     return Rig(
         tuple(names),
         idx,

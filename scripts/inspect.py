@@ -7,20 +7,38 @@
 import os
 import sys
 
-# this file is named like the standard library's ``inspect``: keep its folder off sys.path so
-# that numpy & co. import the real one
-_here = os.path.dirname(os.path.abspath(__file__))
-sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
+if __name__ != "__main__":
+    # This file is named like the standard library's ``inspect``; when another script in this
+    # folder runs, scripts/ is first on sys.path and ``import inspect`` lands here. Become the
+    # real module then, so that numpy & co. keep working.
+    import importlib.util
+    import sysconfig
 
-import argparse  # noqa: E402
+    _spec = importlib.util.spec_from_file_location(
+        "inspect", os.path.join(sysconfig.get_paths()["stdlib"], "inspect.py"))
+    _real = importlib.util.module_from_spec(_spec)
+    sys.modules["inspect"] = _real
+    _spec.loader.exec_module(_real)
+    globals().update({k: v for k, v in _real.__dict__.items() if k != "__name__"})
+else:
+    # run as a script: keep this folder off sys.path so numpy & co. import the real inspect
+    _here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 
-import numpy as np  # noqa: E402
 
-from jaxface.io.h5 import open_result  # noqa: E402
-from jaxface.viz import VIEWS, render_frame  # noqa: E402
+
+def _imports():
+    global argparse, np, open_result, VIEWS, render_frame
+    import argparse
+
+    import numpy as np
+
+    from jaxface.io.h5 import open_result
+    from jaxface.viz import VIEWS, render_frame
 
 
 def main(argv=None):
+    _imports()
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("result")
     ap.add_argument("--frame", type=int, default=0)
