@@ -1,0 +1,185 @@
+#!/usr/bin/env python
+"""Accuracy of every method on the ICT-FaceKit face against dense blendshape truth.
+
+    python benchmarks/accuracy.py [--ict ../shared/data/ict] [--quick]
+                                  [--json benchmarks/results/accuracy.json]
+
+Builds the "each" preset (every expression ramps 0 -> 1 -> 0 alone) on the ICT face region,
+synthesises the take at both shipped layouts (docs/examples: 68 landmarks, studio 60) at noise 0
+and 0.2 mm, reconstructs it with every method (and kernels), and reports per expression the
+error at its peak frame (weight 1) over the covered face (vertices within 15 mm of a marker):
+mean / p95 / max in mm, plus the lip metrics over the whole take (upper-lip drag in the
+lower-lip-only frames, lip gap error) and the largest step across region borders other than the
+lips. Prints markdown, writes JSON. Also times each method's apply against plain RBF in the same
+run (a throughput check for regions/onering: their folded operator is one GEMM like RBF).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+import jaxface
+from jaxface.blendshapes import load_blendshapes, preset_curves, synthesize
+from jaxface.evaluate import evaluate_arrays
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+ANCHORS = """Anchors measured before the project had code (global linear RBF, 68 landmarks):
+9,409-vertex face region: jawOpen mean 3.6 / p95 15.4 / max 34.7 mm, smile 1.2 / 4.2,
+blink 0.6 / 2.1; covered face (4,880 vertices): jawOpen 1.8 / 9.4, smile 0.5 / 1.5,
+blink 0.5 / 2.3, pucker 0.7 / 2.5.
+Goal on the covered face: jawOpen mean <= 0.5 and p95 <= 1.5 mm, every preset mean <= 0.5 mm,
+upper-lip drag <= 0.5 mm."""
+
+
+def methods(layout_regions, names):
+    lower = layout_regions["lower_lip"]["around"]
+    best = copy.deepcopy(layout_regions)
+    best["upper_face"] = {"markers": [n for n in names if n not in lower]}
+    return {
+        "rbf linear": dict(method="rbf", kernel="linear"),
+        "rbf thin-plate": dict(method="rbf", kernel="thin_plate_spline"),
+        "rbf gaussian eps=0.3/cm": dict(method="rbf", kernel="gaussian", epsilon=0.3),
+        "rbf multiquadric eps=0.5/cm": dict(method="rbf", kernel="multiquadric", epsilon=0.5),
+        "regions (paper)": dict(method="regions"),
+        "regions (upper face w/o lower lip)": dict(method="regions", regions=best),
+        "regions (w/o lower lip, blend 0.5 cm)": dict(method="regions", regions=best,
+                                                      blend_width=0.5),
+        "onering neutral": dict(method="onering", reading="neutral"),
+        "onering current": dict(method="onering", reading="current"),
+        "onering smooth k=1": dict(method="onering", reading="smooth", iterations=1),
+        "onering smooth k=3": dict(method="onering", reading="smooth", iterations=3),
+        "surface": dict(method="surface"),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ict", default=str(ROOT.parent / "shared" / "data" / "ict"))
+    ap.add_argument("--json", default="benchmarks/results/accuracy.json")
+    ap.add_argument("--quick", action="store_true", help="68 landmarks, noise 0, few methods")
+    ap.add_argument("--only", default=None, help="comma-separated method labels")
+    a = ap.parse_args(argv)
+    npz = pathlib.Path(a.ict) / "ict_face.npz"
+    if not npz.exists():
+        print(f"accuracy: {npz} not found (pass --ict)", file=sys.stderr)
+        return 2
+    model = load_blendshapes(npz)
+    mesh = model.mesh
+    W, segs = preset_curves(model, "each")
+    peaks = [s["peak"] for s in segs]
+    truth = model.frames(W)
+    layouts = ["ict_landmarks68.json"] + ([] if a.quick else ["ict_studio60.json"])
+    noises = [0.0] + ([] if a.quick else [0.2])
+    results = []
+    avail = set(jaxface.available_methods())
+    for lay in layouts:
+        rig = jaxface.load_rig(ROOT / "docs" / "examples" / lay, mesh)
+        rig = jaxface.Rig(rig.marker_names, rig.marker_vertices, rig.marker_weights,
+                          units="cm", regions=rig.regions)
+        ms = methods(rig.regions, rig.marker_names)
+        if a.only:
+            keep = [k.strip() for k in a.only.split(",")]
+            ms = {k: v for k, v in ms.items() if k in keep}
+        elif a.quick:
+            ms = {k: v for k, v in ms.items() if k in ("rbf linear", "regions (paper)",
+                                                       "onering neutral", "surface")}
+        for noise in noises:
+            st = synthesize(model, rig, W, noise_mm=noise, seed=0, segments=segs)
+            base_time = None
+            for label, kw in ms.items():
+                if kw["method"] not in avail:
+                    continue
+                t0 = time.perf_counter()
+                try:
+                    rec = jaxface.Reconstructor(mesh, rig, **kw)
+                except jaxface.JaxfaceError as exc:
+                    print(f"  {lay} {label}: {exc}", file=sys.stderr)
+                    continue
+                build = time.perf_counter() - t0
+                rec.reconstruct(st.take)  # compile
+                ts = []
+                for _ in range(3):
+                    t0 = time.perf_counter()
+                    P = rec.reconstruct(st.take)
+                    ts.append(time.perf_counter() - t0)
+                apply_s = float(np.median(ts))
+                if label == "rbf linear":
+                    base_time = apply_s
+                cp = rec.control_points
+                r_all = evaluate_arrays(P, truth, mesh, cp, "cm")
+                per = {}
+                for s, p in zip(segs, peaks, strict=True):
+                    r = evaluate_arrays(P, truth, mesh, cp, "cm", frames=[p])
+                    per[s["name"]] = {k: r["summary_mm"][k] for k in ("covered", "all")}
+                results.append({
+                    "layout": lay, "noise_mm": noise, "method": label, "params": {
+                        k: v for k, v in kw.items() if k != "regions"},
+                    "build_s": build, "apply_s": apply_s,
+                    "apply_vs_rbf": apply_s / base_time if base_time else None,
+                    "expressions": per,
+                    "upper_lip_drag_mm": r_all["upper_lip_drag_mm"],
+                    "lower_lip_follow_mm": r_all["lower_lip_follow_mm"],
+                    "lip_gap_error_mm": r_all["lip_gap_error_mm"],
+                    "border_step_mm": r_all["border_step_mm"],
+                    "covered_vertices": r_all["mask_sizes"]["covered"],
+                })
+                e = per
+                print(f"  {lay} noise {noise}: {label:40s} jawOpen "
+                      f"{e['jawOpen']['covered']['mean']:.2f}/{e['jawOpen']['covered']['p95']:.2f}"
+                      f" smile {e['smile']['covered']['mean']:.2f} "
+                      f"drag {r_all['upper_lip_drag_mm'] or float('nan'):.2f} "
+                      f"apply {apply_s * 1e3:.0f} ms", file=sys.stderr)
+    exprs = [s["name"] for s in segs]
+    print("\n" + ANCHORS + "\n")
+    for lay in layouts:
+        for noise in noises:
+            rows = [r for r in results if r["layout"] == lay and r["noise_mm"] == noise]
+            if not rows:
+                continue
+            print(f"\n### {lay}, noise {noise} mm — covered face ({rows[0]['covered_vertices']} "
+                  "vertices), mean / p95 / max mm at each expression's peak\n")
+            print("| method | " + " | ".join(exprs) + " | upper-lip drag | lower-lip follow | "
+                  "lip gap err (mean) | max step eyes | apply vs rbf |")
+            print("|---|" + "---|" * (len(exprs) + 5))
+            for r in rows:
+                cells = []
+                for x in exprs:
+                    c = r["expressions"][x]["covered"]
+                    cells.append(f"{c['mean']:.2f} / {c['p95']:.2f} / {c['max']:.1f}")
+                g = r["lip_gap_error_mm"]
+                st = max(r["border_step_mm"].values()) if r["border_step_mm"] else float("nan")
+                f = lambda v: "n/a" if v is None else f"{v:.2f}"  # noqa: E731
+                print(f"| {r['method']} | " + " | ".join(cells) +
+                      f" | {f(r['upper_lip_drag_mm'])} | {f(r['lower_lip_follow_mm'])} | "
+                      f"{f(g['mean'] if g else None)} | {st:.2f} | "
+                      f"{f(r['apply_vs_rbf'])}x |")
+    whole = [r for r in results if r["layout"] == layouts[0] and r["noise_mm"] == 0.0]
+    if whole:
+        print(f"\n### whole face region ({mesh.n_vertices} vertices), {layouts[0]}, noise 0: "
+              "mean / p95 / max mm\n")
+        print("| method | " + " | ".join(exprs) + " |")
+        print("|---|" + "---|" * len(exprs))
+        for r in whole:
+            cells = [f"{r['expressions'][x]['all']['mean']:.2f} / "
+                     f"{r['expressions'][x]['all']['p95']:.2f} / "
+                     f"{r['expressions'][x]['all']['max']:.1f}" for x in exprs]
+            print(f"| {r['method']} | " + " | ".join(cells) + " |")
+    os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
+    with open(a.json, "w") as fh:
+        json.dump({"results": results, "expressions": exprs}, fh, indent=1)
+    print(f"\nwrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
