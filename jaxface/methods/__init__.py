@@ -55,7 +55,7 @@ def available() -> list[str]:
 
 
 def _load():
-    from . import onering, rbf, regions  # noqa: F401
+    from . import onering, rbf, regions, surface  # noqa: F401
 
 
 def build_method(name: str, ctx: BuildContext, **options) -> MethodOperator:

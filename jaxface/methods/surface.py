@@ -1,0 +1,130 @@
+"""``method="surface"``: topology-aware interpolation over the mesh surface (beyond the paper).
+
+The vertex motion ``u`` minimises the discrete energy ``u^T Q u`` subject to ``B u = d`` at the
+control points, with
+
+    Q = alpha * L M^-1 L + (1 - alpha) * L        (alpha=1: biharmonic, 0: harmonic)
+
+``L`` the cotangent Laplacian of the intrinsic Delaunay triangulation (``robust-laplacian``; quads
+are triangulated for the operator only) and ``M`` the lumped mass, with natural boundary
+conditions at every border (mouth slit, eye holes, outer border). ``B`` holds one row per marker
+(a vertex, or barycentric weights on a face), so barycentric control points are exact linear
+constraints. The KKT system is factored once (scipy SuperLU) and solved for all M columns at once:
+a dense (V, M) operator, so a take is the same single GEMM as plain RBF.
+
+Because the interpolation runs over the surface, the upper and lower lips, separated by the
+mouth slit, are far apart, unlike in Euclidean RBF. Parts that no control point reaches would
+float freely: connected components without control points are pinned (held still) with a
+warning, and the rig's ``pinned`` key (``{"still": [vertex indices]}``) pins more.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..errors import JaxfaceError, SingularSystemError
+from . import BuildContext, MethodOperator, register
+
+
+def laplacian(mesh):
+    """(L, M): robust cotangent Laplacian (PSD) and lumped mass of the triangulated mesh."""
+    import robust_laplacian
+
+    used = mesh.referenced()
+    L, Mm = robust_laplacian.mesh_laplacian(np.asarray(mesh.vertices, np.float64),
+                                            np.asarray(mesh.triangles, np.int64))
+    L, Mm = sp.csr_matrix(L), sp.csr_matrix(Mm)
+    m = Mm.diagonal().copy()
+    m[~used] = 1.0  # isolated vertices: give them unit mass (they are pinned anyway)
+    return L, sp.diags(m)
+
+
+def constraint_matrix(rig, n_vertices) -> sp.csr_matrix:
+    rows = np.repeat(np.arange(rig.n_markers), rig.marker_vertices.shape[1])
+    B = sp.csr_matrix((rig.marker_weights.ravel(), (rows, rig.marker_vertices.ravel())),
+                      shape=(rig.n_markers, n_vertices))
+    B.eliminate_zeros()
+    return B
+
+
+@register("surface")
+def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = True
+          ) -> MethodOperator:
+    if not 0.0 <= float(alpha) <= 1.0:
+        raise JaxfaceError(f"method 'surface': alpha must be in [0, 1], got {alpha!r}")
+    mesh, rig = ctx.mesh, ctx.rig
+    V, Mk = mesh.n_vertices, rig.n_markers
+    B = constraint_matrix(rig, V)
+    # duplicate control points
+    C = ctx.control_points
+    d2 = ((C[:, None] - C[None]) ** 2).sum(-1)
+    np.fill_diagonal(d2, np.inf)
+    i, j = np.unravel_index(np.argmin(d2), d2.shape)
+    scale = np.ptp(mesh.vertices, axis=0).max()
+    if np.sqrt(d2[i, j]) <= 1e-9 * scale:
+        raise SingularSystemError(
+            f"method 'surface': control points {rig.marker_names[min(i, j)]!r} and "
+            f"{rig.marker_names[max(i, j)]!r} coincide (duplicate constraints are singular)"
+        )
+    comp = mesh.components
+    used = mesh.referenced()
+    per_comp = {}
+    for m in range(Mk):
+        c = int(comp[rig.marker_vertices[m, np.argmax(rig.marker_weights[m])]])
+        per_comp.setdefault(c, []).append(rig.marker_names[m])
+    for names in per_comp.values():
+        if len(names) < 3:
+            raise SingularSystemError(
+                f"method 'surface': a connected piece of the mesh holds only {len(names)} "
+                f"control point(s) ({', '.join(names)}); the surface interpolation needs at "
+                "least 3 per piece (or pin the piece)"
+            )
+    pinned = np.zeros(V, bool)
+    pinned[~used] = True
+    free = [c for c in np.unique(comp[used]) if int(c) not in per_comp]
+    if free:
+        if not pin_free_components:
+            raise SingularSystemError(
+                f"method 'surface': {len(free)} connected piece(s) hold no control point"
+            )
+        n = int(np.isin(comp, free).sum())
+        warnings.warn(
+            f"method 'surface': {len(free)} connected piece(s) ({n} vertices) hold no control "
+            "point; they are pinned (held still)", stacklevel=3)
+        pinned |= np.isin(comp, free)
+    if rig.pinned:
+        still = np.asarray(rig.pinned.get("still", []), np.int64)
+        if still.size and (still.min() < 0 or still.max() >= V):
+            raise JaxfaceError("rig.pinned.still: vertex index out of range")
+        pinned[still] = True
+    ctrl_v = np.unique(rig.marker_vertices[rig.marker_weights > 0])
+    clash = np.intersect1d(ctrl_v, np.nonzero(pinned)[0])
+    if clash.size:
+        raise JaxfaceError(f"rig.pinned: vertex {int(clash[0])} is pinned and carries a marker")
+    L, Mm = laplacian(mesh)
+    Minv = sp.diags(1.0 / Mm.diagonal())
+    Q = float(alpha) * (L @ Minv @ L) + (1.0 - float(alpha)) * L
+    # constraints: markers (B u = d) and pinned vertices (u = 0)
+    P = sp.csr_matrix((np.ones(int(pinned.sum())), (np.arange(int(pinned.sum())),
+                                                      np.nonzero(pinned)[0])),
+                      shape=(int(pinned.sum()), V))
+    A = sp.vstack([B, P]).tocsr()
+    nc = A.shape[0]
+    # scale the energy so the KKT blocks are balanced
+    q = abs(Q).max()
+    K = sp.bmat([[Q / q, A.T], [A, None]], format="csc")
+    try:
+        lu = spla.splu(K)
+    except RuntimeError as exc:
+        raise SingularSystemError(f"method 'surface': the KKT system is singular ({exc})") from None
+    rhs = np.zeros((V + nc, Mk))
+    rhs[V + np.arange(Mk), np.arange(Mk)] = 1.0
+    sol = lu.solve(rhs)
+    W = sol[:V]
+    if not np.all(np.isfinite(W)):
+        raise SingularSystemError("method 'surface': the KKT solve returned non-finite values")
+    return MethodOperator(W, None, {"alpha": float(alpha), "pinned": int(pinned.sum())})

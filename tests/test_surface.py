@@ -1,0 +1,136 @@
+import numpy as np
+import pytest
+
+import jaxface
+
+from .conftest import needs_ict
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return jaxface.synth.demo_scene(n_frames=30, noise_mm=0.0)
+
+
+@pytest.fixture(scope="module")
+def surf(scene):
+    return jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", cross_map=False)
+
+
+def test_exact_at_control_points_and_constant_motion(scene, surf):
+    idx = scene.rig.marker_vertices[:, 0]
+    np.testing.assert_allclose(surf.W[idx], np.eye(len(idx)), atol=1e-9)
+    np.testing.assert_allclose(surf.W.sum(axis=1), 1.0, atol=1e-8)  # constants reproduced
+
+
+def test_linear_motion_reproduced_away_from_borders(scene, surf):
+    X = scene.mesh.vertices
+    C = surf.control_points
+    L = np.array([[0.02, 0.01, 0.0], [0.0, 0.03, 0.01], [0.01, 0.0, 0.02]])
+    U = surf.W @ (C @ L.T)
+    err = np.linalg.norm(U - X @ L.T, axis=1)
+    # distance to the nearest border (outer, slit, eyes) over the surface
+    from jaxface.regions import geodesic_from
+
+    border = np.concatenate(scene.mesh.boundary_loops)
+    d = geodesic_from(scene.mesh, border)
+    inner = d > 2.5
+    scale = np.linalg.norm(X @ L.T - (X @ L.T).mean(0), axis=1).max()
+    print(err[inner].max() / scale, err[~inner].max() / scale)
+    assert err[inner].max() < 0.05 * scale, err[inner].max() / scale
+
+
+def test_separate_lips_do_not_move_each_other():
+    # two separate strips (upper / lower lip), each with its own control points
+    xs = np.linspace(0, 4, 9)
+    def strip(y0):
+        v = np.array([[x, y0 + dy, 0.1 * x * x] for dy in (0.0, 0.5, 1.0) for x in xs])
+        return v
+    V = np.concatenate([strip(0.0), strip(1.5)])
+    n = len(xs)
+    faces = []
+    for off in (0, 3 * n):
+        for r in range(2):
+            for i in range(n - 1):
+                a = off + r * n + i
+                faces.append([a, a + 1, a + n + 1, a + n])
+    mesh = jaxface.Mesh(V, faces)
+    lower = [0, 4, 8, 22, 26]
+    upper = [3 * n + 0, 3 * n + 4, 3 * n + 8, 3 * n + 22, 3 * n + 26]
+    rig = jaxface.Rig(tuple(f"m{i}" for i in range(10)), lower + upper)
+    rec = jaxface.Reconstructor(mesh, rig, method="surface", cross_map=False)
+    assert np.abs(rec.W[3 * n :, :5]).max() == 0.0  # lower controls never move the upper lip
+    assert np.abs(rec.W[: 3 * n, 5:]).max() == 0.0
+
+
+def test_upper_lip_barely_follows_the_jaw_on_demo_face(scene, surf):
+    frames = np.stack([scene.motion.pose(0.0), scene.motion.pose(14.0)])
+    idx = scene.rig.marker_vertices[:, 0]
+    take = jaxface.Take(frames[:, idx].astype(np.float32), scene.rig.marker_names, 60.0, "cm")
+    X = scene.mesh.vertices
+    up = (X[:, 1] > -4.5) & (X[:, 1] < -3.6) & (np.abs(X[:, 0]) < 2.0)
+    rbf = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False)
+    e = {k: np.linalg.norm(r.reconstruct(take)[1, up] - frames[1, up], axis=1).mean()
+         for k, r in [("rbf", rbf), ("surface", surf)]}
+    assert e["surface"] < 0.5 * e["rbf"], e
+
+
+def test_pinned_and_free_components_and_barycentric(scene):
+    V = scene.mesh.vertices
+    # add a separate floating quad with no control points: pinned with a warning
+    extra = V[:4] + [0, 0, -5.0]
+    mesh = jaxface.Mesh(np.concatenate([V, extra]),
+                        np.concatenate([scene.mesh.faces, [[len(V), len(V) + 1, len(V) + 2,
+                                                            len(V) + 3]]]))
+    still = [10, 11, 12]
+    rig = jaxface.Rig(scene.rig.marker_names, scene.rig.marker_vertices, units="cm",
+                      pinned={"still": still})
+    with pytest.warns(UserWarning, match="hold no control point; they are pinned"):
+        rec = jaxface.Reconstructor(mesh, rig, method="surface", cross_map=False)
+    assert np.abs(rec.W[len(V):]).max() == 0 and np.abs(rec.W[still]).max() == 0
+    # a barycentric marker is an exact linear constraint
+    f = scene.mesh.faces[100]
+    idx = np.array(scene.rig.marker_vertices)
+    names = scene.rig.marker_names + ("Bary",)
+    verts = np.zeros((len(names), 4), np.int64)
+    w = np.zeros((len(names), 4))
+    verts[:-1, 0] = idx[:, 0]
+    w[:-1, 0] = 1
+    verts[-1] = f
+    w[-1] = [0.1, 0.2, 0.3, 0.4]
+    rig2 = jaxface.Rig(names, verts, w, units="cm")
+    rec2 = jaxface.Reconstructor(scene.mesh, rig2, method="surface", cross_map=False)
+    np.testing.assert_allclose(w[-1] @ rec2.W[f], np.eye(len(names))[-1], atol=1e-9)
+
+
+def test_surface_singular_setups(scene):
+    dup = jaxface.Rig(("a", "b", "c", "d"), [0, 50, 300, 50])
+    with pytest.raises(jaxface.SingularSystemError, match="'b' and 'd' coincide"):
+        jaxface.Reconstructor(scene.mesh, dup, method="surface", degree=0, kernel="linear")
+    V = scene.mesh.vertices
+    mesh = jaxface.Mesh(np.concatenate([V, V[:4] + [0, 0, -5.0]]),
+                        np.concatenate([scene.mesh.faces, [[len(V), len(V) + 1, len(V) + 2,
+                                                            len(V) + 3]]]))
+    rig = jaxface.Rig(scene.rig.marker_names + ("Lonely",),
+                      np.concatenate([scene.rig.marker_vertices[:, 0], [len(V)]]), units="cm")
+    with pytest.raises(jaxface.SingularSystemError, match="holds only 1 control point"):
+        jaxface.Reconstructor(mesh, rig, method="surface", cross_map=False)
+
+
+@needs_ict
+def test_ict_surface_beats_rbf_on_jaw_open(ict):
+    from jaxface.metrics import covered_mask, vertex_errors
+
+    d, lm = ict
+    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
+    mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
+    idx = np.asarray(lm["indices"])
+    rig = jaxface.Rig(tuple(f"LM{i:02d}" for i in range(68)), idx, units="cm")
+    jaw = mesh.vertices + d["deltas"][list(d["names"]).index("jawOpen"), :nv]
+    frames = np.stack([mesh.vertices, jaw])
+    take = jaxface.Take(frames[:, idx].astype(np.float32), rig.marker_names, 60.0, "cm")
+    cov = covered_mask(mesh.vertices, mesh.vertices[idx], 15.0, "cm")
+    e = {}
+    for m in ("rbf", "surface"):
+        P = jaxface.Reconstructor(mesh, rig, method=m, cross_map=False).reconstruct(take)
+        e[m] = vertex_errors(P[1:], frames[1:])[0, cov].mean()
+    assert e["surface"] < 0.5 * e["rbf"], e
