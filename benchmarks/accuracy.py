@@ -47,8 +47,9 @@ def methods(layout_regions, names):
     return {
         "rbf linear": dict(method="rbf", kernel="linear"),
         "rbf thin-plate": dict(method="rbf", kernel="thin_plate_spline"),
-        "rbf gaussian eps=0.3/cm": dict(method="rbf", kernel="gaussian", epsilon=0.3),
-        "rbf multiquadric eps=0.5/cm": dict(method="rbf", kernel="multiquadric", epsilon=0.5),
+        # the best of eps in {0.1, 0.2, 0.3, 0.5, 1.0}/cm on jawOpen (a scan, see the note)
+        "rbf gaussian eps=1/cm": dict(method="rbf", kernel="gaussian", epsilon=1.0),
+        "rbf multiquadric eps=1/cm": dict(method="rbf", kernel="multiquadric", epsilon=1.0),
         "regions (paper)": dict(method="regions"),
         "regions (upper face w/o lower lip)": dict(method="regions", regions=best),
         "regions (w/o lower lip, blend 0.5 cm)": dict(method="regions", regions=best,

@@ -184,7 +184,7 @@ class Reconstructor:
     kernel, epsilon, smoothing, degree : the deformation RBF from control points to vertices.
     cross_map : fit the cross-mapping RBF from the neutral markers to the control points
         (set ``False`` when the markers are already in mesh space).
-    cross_kernel, cross_epsilon, cross_smoothing : the cross-mapping RBF (default: as above).
+    cross_kernel, cross_epsilon, cross_smoothing : the cross-mapping RBF (default: linear).
     neutral_frame : frame of each take whose markers define the neutral pose.
     calibrate : subtract the neutral-frame deformation (paper Eq. 1).
     chunk_bytes : memory budget of one output chunk (frames x V x 3 float32).
@@ -225,8 +225,10 @@ class Reconstructor:
         self.method = method
         self.kernel = get_kernel(kernel).name
         self.cross_map = bool(cross_map)
-        self.cross_kernel = get_kernel(cross_kernel or kernel).name
-        self.cross_epsilon = cross_epsilon if cross_epsilon is not None else epsilon
+        # the cross map defaults to the robust linear kernel whatever the deformation kernel:
+        # an interpolating shape kernel fitted to noisy neutral markers amplifies the noise
+        self.cross_kernel = get_kernel(cross_kernel or "linear").name
+        self.cross_epsilon = cross_epsilon
         self.cross_smoothing = float(cross_smoothing)
         self.neutral_frame = int(neutral_frame)
         self.calibrate = bool(calibrate)

@@ -15,7 +15,8 @@ built from the mesh:
   slit's half width) of the lower-lip markers, grown over the surface so it never crosses the slit;
   with connected lips, the paper's fallback: the face's oriented bounding box gives the width and
   height axes, and the cut surface runs through the mouth corners and the lip line
-  (``cut_markers``: the markers on the lip line, default the region's markers' top row).
+  (``cut_markers``: markers on the lip line; without them the cut runs ``lip_offset`` above
+  the lower-lip markers, default 0.15 x their half width).
 * eyes: a geodesic disc around the ``around`` markers (default: ``markers``) with radius
   ``radius_factor`` x the markers' spread (or ``radius`` in mesh units).
 * upper face: every vertex in no other region.
@@ -152,9 +153,12 @@ def mouth_frame(mesh: Mesh, lower_pts: np.ndarray, upper_hint: np.ndarray | None
         mu = np.array([pu[idx == i].mean() for i in range(nb) if np.any(idx == i)])
         mh = np.array([ph[idx == i].mean() for i in range(nb) if np.any(idx == i)])
         return MouthFrame(pc, u, up, mu, mh, slit)
-    # connected lips: the paper's OBB + a cut surface through corners and lip line
-    u = axes[0]
-    up = axes[1]
+    # connected lips: the paper's OBB + a cut surface through corners and lip line. Of the
+    # box's two in-plane axes, the width axis is the one along which the lip markers spread.
+    k = int(np.argmax([np.ptp(lower_pts @ axes[i]) for i in (0, 1)]))
+    u, up = axes[k], axes[1 - k]
+    if ((X.mean(0) - lower_pts.mean(0)) @ up) < 0:  # the face's bulk lies above the mouth
+        up = -up
     if upper_hint is not None and (upper_hint.mean(0) - lower_pts.mean(0)) @ up < 0:
         up = -up
     cut = lower_pts if cut_pts is None else cut_pts
@@ -273,6 +277,12 @@ def _auto_lower_lip(mesh, rig, s, cp, anchor, ai, graph, spec):
         cut_pts = cp[ci]
     frame = mouth_frame(mesh, lower_pts, None, cut_pts=cut_pts)
     X = mesh.vertices
+    if frame.slit is None and cut_pts is None:
+        # connected lips and no lip-line markers: the cut runs a little above the lower-lip
+        # markers (lip_offset, default 0.15 x their half width), between the lips
+        hw = 0.5 * np.ptp((lower_pts - frame.origin) @ frame.u)
+        off = float(s.get("lip_offset", 0.15 * hw))
+        frame = MouthFrame(frame.origin, frame.u, frame.up, frame.mid_u, frame.mid_h + off, None)
     if frame.slit is not None:
         P = X[frame.slit]
         half_width = 0.5 * np.ptp((P - frame.origin) @ frame.u)

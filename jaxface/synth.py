@@ -36,14 +36,15 @@ def _height(x, y):
     return z
 
 
-def _in_holes(x, y):
+def _in_holes(x, y, mouth_slit=True):
     eyes = ((np.abs(x) - EYE_X) / 1.3) ** 2 + ((y - EYE_Y) / 0.45) ** 2 < 1.0
     mouth = (x / MOUTH_HALF_WIDTH) ** 2 + ((y - MOUTH_Y) / MOUTH_HALF_HEIGHT) ** 2 < 1.0
-    return eyes | mouth
+    return eyes | (mouth & mouth_slit)
 
 
-def procedural_face(spacing: float = 0.3) -> Mesh:
-    """A quad face mesh (~3,100 vertices at the default spacing) with eye holes and a mouth slit."""
+def procedural_face(spacing: float = 0.3, mouth_slit: bool = True) -> Mesh:
+    """A quad face mesh (~3,100 vertices at the default spacing) with eye holes and a mouth slit
+    (``mouth_slit=False``: lips connected in topology, as on many production meshes)."""
     xs = np.arange(-8.0, 8.0 + 1e-9, spacing)
     ys = np.arange(-11.0, 11.0 + 1e-9, spacing)
     # put the mouth line between two rows of vertices
@@ -58,7 +59,7 @@ def procedural_face(spacing: float = 0.3) -> Mesh:
             if not inside[j : j + 2, i : i + 2].all():
                 continue
             cx, cy = X[j, i] + spacing / 2, Y[j, i] + spacing / 2
-            if _in_holes(cx, cy):
+            if _in_holes(cx, cy, mouth_slit):
                 continue
             # counter-clockwise seen from +Z
             quads.append([vid[j, i], vid[j, i + 1], vid[j + 1, i + 1], vid[j + 1, i]])

@@ -192,3 +192,19 @@ def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict):
         P = jaxface.Reconstructor(mesh, rig, cross_map=False, **kw).reconstruct(take)
         drag[name] = vertex_errors(P[1:], frames[1:])[0, upper].mean()
     assert drag["regions"] < drag["rbf"], drag
+
+
+def test_connected_lips_fall_back_to_cut_surface():
+    from jaxface.synth import procedural_face, procedural_rig
+
+    mesh = procedural_face(mouth_slit=False)
+    assert len(mesh.boundary_loops) == 3  # outer border and the eyes: no slit
+    rig = procedural_rig(mesh)
+    regs = build_regions(mesh, rig)
+    X = mesh.vertices
+    ll = regs["lower_lip"].vertices
+    assert ll.size > 20
+    # the cut surface runs through the lip line: nothing of the region above the upper lip row
+    assert X[ll, 1].max() < MOUTH_Y + 0.2
+    for m in LOWER_LIP_MARKERS:
+        assert rig.marker_vertices[rig.index(m), 0] in set(ll.tolist())
