@@ -99,9 +99,9 @@ def main(folder):
         "lower_lip": {"markers": lower60 + ["MouthCornerL", "MouthCornerR", "ChinUp_M",
                                             "Mentalis_L", "Mentalis_R", "Chin_M"],
                       "around": lower60},
-        "left_eye": {"markers": "all", "around": ["BrowIn_L", "BrowMid_L", "UnderEye_L",
+        "left_eye": {"markers": "all", "around": ["BrowMid_L", "BrowOut_L", "UnderEye_L",
                                                    "UnderEyeOut_L"]},
-        "right_eye": {"markers": "all", "around": ["BrowIn_R", "BrowMid_R", "UnderEye_R",
+        "right_eye": {"markers": "all", "around": ["BrowMid_R", "BrowOut_R", "UnderEye_R",
                                                     "UnderEyeOut_R"]},
         "upper_face": {"markers": "all"},
     }
