@@ -58,6 +58,8 @@ def methods(layout_regions, names):
         "onering current": dict(method="onering", reading="current"),
         "onering smooth k=1": dict(method="onering", reading="smooth", iterations=1),
         "onering smooth k=3": dict(method="onering", reading="smooth", iterations=3),
+        "onering smooth k=3 (sparse apply)": dict(method="onering", reading="smooth",
+                                                  iterations=3, apply="sparse"),
         "surface": dict(method="surface"),
     }
 

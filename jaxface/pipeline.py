@@ -23,6 +23,7 @@ import os
 import queue
 import threading
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from functools import partial
@@ -172,6 +173,8 @@ class PreparedTake:
     n_frames: int
     fps: float
     take: Take  # converted, matched
+    cross: tuple | None = None  # (RBFSystem, coefficients) of the float64 cross map
+    head: tuple | None = None  # mesh-space head motion (R (T,3,3), t (T,3)) to re-apply
 
 
 class Reconstructor:
@@ -313,7 +316,29 @@ class Reconstructor:
             raise JaxfaceError(
                 f"neutral_frame: markers missing in neutral frame {nf}: {', '.join(lacking)}"
             )
-        self._check_gaps(present)
+        empty = np.nonzero(~present.any(axis=1))[0]
+        if empty.size:
+            raise JaxfaceError(
+                f"take: all markers are missing in {empty.size} frame(s) (first: "
+                f"{', '.join(map(str, empty[:5]))}); fill or trim the take"
+            )
+        bad = self._sparse_frames(present)
+        if bad:
+            from .gaps import repair_sparse_frames
+
+            warnings.warn(
+                f"take: {len(bad)} frame(s) have too few (or coplanar) markers for the RBF "
+                f"(first: {', '.join(map(str, bad[:8]))}); their missing markers were "
+                "interpolated from the neighbouring frames", stacklevel=3)
+            sub = Take(take.markers, take.names, take.fps, take.units, take.meta)
+            m = sub.markers.copy()
+            mask = np.zeros(T, bool)
+            mask[bad] = True
+            # interpolate only those frames: mark every other frame as complete
+            rep, _ = repair_sparse_frames(sub, need=self.n_markers + 1, protect=None)
+            m[mask] = rep.markers[mask]
+            take = Take(m, take.names, take.fps, take.units, take.meta)
+            present = ~take.missing
         A0 = take.markers[nf].astype(np.float64)
         C = self.control_points
         if self.cross_map:
@@ -342,30 +367,56 @@ class Reconstructor:
             cm = CrossMapParams(jnp.asarray(A0, jnp.float32), z, z, z, z, z, z, z)
         base = self.mesh.vertices + (self.W - (self.W0 if self.calibrate else 0.0)) @ (g0 - C)
         return PreparedTake(
-            take.markers, present, cm, jnp.asarray(base, jnp.float32), T, take.fps, take
+            take.markers, present, cm, jnp.asarray(base, jnp.float32), T, take.fps, take,
+            (cm_sys, coef) if self.cross_map else None,
         )
 
-    def _check_gaps(self, present: np.ndarray) -> None:
-        need = n_poly(self.rbf.degree)
+    def head_transforms(self, pt: PreparedTake, rotation, translation, units: str):
+        """Mesh-space rigid motion per frame for a capture-space head motion
+        (``A_t = R_t A_0 + t_t``, translation in ``units``): the cross map applied to the
+        rigidly moved neutral markers, fitted back to a rigid motion (Kabsch)."""
+        from .stabilize import kabsch
+        from .units import scale_factor
+
+        R = np.asarray(rotation, np.float64)
+        tr = np.asarray(translation, np.float64) * scale_factor(units, self.rig.units)
+        if R.shape != (pt.n_frames, 3, 3) or tr.shape != (pt.n_frames, 3):
+            raise JaxfaceError(
+                f"head motion: expected rotation ({pt.n_frames}, 3, 3) and translation "
+                f"({pt.n_frames}, 3), got {R.shape} and {tr.shape}"
+            )
+        A0 = pt.take.markers[self.neutral_frame].astype(np.float64)
+        if pt.cross is None:
+            return R, tr
+        sys_, coef = pt.cross
+        C0 = sys_.evaluate(A0, coef)
+        Rm = np.empty_like(R)
+        tm = np.empty_like(tr)
+        for t in range(R.shape[0]):
+            Ct = sys_.evaluate(A0 @ R[t].T + tr[t], coef)
+            Rm[t], tm[t] = kabsch(C0, Ct)
+        return Rm, tm
+
+    def _sparse_frames(self, present: np.ndarray) -> list[int]:
+        """Frames whose present markers cannot carry the RBF (too few, or coplanar)."""
+        need = max(n_poly(self.rbf.degree), 1)
         partial_rows = ~present.all(axis=1)
         if not partial_rows.any():
-            return
-        masks, first = np.unique(present[partial_rows], axis=0, return_index=True)
-        frames = np.nonzero(partial_rows)[0][first]
-        for mask, t in zip(masks, frames, strict=True):
-            k = int(mask.sum())
-            if k < max(need, 1):
-                raise JaxfaceError(
-                    f"take: frame {int(t)} has {k} markers present; the affine term needs at "
-                    f"least {need} not in a common plane (gap filling arrives with --fill)"
-                )
+            return []
+        bad = []
+        rows = np.nonzero(partial_rows)[0]
+        masks, inverse = np.unique(present[partial_rows], axis=0, return_inverse=True)
+        for u, mask in enumerate(masks):
+            frames = rows[np.ravel(inverse) == u]
+            if int(mask.sum()) < need:
+                bad += frames.tolist()
+                continue
             try:
                 build_rbf(self.control_points[mask], self.kernel, epsilon=self.rbf.epsilon,
-                          smoothing=self.rbf.smoothing[mask], degree=self.rbf.degree,
-                          labels=[n for n, p in zip(self.rig.marker_names, mask, strict=True)
-                                  if p], what=f"take: frame {int(t)} (markers present)")
-            except SingularSystemError as exc:
-                raise JaxfaceError(str(exc)) from None
+                          smoothing=self.rbf.smoothing[mask], degree=self.rbf.degree)
+            except SingularSystemError:
+                bad += frames.tolist()
+        return sorted(int(t) for t in bad)
 
     # ------------------------------------------------------------------ apply
     def _chunk_size(self, T: int) -> int:
@@ -408,27 +459,51 @@ class Reconstructor:
                                      post=self._post)
                     yield s + j * Tc, min(Tc, n - j * Tc), r
 
+        head = pt.head
+
+        def out(s0, n0, r0):
+            block = np.asarray(r0)[:n0]
+            if head is not None:  # re-apply the head motion in mesh space
+                Rm, tm = head
+                block = (np.einsum("tvk,tjk->tvj", block, Rm[s0 : s0 + n0].astype(np.float32))
+                         + tm[s0 : s0 + n0, None, :].astype(np.float32))
+            return s0, block
+
         try:
             for item in chunks():
                 pending.append(item)
                 if len(pending) < self.pipeline_depth:
                     continue
                 s0, n0, r0 = pending.popleft()
-                yield s0, np.asarray(r0)[:n0]
+                yield out(s0, n0, r0)
                 if bar is not None:
                     bar.update(n0)
             while pending:
                 s0, n0, r0 = pending.popleft()
-                yield s0, np.asarray(r0)[:n0]
+                yield out(s0, n0, r0)
                 if bar is not None:
                     bar.update(n0)
         finally:
             if bar is not None:
                 bar.close()
 
-    def reconstruct(self, take: Take, out: np.ndarray | None = None, progress=None) -> np.ndarray:
-        """Absolute vertex positions (T, V, 3) float32 in mesh units for every frame."""
-        pt = self.prepare(take)
+    def _with_head(self, pt: PreparedTake, head) -> PreparedTake:
+        if head is None:
+            return pt
+        R, tr, units = head.rotation, head.translation, head.units
+        Rm, tm = self.head_transforms(pt, R, tr, units)
+        from dataclasses import replace
+
+        return replace(pt, head=(Rm, tm) if head.keep else None)
+
+    def reconstruct(self, take: Take, out: np.ndarray | None = None, progress=None,
+                    head=None) -> np.ndarray:
+        """Absolute vertex positions (T, V, 3) float32 in mesh units for every frame.
+
+        ``head``: a :class:`jaxface.stabilize.Stabilization` (or anything with ``rotation``,
+        ``translation``, ``units`` and ``keep``) whose head motion is re-applied when ``keep``.
+        """
+        pt = self._with_head(self.prepare(take), head)
         shape = (pt.n_frames, self.n_vertices, 3)
         if out is None:
             out = np.empty(shape, np.float32)
@@ -440,18 +515,28 @@ class Reconstructor:
         return out
 
     def reconstruct_to_h5(self, take: Take, path: str | os.PathLike, progress=None,
-                          extra_attrs: dict | None = None) -> str:
-        """Stream the reconstruction into a jaxface HDF5 file (layout v1); returns the path."""
+                          extra_attrs: dict | None = None, head=None) -> str:
+        """Stream the reconstruction into a jaxface HDF5 file (layout v1); returns the path.
+
+        With ``head`` (a stabilisation) the per-frame head rotation (T,3,3) and translation
+        (T,3) are stored under /take, and re-applied to the mesh when ``head.keep``."""
         from .io.h5 import ResultWriter
 
-        pt = self.prepare(take)
+        pt = self._with_head(self.prepare(take), head)
+        extra = {}
+        if head is not None:
+            from .units import scale_factor
+
+            extra["take/head_rotation"] = np.asarray(head.rotation, np.float32)
+            extra["take/head_translation"] = (np.asarray(head.translation) * scale_factor(
+                head.units, self.rig.units)).astype(np.float32)
         attrs = self.attrs()
         attrs.update(extra_attrs or {})
         with ResultWriter(
             path, rest_vertices=self.mesh.vertices, faces=self.mesh.faces, n_frames=pt.n_frames,
             units=self.rig.units, fps=pt.fps, take=pt.take,
             control_points=self.control_points, attrs=attrs,
-            chunk_frames=self._chunk_size(pt.n_frames),
+            chunk_frames=self._chunk_size(pt.n_frames), extra=extra,
         ) as w:
             _write_overlapped(w, self.iter_chunks(pt, progress))
         return os.fspath(path)

@@ -121,4 +121,30 @@ def load_take(path: str | os.PathLike, **kwargs) -> Take:
         from .io.h5 import read_take
 
         return read_take(path)
-    raise JaxfaceError(f"take: unsupported extension {ext!r}; expected .trc, .h5")
+    if ext == ".c3d":
+        from .io.c3d import read_c3d
+
+        return read_c3d(path, **kwargs)
+    if ext in (".csv", ".tsv"):
+        from .io.csv import read_csv
+
+        return read_csv(path, **kwargs)
+    raise JaxfaceError(f"take: unsupported extension {ext!r}; expected .trc, .c3d, .csv, .h5")
+
+
+def save_take(path: str | os.PathLike, take: Take) -> None:
+    """Write a take, choosing the writer by extension (.trc, .c3d, .csv, .h5)."""
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".trc":
+        from .io.trc import write_trc as w
+    elif ext == ".c3d":
+        from .io.c3d import write_c3d as w
+    elif ext == ".csv":
+        from .io.csv import write_csv as w
+    elif ext in (".h5", ".hdf5"):
+        from .io.h5 import write_take as w
+    else:
+        raise JaxfaceError(f"output: unsupported extension {ext!r}; expected .trc, .c3d, .csv, "
+                           ".h5")
+    w(path, take)

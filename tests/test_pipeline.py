@@ -249,7 +249,15 @@ def test_gap_errors(demo, demo_rec):
         demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
     m = demo.take.markers.copy()
     m[7, 3:] = np.nan
-    with pytest.raises(ValueError, match="frame 7 has 3 markers present"):
+    with pytest.warns(UserWarning, match=r"1 frame\(s\) have too few.*first: 7.*interpolated"):
+        P = demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
+    full = demo_rec.reconstruct(demo.take)
+    assert np.isfinite(P).all()
+    # frame 7 is rebuilt from frames 6 and 8: close to the complete take
+    assert np.abs(P[7] - full[7]).max() < 0.05
+    m = demo.take.markers.copy()
+    m[9] = np.nan
+    with pytest.raises(ValueError, match=r"all markers are missing in 1 frame\(s\) \(first: 9\)"):
         demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
 
 

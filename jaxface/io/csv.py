@@ -1,0 +1,211 @@
+"""CSV takes.
+
+Layouts read (detected from the header):
+
+* **jaxface / generic wide**: a header row ``Frame,Time,NAME_X,NAME_Y,NAME_Z,...`` (also
+  ``NAME.X``, ``NAME:X``, ``NAME X``; ``Frame`` and/or ``Time`` optional). Empty cells are missing.
+* **OptiTrack Motive** export: metadata rows (``Format Version``, ``Export Frame Rate``,
+  ``Length Units``), then rows ``Type`` (Marker/Rigid Body...), ``Name``, ``ID``, a row of
+  ``Position``/``Rotation`` and the axis row ``Frame,Time (Seconds),X,Y,Z,...``. Only ``Marker``
+  position columns are read; names are taken after the last ``:`` (``Actor:Chin`` -> ``Chin``).
+* **Qualisys QTM** TSV-style export saved as CSV: ``MARKER_NAMES`` and ``FREQUENCY`` header rows
+  followed by data rows of x, y, z per marker (tab or comma separated).
+
+Units come from the file when it says (Motive ``Length Units``), else from ``units=``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import re
+
+import numpy as np
+
+from ..errors import FileFormatError, JaxfaceError
+from ..take import Take
+from ..units import normalize_unit
+
+_AXIS = re.compile(r"^(.*?)[ _.:\-]?([XYZxyz])$")
+
+
+def _floats(cells, path, lineno):
+    out = np.empty(len(cells))
+    for i, c in enumerate(cells):
+        c = c.strip()
+        if not c:
+            out[i] = np.nan
+            continue
+        try:
+            out[i] = float(c)
+        except ValueError:
+            raise FileFormatError(f"{path}:{lineno}: not a number: {c!r}") from None
+    return out
+
+
+def read_csv(path: str | os.PathLike, units: str | None = None, fps: float | None = None
+             ) -> Take:
+    path = os.fspath(path)
+    try:
+        with open(path, encoding="utf-8-sig", errors="replace") as fh:
+            text = fh.read()
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read ({exc})") from None
+    if not text.strip():
+        raise FileFormatError(f"{path}: empty file")
+    first = text.splitlines()[0]
+    delim = "\t" if first.count("\t") > first.count(",") else ","
+    rows = list(csv.reader(io.StringIO(text), delimiter=delim))
+    if rows and rows[0] and rows[0][0].strip() == "Format Version":
+        return _read_motive(path, rows, units)
+    if any(r and r[0].strip().upper() == "MARKER_NAMES" for r in rows[:20]):
+        return _read_qualisys(path, rows, units, fps)
+    return _read_wide(path, rows, units, fps)
+
+
+def _read_wide(path, rows, units, fps):
+    header = [h.strip() for h in rows[0]]
+    frame_col = next((i for i, h in enumerate(header) if h.lower() in ("frame", "frame#")), None)
+    time_col = next((i for i, h in enumerate(header)
+                     if h.lower() in ("time", "time (seconds)", "time_s", "t")), None)
+    names, cols = [], []
+    for i, h in enumerate(header):
+        if i in (frame_col, time_col):
+            continue
+        m = _AXIS.match(h)
+        if not m:
+            raise FileFormatError(
+                f"{path}:1: column {h!r} is not NAME_X/NAME_Y/NAME_Z (nor Frame/Time)")
+        name, ax = m.group(1), m.group(2).upper()
+        if ax == "X":
+            names.append(name)
+            cols.append([i, None, None])
+        else:
+            if not names or names[-1] != name:
+                raise FileFormatError(f"{path}:1: column {h!r} does not follow {name}_X")
+            cols[-1]["XYZ".index(ax)] = i
+    if not names:
+        raise FileFormatError(f"{path}:1: no NAME_X, NAME_Y, NAME_Z columns")
+    if any(c is None for trip in cols for c in trip):
+        bad = next(n for n, trip in zip(names, cols, strict=True) if None in trip)
+        raise FileFormatError(f"{path}:1: marker {bad!r} lacks a Y or Z column")
+    data = [(k + 2, r) for k, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
+    if not data:
+        raise FileFormatError(f"{path}: no data rows")
+    T, M = len(data), len(names)
+    out = np.full((T, M, 3), np.nan, np.float32)
+    times = []
+    for t, (lineno, r) in enumerate(data):
+        if len(r) < len(header):
+            raise FileFormatError(f"{path}:{lineno}: {len(r)} cells, expected {len(header)} "
+                                  "(truncated row?)")
+        v = _floats([r[c] for trip in cols for c in trip], path, lineno)
+        out[t] = v.reshape(M, 3)
+        if time_col is not None:
+            times.append(_floats([r[time_col]], path, lineno)[0])
+    if fps is None:
+        if len(times) >= 2 and np.all(np.isfinite(times)) and times[1] > times[0]:
+            fps = float(np.round(1.0 / np.median(np.diff(times)), 6))
+        else:
+            raise JaxfaceError(f"{path}: no Time column to take the frame rate from; pass fps=")
+    if units is None:
+        raise JaxfaceError(f"{path}: CSV has no units; pass units='mm' (or cm, m)")
+    return Take(out, tuple(names), fps, normalize_unit(units, "units"),
+                {"source": path, "format": "csv"})
+
+
+def _read_motive(path, rows, units):
+    meta = rows[0]
+    kv = {meta[i].strip(): meta[i + 1].strip() for i in range(0, len(meta) - 1, 2)}
+    fps = float(kv.get("Export Frame Rate") or kv.get("Capture Frame Rate") or 0)
+    if not fps > 0:
+        raise FileFormatError(f"{path}:1: Motive header lacks 'Export Frame Rate'")
+    u = kv.get("Length Units") or units
+    if not u:
+        raise JaxfaceError(f"{path}: Motive export has no 'Length Units'; pass units=")
+    u = {"Millimeters": "mm", "Centimeters": "cm", "Meters": "m"}.get(u, u)
+    hdr = next((k for k, r in enumerate(rows) if r and r[0].strip() == "Frame"), None)
+    if hdr is None or hdr < 3:
+        raise FileFormatError(f"{path}: Motive export lacks the 'Frame,Time,...' axis row")
+
+    def labelled(label):
+        for k in range(hdr - 1, -1, -1):
+            r = rows[k]
+            if r and label in (r[0].strip(), r[1].strip() if len(r) > 1 else ""):
+                return r
+        raise FileFormatError(f"{path}: Motive export lacks the {label!r} row")
+
+    typ, name = labelled("Type"), labelled("Name")
+    kind = rows[hdr - 1]
+    axis = rows[hdr]
+    width = len(axis)
+    typ, name, kind = (r + [""] * (width - len(r)) for r in (typ, name, kind))
+    names, cols = [], {}
+    for c in range(2, len(axis)):
+        if typ[c].strip() != "Marker" or kind[c].strip() != "Position":
+            continue
+        nm = name[c].strip().split(":")[-1]
+        if nm not in cols:
+            names.append(nm)
+            cols[nm] = [None, None, None]
+        cols[nm]["XYZ".index(axis[c].strip().upper())] = c
+    if not names:
+        raise FileFormatError(f"{path}: Motive export has no Marker position columns")
+    data = [(k + 1, r) for k, r in enumerate(rows[hdr + 1 :], start=hdr + 1) if any(r)]
+    out = np.full((len(data), len(names), 3), np.nan, np.float32)
+    for t, (lineno, r) in enumerate(data):
+        r = r + [""] * (len(axis) - len(r))
+        out[t] = _floats([r[c] for n in names for c in cols[n]], path, lineno).reshape(-1, 3)
+    return Take(out, tuple(names), fps, normalize_unit(u, f"{path}: Length Units"),
+                {"source": path, "format": "motive-csv"})
+
+
+def _read_qualisys(path, rows, units, fps):
+    names = freq = None
+    start = None
+    for k, r in enumerate(rows):
+        key = r[0].strip().upper() if r else ""
+        if key == "MARKER_NAMES":
+            names = [c.strip() for c in r[1:] if c.strip()]
+        elif key == "FREQUENCY":
+            freq = float(r[1])
+        elif names is not None and r and _isnum(r[0]):
+            start = k
+            break
+    if not names:
+        raise FileFormatError(f"{path}: Qualisys export lacks MARKER_NAMES")
+    fps = fps or freq
+    if not fps:
+        raise FileFormatError(f"{path}: Qualisys export lacks FREQUENCY; pass fps=")
+    if units is None:
+        units = "mm"  # QTM exports millimetres
+    data = [r for r in rows[start:] if any(c.strip() for c in r)] if start is not None else []
+    if not data:
+        raise FileFormatError(f"{path}: no data rows")
+    M = len(names)
+    out = np.full((len(data), M, 3), np.nan, np.float32)
+    for t, r in enumerate(data):
+        v = _floats(r[: 3 * M] + [""] * max(0, 3 * M - len(r)), path, start + t + 1)
+        out[t] = v.reshape(M, 3)
+    out[np.all(out == 0, axis=2)] = np.nan  # QTM writes 0,0,0 for a missing marker
+    return Take(out, tuple(names), fps, normalize_unit(units, "units"),
+                {"source": path, "format": "qualisys-csv"})
+
+
+def _isnum(s):
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def write_csv(path, take: Take) -> None:
+    """Write the generic wide layout: Frame, Time, NAME_X, NAME_Y, NAME_Z ... (9 digits)."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["Frame", "Time"] + [f"{n}_{a}" for n in take.names for a in "XYZ"])
+        for t in range(take.n_frames):
+            vals = ["" if np.isnan(v) else f"{v:.9g}" for v in take.markers[t].ravel()]
+            w.writerow([t + 1, f"{t / take.fps:.9g}"] + vals)
