@@ -46,16 +46,55 @@ def _rec_kwargs(a):
                 **_method_options(a))
 
 
+def preprocess(take, a, rig=None):
+    """Spikes -> gap fill -> low-pass -> stabilisation, as the options ask; returns
+    (take, stabilisation or None, notes)."""
+    from .gaps import despike, fill_gaps, lowpass
+    from .stabilize import auto_stabilizers, stabilize
+
+    notes = []
+    if getattr(a, "spike_speed", None):
+        take, r = despike(take, a.spike_speed)
+        notes.append(f"spikes: {r['spikes']} samples above {a.spike_speed:g} {take.units}/s "
+                     "treated as gaps")
+    if getattr(a, "fill", None):
+        take, r = fill_gaps(take, a.fill, a.max_gap)
+        notes.append(f"fill ({a.fill}): {r['filled_samples']} samples filled, "
+                     f"{r['left_missing']} left missing")
+    if getattr(a, "filter_hz", None):
+        take, r = lowpass(take, a.filter_hz)
+        notes.append(f"low-pass {a.filter_hz:g} Hz (zero-phase Butterworth order {r['order']})")
+    head = None
+    if getattr(a, "stabilize", None):
+        names = [n for n in (rig.marker_names if rig is not None else take.names)
+                 if n in take.names]
+        if a.stabilize == "auto":
+            markers = auto_stabilizers(take, candidates=names)
+            notes.append(f"stabilize auto: picked {', '.join(markers)}")
+        else:
+            markers = [m.strip() for m in a.stabilize.split(",") if m.strip()]
+        st = stabilize(take, markers, getattr(a, "neutral_frame", 0))
+        notes.append(f"stabilized on {len(markers)} markers: rigid-fit RMS "
+                     f"{np.nanmean(st.rms):.3f} {take.units}, one marker left out in "
+                     f"{int((st.rejected >= 0).sum())} frames")
+        take = st.take
+        head = st.keeping(getattr(a, "keep_head_motion", False))
+    return take, head, notes
+
+
 def cmd_reconstruct(a) -> int:
     from . import Reconstructor, load_mesh, load_rig, load_take
 
     t0 = time.perf_counter()
     mesh = load_mesh(a.mesh)
     rig = load_rig(a.rig, mesh)
-    take = load_take(a.take)
+    take = load_take(a.take, **({"units": a.units} if a.units else {}))
+    take, head, notes = preprocess(take, a, rig)
+    for n in notes:
+        print(f"  {n}")
     rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
     t1 = time.perf_counter()
-    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress)
+    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head)
     t2 = time.perf_counter()
     print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "
           f"kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct {t2 - t1:.2f} s "
@@ -174,6 +213,58 @@ def cmd_evaluate(a) -> int:
     return 0
 
 
+def cmd_convert(a) -> int:
+    from .take import load_take, save_take
+
+    take = load_take(a.input, **({"units": a.units} if a.units else {}))
+    if a.to_units:
+        take = take.to_units(a.to_units)
+    save_take(a.output, take)
+    print(f"{a.input} -> {a.output}: {take.n_frames} frames, {take.n_markers} markers, "
+          f"{take.fps:g} fps, {take.units}, {int(take.missing.sum())} missing samples")
+    return 0
+
+
+def cmd_rig_fit(a) -> int:
+    import json
+
+    from . import load_mesh, load_take
+    from .errors import JaxfaceError
+    from .rigfit import fit_rig
+
+    mesh = load_mesh(a.mesh)
+    take = load_take(a.take, **({"units": a.units} if a.units else {}))
+    try:
+        with open(a.landmarks) as fh:
+            lm = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise JaxfaceError(f"landmarks: cannot read {a.landmarks} ({exc})") from None
+    lm = lm.get("markers", lm) if isinstance(lm, dict) else lm
+    rig, rep = fit_rig(mesh, take, lm, mesh_units=a.mesh_units, neutral_frame=a.neutral_frame,
+                       suspect_mm=a.suspect_mm)
+    rig.save(a.output)
+    print(f"{a.output}: {rig.n_markers} markers fitted (similarity scale {rep['scale']:.4g}, "
+          f"{rep['iterations']} iterations); distance to the surface mean "
+          f"{rep['mean_distance_mm']:.2f} mm, max {rep['max_distance_mm']:.2f} mm")
+    for n, d in sorted(rep["distance_mm"].items(), key=lambda kv: -kv[1])[:10]:
+        flag = "  SUSPECT" if n in rep["suspects"] else ""
+        print(f"  {n:20s} {d:7.2f} mm{flag}")
+    if rep["suspects"]:
+        print(f"  {len(rep['suspects'])} suspect marker(s) farther than {a.suspect_mm:g} mm: "
+              + ", ".join(rep["suspects"]))
+    if a.png:
+        from .viz import render_frame
+
+        cp = rig.control_points(mesh.vertices)
+        fitted = np.asarray(rep["fitted_markers"])
+        render_frame(mesh.vertices, mesh.faces, a.png, markers=cp,
+                     labels=list(rig.marker_names), view="three-quarter",
+                     segments=(fitted, cp),
+                     marker_scalars=[rep["distance_mm"][n] for n in rig.marker_names])
+        print(f"  picture: {a.png}")
+    return 0
+
+
 def cmd_info(a) -> int:
     from .io.h5 import info
 
@@ -193,6 +284,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh", required=True, help="mesh file (.obj, .ply, .vtk, .vtp, .stl)")
     p.add_argument("--rig", required=True, help="rig JSON file")
     p.add_argument("-o", "--output", required=True, help="output .h5")
+    p.add_argument("--units", default=None, help="take units when the file has none")
+    p.add_argument("--stabilize", default=None, metavar="auto|NAME,NAME,...",
+                   help="remove rigid head motion fitted to these markers")
+    p.add_argument("--keep-head-motion", action="store_true",
+                   help="re-apply the removed head motion to the output mesh")
+    p.add_argument("--fill", choices=["linear", "cubic", "rigid"], default=None,
+                   help="fill gaps before reconstruction")
+    p.add_argument("--max-gap", type=float, default=None, metavar="SECONDS",
+                   help="longest gap --fill fills (default: any)")
+    p.add_argument("--filter-hz", type=float, default=None,
+                   help="zero-phase Butterworth low-pass cutoff (gaps respected)")
+    p.add_argument("--spike-speed", type=float, default=None, metavar="UNITS_PER_S",
+                   help="samples reached and left faster than this become gaps")
     _add_rbf_args(p)
     p.set_defaults(func=cmd_reconstruct)
 
@@ -235,6 +339,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None)
     p.add_argument("--png", default=None, help="heat map of the worst frame")
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("convert", help="convert a take between TRC, C3D, CSV and HDF5")
+    p.add_argument("input")
+    p.add_argument("output")
+    p.add_argument("--units", default=None, help="input units when the file has none")
+    p.add_argument("--to-units", default=None, help="convert the coordinates to these units")
+    p.set_defaults(func=cmd_convert)
+
+    p = sub.add_parser("rig", help="rig tools")
+    rs = p.add_subparsers(dest="rig_cmd", required=True)
+    q = rs.add_parser("fit", help="fit a marker rig from a take and a few landmark vertices")
+    q.add_argument("--mesh", required=True)
+    q.add_argument("--take", required=True)
+    q.add_argument("--landmarks", required=True, help="JSON: marker name -> vertex index")
+    q.add_argument("-o", "--output", required=True)
+    q.add_argument("--png", default=None)
+    q.add_argument("--mesh-units", default="cm")
+    q.add_argument("--units", default=None, help="take units when the file has none")
+    q.add_argument("--neutral-frame", type=int, default=0)
+    q.add_argument("--suspect-mm", type=float, default=5.0)
+    q.set_defaults(func=cmd_rig_fit)
 
     p = sub.add_parser("info", help="describe a jaxface HDF5 file")
     p.add_argument("file")

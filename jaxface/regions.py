@@ -251,6 +251,10 @@ def build_regions(mesh: Mesh, rig, spec: dict | None = None) -> dict[str, Region
                 d = geodesic_from(mesh, anchor[ai], graph, limit=radius * 1.01)
                 vid = np.nonzero(d <= radius)[0]
         vid = np.unique(vid)
+        explicit = "vertices" in s and s["vertices"] is not None
+        if not explicit:
+            # automatic regions never overlap: vertices already in a region stay there
+            vid = vid[taken[vid] == ""]
         clash = [t for t in np.unique(taken[vid]) if t]
         if clash:
             raise RigError(

@@ -4,8 +4,8 @@
 2. Every marker is projected onto the closest point of the mesh surface (triangle + barycentric).
 3. ICP-style refinement: refit the similarity to all markers (landmarks to their vertices, the
    others to their projections) and project again, until it settles.
-The rig anchors each marker at its projection (``{"face": F, "bary": [...]}`` over the polygon's
-corners; landmarks stay on their vertex), with a report of each marker's distance to the surface
+The rig anchors each marker (landmarks too) at its projection on a triangle of the
+triangulated faces, with a report of each marker's distance to the surface
 in mm; markers farther than ``suspect_mm`` are listed as suspect.
 """
 
@@ -148,15 +148,10 @@ def fit_rig(mesh: Mesh, take: Take, landmarks: dict[str, int], *, mesh_units: st
     verts = np.zeros((len(names), K), np.int64)
     wts = np.zeros((len(names), K))
     for i in range(len(names)):
-        if i in set(lm):
-            verts[i, 0] = landmarks[names[i]]
-            wts[i, 0] = 1.0
-            continue
         verts[i, :3] = tri[ti[i]]
         wts[i, :3] = b[i]
     dist_mm = d * mm
     lm_res = np.linalg.norm(Y[lm] - Pl, axis=1) * mm
-    dist_mm[lm] = lm_res
     suspects = [n for n, e in zip(names, dist_mm, strict=True) if e > suspect_mm]
     report = {
         "scale": float(s), "rotation": R.tolist(), "translation": tr.tolist(),
@@ -164,6 +159,7 @@ def fit_rig(mesh: Mesh, take: Take, landmarks: dict[str, int], *, mesh_units: st
                                                             strict=True)),
         "mean_distance_mm": float(dist_mm.mean()), "max_distance_mm": float(dist_mm.max()),
         "suspect_mm": suspect_mm, "suspects": suspects, "landmarks": dict(landmarks),
+        "landmark_misfit_mm": dict(zip(landmarks, map(float, lm_res), strict=True)),
         "fitted_markers": Y.tolist(),
     }
     rig = Rig(names, verts, wts, units=mesh_units, extra={"fit": {

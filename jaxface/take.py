@@ -35,6 +35,10 @@ class Take:
         m = np.ascontiguousarray(m, dtype=np.float32)
         if np.isinf(m).any():
             raise JaxfaceError("take.markers: expected finite values or NaN, got inf")
+        part = np.isnan(m).any(axis=2)
+        if part.any() and not np.isnan(m[part]).all():
+            m = m.copy()
+            m[part] = np.nan  # a sample with any coordinate missing is missing as a whole
         names = tuple(str(n) for n in self.names)
         if len(names) != m.shape[1]:
             raise JaxfaceError(

@@ -21,7 +21,8 @@ VIEWS = {"front": (0.0, 0.0), "three-quarter": (35.0, 10.0), "profile": (90.0, 0
 
 def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim=None,
                  scalar_title="error (mm)", view="front", window_size=(800, 800),
-                 labels=None, color="#e8c4a8", cmap="inferno"):
+                 labels=None, color="#e8c4a8", cmap="inferno", segments=None,
+                 marker_scalars=None):
     """Render one frame; returns the image (H, W, 3) uint8 and writes ``path`` when given.
 
     The face looks toward +Z with Y up (ICT / Maya convention); ``view`` turns the camera about Y.
@@ -44,8 +45,21 @@ def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim
         m = np.asarray(markers, np.float64)
         m = m[np.isfinite(m).all(axis=1)]
         size = 0.012 * float(np.ptp(np.asarray(vertices), axis=0).max())
-        pl.add_mesh(pv.PolyData(m).glyph(geom=pv.Sphere(radius=size), scale=False, orient=False),
-                    color="#1f77b4")
+        if marker_scalars is not None:
+            pdm = pv.PolyData(m)
+            pdm["residual (mm)"] = np.asarray(marker_scalars, np.float64)
+            pl.add_mesh(pdm.glyph(geom=pv.Sphere(radius=size), scale=False, orient=False),
+                        scalars="residual (mm)", cmap="coolwarm",
+                        scalar_bar_args={"title": "residual (mm)", "color": "black"})
+        else:
+            pl.add_mesh(pv.PolyData(m).glyph(geom=pv.Sphere(radius=size), scale=False,
+                                             orient=False), color="#1f77b4")
+    if segments is not None:
+        a, b = (np.asarray(x, np.float64) for x in segments)
+        pts = np.concatenate([a, b])
+        n = len(a)
+        lines = np.column_stack([np.full(n, 2), np.arange(n), np.arange(n) + n]).ravel()
+        pl.add_mesh(pv.PolyData(pts, lines=lines), color="red", line_width=3)
         if labels is not None:
             pl.add_point_labels(m, list(labels), font_size=10, point_size=1, shape_opacity=0.3)
     c = poly.center

@@ -106,7 +106,7 @@ def _read_wide(path, rows, units, fps):
             times.append(_floats([r[time_col]], path, lineno)[0])
     if fps is None:
         if len(times) >= 2 and np.all(np.isfinite(times)) and times[1] > times[0]:
-            fps = float(np.round(1.0 / np.median(np.diff(times)), 6))
+            fps = float(np.round(1.0 / np.median(np.diff(times)), 3))
         else:
             raise JaxfaceError(f"{path}: no Time column to take the frame rate from; pass fps=")
     if units is None:
