@@ -265,6 +265,35 @@ def cmd_rig_fit(a) -> int:
     return 0
 
 
+def cmd_render(a) -> int:
+    from .errors import JaxfaceError
+    from .viz import render_result
+
+    try:
+        info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare,
+                             a.truth, progress=not a.no_progress)
+    except ValueError as exc:
+        if isinstance(exc, JaxfaceError):
+            raise
+        raise JaxfaceError(str(exc)) from None
+    print(f"{a.output}: {len(info['frames'])} frame(s) of {a.result}")
+    return 0
+
+
+def cmd_export(a) -> int:
+    from .export import export
+
+    info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame)
+    extra = ""
+    if a.format == "gltf":
+        extra = (f"; {info['targets']} morph targets ({info['basis']} basis), "
+                 f"{info['bytes'] / 1e6:.1f} MB vs {info['pc2_bytes'] / 1e6:.1f} MB as PC2, "
+                 f"max error {info['max_abs_error']:.2e} mesh units")
+    print(f"{a.output}: {a.format}, {info['frames']} frames x {info['vertices']} vertices "
+          f"({info['dropped_unused_vertices']} unused vertices left out), up {a.up}{extra}")
+    return 0
+
+
 def cmd_info(a) -> int:
     from .io.h5 import info
 
@@ -360,6 +389,27 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--neutral-frame", type=int, default=0)
     q.add_argument("--suspect-mm", type=float, default=5.0)
     q.set_defaults(func=cmd_rig_fit)
+
+    p = sub.add_parser("render", help="PyVista off-screen picture or movie of a result")
+    p.add_argument("result")
+    p.add_argument("-o", "--output", required=True, help="OUT.png | OUT.mp4 | OUT.gif")
+    p.add_argument("--frames", default=None, help="N or A:B:STEP")
+    p.add_argument("--view", default="front", choices=["front", "three-quarter", "profile"])
+    p.add_argument("--markers", action="store_true", help="draw (and label) the markers")
+    p.add_argument("--compare", default=None, help="a second result, side by side")
+    p.add_argument("--truth", default=None, help="colour by error against this truth (mm)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("export", help="export a result: pc2, mdd, obj, obj-mesh, vtk, gltf")
+    p.add_argument("result")
+    p.add_argument("--format", required=True, choices=["pc2", "mdd", "obj", "obj-mesh", "vtk",
+                                                        "gltf"])
+    p.add_argument("-o", "--output", required=True, help="file, or folder for obj/vtk series")
+    p.add_argument("--up", choices=["y", "z"], default="y",
+                   help="axis convention written: y (as stored) or z (x, -z, y)")
+    p.add_argument("--start-frame", type=float, default=0.0, help="PC2 start frame")
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("info", help="describe a jaxface HDF5 file")
     p.add_argument("file")

@@ -428,7 +428,7 @@ class Reconstructor:
         """Frames per marker-motion call: a fixed multiple of Tc."""
         return Tc * max(1, -(-self.motion_frames // Tc))
 
-    def iter_chunks(self, take: Take | PreparedTake, progress=None):
+    def iter_chunks(self, take: Take | PreparedTake, progress=None, motion_out=None):
         """Yield ``(start, vertices (n, V, 3) float32)`` chunk by chunk (double-buffered).
 
         Marker motion is computed per super-chunk of S frames (one small jitted call), then
@@ -454,6 +454,8 @@ class Reconstructor:
                     p = np.concatenate([p, np.ones((S - n, a.shape[1]), bool)])
                 D = marker_motion(pt.cm, self._fill, a, p, kernel=self.cross_kernel,
                                   cross=self.cross_map, masked=not p.all())
+                if motion_out is not None:
+                    motion_out[s : s + n] = np.asarray(D)[:n]
                 for j in range(-(-n // Tc)):
                     r = deform_chunk(self._W, pt.base, D, j, self._sp, frames=Tc,
                                      post=self._post)
@@ -538,7 +540,15 @@ class Reconstructor:
             control_points=self.control_points, attrs=attrs,
             chunk_frames=self._chunk_size(pt.n_frames), extra=extra,
         ) as w:
-            _write_overlapped(w, self.iter_chunks(pt, progress))
+            motion = np.zeros((pt.n_frames, self.n_markers, 3), np.float32)
+            _write_overlapped(w, self.iter_chunks(pt, progress, motion_out=motion))
+            # the linear structure of the result, for exact subspace exports (glTF morphs):
+            # vertices = base + operator @ marker_motion (before any re-applied head motion)
+            g = w.f["animation"]
+            g.create_dataset("operator", data=self.W.astype(np.float32))
+            g.create_dataset("marker_motion", data=motion)
+            g.create_dataset("base", data=np.asarray(pt.base, np.float32))
+            w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
         return os.fspath(path)
 
 

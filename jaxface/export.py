@@ -1,0 +1,358 @@
+"""Exports of a result that Blender, Maya, ParaView and glTF tools read (``jaxface export``).
+
+All exports write the same vertices in the same order: the vertices used by at least one face
+(importers such as Blender's OBJ reader drop unused ones, which would silently shift a cache).
+
+* **PC2** (Blender / 3ds Max point cache), little-endian: ``b"POINTCACHE2\\0"``, int32 version 1,
+  int32 points, float32 start frame, float32 sample rate (frames per sample, 1.0), int32
+  samples, then float32 x, y, z per point per sample.
+* **MDD** (LightWave / Blender / Maya), big-endian: int32 frames, int32 points, float32 time of
+  each frame (seconds), then float32 x, y, z per point per frame. Coordinates are written as
+  stored (``--up y``: Y up, the ICT / Maya convention of jaxface meshes) or turned to Z up
+  (``--up z``: (x, y, z) -> (x, -z, y), Blender's convention).
+* **OBJ** sequence (``NAME_0001.obj`` ...) and the mesh alone (``--format obj-mesh``).
+* **VTK** series: one ``.vtp`` per frame and a ``.pvd`` collection for ParaView.
+* **glTF 2.0** binary (``.glb``): a base mesh, one morph target per basis vector of the
+  take's displacement subspace, and the per-frame weights (all in [0, 1], so importers that
+  clamp shape-key values read them right) as a LINEAR animation. When the result
+  file holds the method's operator (``/animation/operator``, ``/animation/marker_motion``,
+  ``/animation/base``), the basis is the operator's columns per axis (3M targets + 1 for the
+  calibrated base) and the export is exact up to float32; otherwise a truncated SVD of the
+  displacements is used and its error reported.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+
+import numpy as np
+
+from .errors import FileFormatError, JaxfaceError
+from .io.h5 import open_result
+
+FORMATS = ("pc2", "mdd", "obj", "obj-mesh", "vtk", "gltf")
+
+
+def _axis(points: np.ndarray, up: str) -> np.ndarray:
+    if up == "y":
+        return points
+    if up == "z":
+        out = np.empty_like(points)
+        out[..., 0] = points[..., 0]
+        out[..., 1] = -points[..., 2]
+        out[..., 2] = points[..., 1]
+        return out
+    raise JaxfaceError(f"up: expected 'y' or 'z', got {up!r}")
+
+
+class _Source:
+    """Frames of a result file restricted to the referenced vertices, read chunk by chunk."""
+
+    def __init__(self, path, up="y", chunk=256):
+        self.r = open_result(path)
+        try:
+            self.vset = self.r.vertices
+        except FileFormatError:
+            self.r.close()
+            raise
+        faces = self.r.faces.astype(np.int64)
+        used = np.zeros(self.vset.shape[1], bool)
+        used[faces[faces >= 0]] = True
+        self.keep = np.nonzero(used)[0]
+        remap = -np.ones(self.vset.shape[1], np.int64)
+        remap[self.keep] = np.arange(self.keep.size)
+        self.faces = np.where(faces >= 0, remap[np.maximum(faces, 0)], -1)
+        self.rest = _axis(self.r.rest_vertices[self.keep].astype(np.float32), up)
+        self.up = up
+        self.chunk = chunk
+        self.T = self.vset.shape[0]
+        self.fps = self.r.fps
+        self.all_used = self.keep.size == self.vset.shape[1]
+
+    def frames(self):
+        for s in range(0, self.T, self.chunk):
+            block = self.vset[s : s + self.chunk]
+            if not self.all_used:
+                block = block[:, self.keep]
+            yield s, _axis(block.astype(np.float32), self.up)
+
+    def close(self):
+        self.r.close()
+
+
+def _check_out(path, is_dir=False):
+    d = path if is_dir else (os.path.dirname(os.path.abspath(path)) or ".")
+    if is_dir:
+        try:
+            os.makedirs(d, exist_ok=True)
+        except OSError as exc:
+            raise JaxfaceError(f"output: cannot create folder {d} ({exc})") from None
+    if not os.path.isdir(d) or not os.access(d, os.W_OK):
+        raise JaxfaceError(f"output: cannot write to {d}")
+
+
+def write_pc2(src: _Source, path, start_frame: float = 0.0):
+    _check_out(path)
+    V = src.keep.size
+    with open(path, "wb") as fh:
+        fh.write(struct.pack("<12siiffi", b"POINTCACHE2\0", 1, V, float(start_frame), 1.0,
+                             src.T))
+        for _, block in src.frames():
+            fh.write(np.ascontiguousarray(block, "<f4").tobytes())
+
+
+def write_mdd(src: _Source, path):
+    _check_out(path)
+    V = src.keep.size
+    with open(path, "wb") as fh:
+        fh.write(struct.pack(">ii", src.T, V))
+        fh.write((np.arange(src.T) / src.fps).astype(">f4").tobytes())
+        for _, block in src.frames():
+            fh.write(np.ascontiguousarray(block, ">f4").tobytes())
+
+
+def read_pc2(path):
+    with open(path, "rb") as fh:
+        head = fh.read(32)
+        if len(head) < 32 or head[:12] != b"POINTCACHE2\0":
+            raise FileFormatError(f"{path}: not a PC2 file")
+        _, ver, V, start, rate, T = struct.unpack("<12siiffi", head)
+        data = np.frombuffer(fh.read(), "<f4")
+    if data.size != T * V * 3:
+        raise FileFormatError(f"{path}: PC2 holds {data.size} floats, header says {T * V * 3}")
+    return data.reshape(T, V, 3), {"version": ver, "start": start, "rate": rate}
+
+
+def read_mdd(path):
+    with open(path, "rb") as fh:
+        T, V = struct.unpack(">ii", fh.read(8))
+        times = np.frombuffer(fh.read(4 * T), ">f4")
+        data = np.frombuffer(fh.read(), ">f4")
+    if data.size != T * V * 3:
+        raise FileFormatError(f"{path}: MDD holds {data.size} floats, header says {T * V * 3}")
+    return data.reshape(T, V, 3).astype(np.float32), times.astype(np.float32)
+
+
+def _obj_text(vertices, faces):
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
+    for row in faces:
+        row = row[row >= 0] + 1
+        lines.append("f " + " ".join(map(str, row)))
+    return "\n".join(lines) + "\n"
+
+
+def write_obj_mesh(src: _Source, path):
+    _check_out(path)
+    with open(path, "w") as fh:
+        fh.write("# jaxface rest mesh (the vertex order of the exported caches)\n")
+        fh.write(_obj_text(src.rest, src.faces))
+
+
+def write_obj_sequence(src: _Source, folder, stem="frame"):
+    _check_out(folder, is_dir=True)
+    n = 0
+    for s, block in src.frames():
+        for i, P in enumerate(block):
+            with open(os.path.join(folder, f"{stem}_{s + i + 1:05d}.obj"), "w") as fh:
+                fh.write(_obj_text(P, src.faces))
+            n += 1
+    return n
+
+
+def write_vtk_series(src: _Source, folder, stem="frame"):
+    from .mesh import to_polydata
+
+    _check_out(folder, is_dir=True)
+    entries = []
+    poly = to_polydata(src.rest, src.faces)
+    for s, block in src.frames():
+        for i, P in enumerate(block):
+            name = f"{stem}_{s + i:05d}.vtp"
+            poly.points = np.asarray(P, np.float64)
+            poly.save(os.path.join(folder, name), binary=True)
+            entries.append(f'    <DataSet timestep="{(s + i) / src.fps:.9g}" part="0" '
+                           f'file="{name}"/>')
+    with open(os.path.join(folder, f"{stem}.pvd"), "w") as fh:
+        fh.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
+                 "  <Collection>\n" + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
+    return len(entries)
+
+
+# ------------------------------------------------------------------------------------- glTF
+
+
+def gltf_basis(src: _Source, tol: float = 1e-6, max_rank: int | None = None):
+    """(targets (K, V, 3), weights (T, K), info): an exact or truncated displacement basis."""
+    f = src.r.file
+    keep = src.keep
+    if "animation/operator" in f and "animation/marker_motion" in f and \
+            "animation/base" in f and not f["animation/vertices"].attrs.get(
+                "head_motion_kept", False):
+        W = f["animation/operator"][()].astype(np.float64)[keep]  # (V, M)
+        D = f["animation/marker_motion"][()].astype(np.float64)  # (T, M, 3)
+        base = f["animation/base"][()].astype(np.float64)[keep]
+        V, M = W.shape
+        T = D.shape[0]
+        targets = np.zeros((3 * M + 1, V, 3))
+        for k in range(3):
+            targets[k * M : (k + 1) * M, :, k] = W.T
+        targets[-1] = base - src.r.rest_vertices[keep]
+        weights = np.concatenate([D[:, :, 0], D[:, :, 1], D[:, :, 2], np.ones((T, 1))], 1)
+        targets = _axis(targets, src.up)
+        return targets.astype(np.float32), weights.astype(np.float32), {
+            "basis": "operator", "targets": 3 * M + 1}
+    # truncated SVD of the displacements through the (T x T) Gram matrix
+    rest = src.rest.astype(np.float64).reshape(-1)
+    T = src.T
+    if T > 20000:
+        raise JaxfaceError("gltf: no operator in the result file and more than 20,000 frames; "
+                           "reconstruct with jaxface >= 0.1 to store the operator")
+    Y = np.empty((T, rest.size), np.float32)
+    for s, block in src.frames():
+        Y[s : s + block.shape[0]] = block.reshape(block.shape[0], -1) - rest
+    G = Y.astype(np.float64) @ Y.T.astype(np.float64)
+    ev, U = np.linalg.eigh(G)
+    ev, U = ev[::-1], U[:, ::-1]
+    sv = np.sqrt(np.clip(ev, 0, None))
+    K = int((sv > tol * max(sv[0], 1e-30)).sum())
+    if max_rank:
+        K = min(K, max_rank)
+    K = max(K, 1)
+    B = (U[:, :K] / sv[:K]).T @ Y  # (K, 3V) orthonormal rows
+    Wt = Y @ B.T
+    return (B.reshape(K, -1, 3).astype(np.float32), Wt.astype(np.float32),
+            {"basis": "svd", "targets": K, "singular_values": sv[: K + 1].tolist()})
+
+
+def unit_weights(targets, weights, rest):
+    """Rescale a morph basis so that every weight lies in [0, 1] over the take.
+
+    Importers such as Blender 3.4's clamp shape-key values to [0, 1] (its glTF add-on widens
+    the slider range from the first keyframe only), so signed weights would be cut off.
+    ``w = lo + (hi - lo) u`` with ``u`` in [0, 1]: the targets are scaled by ``hi - lo`` and the
+    offset ``sum lo_k target_k`` moves into the base positions. Targets whose weight never
+    changes fold into the base entirely and are dropped."""
+    t = targets.astype(np.float64)
+    w = weights.astype(np.float64)
+    lo, hi = w.min(0), w.max(0)
+    span = hi - lo
+    live = span > 1e-12 * max(float(np.abs(w).max()), 1e-30)
+    base = rest.astype(np.float64) + np.einsum("k,kvd->vd", np.where(live, lo, w[0]), t)
+    u = (w[:, live] - lo[live]) / span[live]
+    return t[live] * span[live][:, None, None], u, base
+
+
+def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None) -> dict:
+    _check_out(path)
+    targets, weights, info = gltf_basis(src, tol, max_rank)
+    targets, weights, base = unit_weights(targets, weights, src.rest)
+    targets = targets.astype(np.float32)
+    weights = weights.astype(np.float32)
+    K = targets.shape[0]
+    rest = base.astype(np.float32)
+    tris = _triangles(src.faces).astype(np.uint32)
+    T = weights.shape[0]
+    times = (np.arange(T) / src.fps).astype(np.float32)
+    chunks, views, accessors = [], [], []
+    offset = 0
+
+    def add(data: np.ndarray, target=None, comp=5126, typ="VEC3", minmax=False):
+        nonlocal offset
+        b = np.ascontiguousarray(data).tobytes()
+        pad = (-len(b)) % 4
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(b),
+                      **({"target": target} if target else {})})
+        chunks.append(b + b"\0" * pad)
+        offset += len(b) + pad
+        acc = {"bufferView": len(views) - 1, "componentType": comp,
+               "count": int(data.shape[0]), "type": typ}
+        if minmax:
+            flat = data.reshape(data.shape[0], -1)
+            acc["min"] = flat.min(0).astype(float).tolist()
+            acc["max"] = flat.max(0).astype(float).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    pos = add(rest, 34962, minmax=True)
+    idx = add(tris.reshape(-1), 34963, comp=5125, typ="SCALAR")
+    tgt = [add(targets[k], 34962, minmax=True) for k in range(K)]
+    tin = add(times, typ="SCALAR", minmax=True)
+    wout = add(weights.reshape(-1), typ="SCALAR")
+    gl = {
+        "asset": {"version": "2.0", "generator": "jaxface"},
+        "scene": 0, "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": "face"}],
+        "meshes": [{"name": "face", "weights": weights[0].astype(float).tolist(),
+                    "extras": {"targetNames": [f"basis_{k:03d}" for k in range(K)]},
+                    "primitives": [{"attributes": {"POSITION": pos}, "indices": idx,
+                                    "mode": 4, "targets": [{"POSITION": t} for t in tgt]}]}],
+        "animations": [{"name": "take", "samplers": [{"input": tin, "output": wout,
+                                                      "interpolation": "LINEAR"}],
+                        "channels": [{"sampler": 0, "target": {"node": 0,
+                                                               "path": "weights"}}]}],
+        "buffers": [{"byteLength": offset}],
+        "bufferViews": views, "accessors": accessors,
+    }
+    js = json.dumps(gl, separators=(",", ":")).encode()
+    js += b" " * ((-len(js)) % 4)
+    binary = b"".join(chunks)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    with open(path, "wb") as fh:
+        fh.write(struct.pack("<4sII", b"glTF", 2, total))
+        fh.write(struct.pack("<I4s", len(js), b"JSON") + js)
+        fh.write(struct.pack("<I4s", len(binary), b"BIN\0") + binary)
+    # exactness against the stored frames
+    err = 0.0
+    for s, block in src.frames():
+        w = weights[s : s + block.shape[0]].astype(np.float64)
+        rec = rest[None].astype(np.float64) + np.einsum("tk,kvd->tvd", w, targets)
+        err = max(err, float(np.abs(rec - block).max()))
+    info.update({"bytes": total, "max_abs_error": err, "frames": T,
+                 "pc2_bytes": 32 + T * rest.shape[0] * 12})
+    return info
+
+
+def _triangles(faces):
+    from .mesh import triangulate
+
+    return triangulate(faces)[0]
+
+
+def read_glb(path):
+    """(json, binary chunk) of a .glb file (for tests)."""
+    with open(path, "rb") as fh:
+        magic, ver, total = struct.unpack("<4sII", fh.read(12))
+        if magic != b"glTF":
+            raise FileFormatError(f"{path}: not a binary glTF file")
+        n, kind = struct.unpack("<I4s", fh.read(8))
+        js = json.loads(fh.read(n))
+        n2, kind2 = struct.unpack("<I4s", fh.read(8))
+        return js, fh.read(n2)
+
+
+def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> dict:
+    """Export ``result`` (a jaxface .h5) as ``fmt`` to ``out``; returns a summary dict."""
+    if fmt not in FORMATS:
+        raise JaxfaceError(f"format: unknown export format {fmt!r}; expected one of "
+                           f"{', '.join(FORMATS)}")
+    src = _Source(result, up=up)
+    try:
+        info = {"format": fmt, "frames": src.T, "vertices": int(src.keep.size),
+                "dropped_unused_vertices": int(src.vset.shape[1] - src.keep.size), "up": up}
+        if fmt == "pc2":
+            write_pc2(src, out, start_frame)
+        elif fmt == "mdd":
+            write_mdd(src, out)
+        elif fmt == "obj-mesh":
+            write_obj_mesh(src, out)
+        elif fmt == "obj":
+            info["files"] = write_obj_sequence(src, out)
+        elif fmt == "vtk":
+            info["files"] = write_vtk_series(src, out)
+        else:
+            info.update(write_glb(src, out))
+        return info
+    finally:
+        src.close()

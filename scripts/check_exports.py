@@ -1,0 +1,85 @@
+#!/usr/bin/env python
+"""Export a result in every format and have the real consumers check them.
+
+    python scripts/check_exports.py RESULT.h5 OUTDIR [--blender blender] [--validator NODE_DIR]
+
+Writes PC2, MDD, OBJ mesh and GLB into OUTDIR, then runs Blender headless (scripts/blender_check.py,
+clean environment, --python-exit-code 1) and the Khronos glTF validator (npm gltf-validator, via
+scripts/validate_gltf.js). Exits non-zero when either finds a problem. Tools that are not
+installed are reported and counted as failures unless --allow-missing is given.
+"""
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+
+from jaxface.export import _Source, export
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("result")
+    ap.add_argument("outdir")
+    ap.add_argument("--blender", default=shutil.which("blender") or "/usr/bin/blender")
+    ap.add_argument("--validator", default=os.path.join(HERE, "..", ".ci", "node"))
+    ap.add_argument("--frames", type=int, default=6, help="frames sampled")
+    ap.add_argument("--allow-missing", action="store_true")
+    a = ap.parse_args(argv)
+    os.makedirs(a.outdir, exist_ok=True)
+    out = {f: os.path.join(a.outdir, f"take.{e}") for f, e in
+           [("pc2", "pc2"), ("mdd", "mdd"), ("obj-mesh", "obj"), ("gltf", "glb")]}
+    for fmt, path in out.items():
+        info = export(a.result, fmt, path)
+        print(json.dumps({k: v for k, v in info.items() if k != "singular_values"}))
+    src = _Source(a.result)
+    T = src.T
+    frames = sorted(set(np.linspace(0, T - 1, a.frames).astype(int).tolist()))
+    exp = np.stack([src.vset[f][src.keep] for f in frames]).astype(np.float32)
+    fps = src.fps
+    src.close()
+    exp.astype("<f4").tofile(os.path.join(a.outdir, "expected.f32"))
+    rc = 0
+    if os.path.exists(a.blender):
+        cmd = ["env", "-i", "PATH=/usr/bin:/bin", f"HOME={os.environ.get('HOME', '/root')}",
+               a.blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python",
+               os.path.join(HERE, "blender_check.py"), "--", out["obj-mesh"], out["pc2"],
+               out["mdd"], out["gltf"], os.path.join(a.outdir, "expected.f32"),
+               ",".join(map(str, frames)), str(fps)]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        lines = [ln for ln in p.stdout.splitlines() if ln.startswith(
+            ("OBJ", "PC2", "MDD", "glTF", "BLENDER"))]
+        print("\n".join(lines) or p.stdout[-2000:])
+        if p.returncode != 0:
+            print(p.stderr[-2000:], file=sys.stderr)
+            rc = 1
+    else:
+        print(f"blender not found at {a.blender}")
+        rc = rc if a.allow_missing else 1
+    node = shutil.which("node")
+    mod = os.path.join(a.validator, "node_modules", "gltf-validator")
+    if node and os.path.isdir(mod):
+        p = subprocess.run([node, os.path.join(HERE, "validate_gltf.js"), out["gltf"]],
+                           capture_output=True, text=True, env={**os.environ,
+                                                               "NODE_PATH": os.path.join(
+                                                                   a.validator,
+                                                                   "node_modules")})
+        print(p.stdout.strip())
+        if p.returncode != 0:
+            print(p.stderr[-2000:], file=sys.stderr)
+            rc = 1
+    else:
+        print(f"gltf-validator not installed under {a.validator} (npm install gltf-validator)")
+        rc = rc if a.allow_missing else 1
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

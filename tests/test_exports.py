@@ -1,0 +1,176 @@
+import json
+import os
+import shutil
+import struct
+import subprocess
+
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface.cli import main
+from jaxface.export import export, read_glb, read_mdd, read_pc2
+from jaxface.io.h5 import write_arrays
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory, demo, demo_rec):
+    p = tmp_path_factory.mktemp("res") / "demo.h5"
+    demo_rec.reconstruct_to_h5(demo.take.frames(0, 40), p)
+    return p
+
+
+def _frames(path):
+    with jaxface.open_result(path) as r:
+        return r.vertices[()], r.fps
+
+
+def test_pc2_mdd_layout_and_round_trip(result, tmp_path):
+    P, fps = _frames(result)
+    export(result, "pc2", tmp_path / "a.pc2", start_frame=1.0)
+    raw = (tmp_path / "a.pc2").read_bytes()
+    assert raw[:12] == b"POINTCACHE2\0"
+    ver, n, start, rate, T = struct.unpack("<iiffi", raw[12:32])
+    assert (ver, n, start, rate, T) == (1, P.shape[1], 1.0, 1.0, P.shape[0])
+    assert len(raw) == 32 + P.size * 4
+    got, _ = read_pc2(tmp_path / "a.pc2")
+    np.testing.assert_array_equal(got, P)
+    export(result, "mdd", tmp_path / "a.mdd")
+    raw = (tmp_path / "a.mdd").read_bytes()
+    assert struct.unpack(">ii", raw[:8]) == (P.shape[0], P.shape[1])
+    times = np.frombuffer(raw[8 : 8 + 4 * P.shape[0]], ">f4")
+    np.testing.assert_allclose(times, np.arange(P.shape[0]) / fps, rtol=1e-6)
+    got, _ = read_mdd(tmp_path / "a.mdd")
+    np.testing.assert_array_equal(got, P)
+    export(result, "mdd", tmp_path / "z.mdd", up="z")
+    gz, _ = read_mdd(tmp_path / "z.mdd")
+    np.testing.assert_array_equal(gz[..., 0], P[..., 0])
+    np.testing.assert_array_equal(gz[..., 1], -P[..., 2])
+    np.testing.assert_array_equal(gz[..., 2], P[..., 1])
+
+
+def test_gltf_subspace_export_is_exact(result, tmp_path):
+    P, fps = _frames(result)
+    info = export(result, "gltf", tmp_path / "a.glb")
+    assert info["basis"] == "operator" and info["max_abs_error"] < 1e-5
+    gl, b = read_glb(tmp_path / "a.glb")
+    acc, views = gl["accessors"], gl["bufferViews"]
+
+    def arr(i, dt, shape):
+        v = views[acc[i]["bufferView"]]
+        return np.frombuffer(b, dt, count=int(np.prod(shape)), offset=v["byteOffset"]).reshape(
+            shape)
+
+    prim = gl["meshes"][0]["primitives"][0]
+    V = P.shape[1]
+    base = arr(prim["attributes"]["POSITION"], "<f4", (V, 3))
+    K = len(prim["targets"])
+    targets = np.stack([arr(t["POSITION"], "<f4", (V, 3)) for t in prim["targets"]])
+    smp = gl["animations"][0]["samplers"][0]
+    times = arr(smp["input"], "<f4", (P.shape[0],))
+    w = arr(smp["output"], "<f4", (P.shape[0], K))
+    assert w.min() >= 0 and w.max() <= 1  # importers that clamp shape keys read it right
+    np.testing.assert_allclose(times, np.arange(P.shape[0]) / fps, rtol=1e-6)
+    rec = base[None] + np.einsum("tk,kvd->tvd", w.astype(np.float64), targets)
+    np.testing.assert_allclose(rec, P, atol=1e-5)
+    assert K <= 3 * 60 + 1
+    assert info["bytes"] < 0.5 * info["pc2_bytes"] or P.shape[0] < 3 * 60
+
+
+def test_obj_vtk_series_and_unused_vertices(tmp_path):
+    rest = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 5, 5], [1, 1, 0.0]])
+    faces = np.array([[0, 1, 4, 2]])  # vertex 3 is unused
+    anim = np.stack([rest, rest + [0, 0, 0.5]])
+    write_arrays(tmp_path / "r.h5", vertices=anim, rest_vertices=rest, faces=faces,
+                 units="cm", fps=30.0)
+    info = export(tmp_path / "r.h5", "pc2", tmp_path / "r.pc2")
+    assert info["dropped_unused_vertices"] == 1 and info["vertices"] == 4
+    got, _ = read_pc2(tmp_path / "r.pc2")
+    np.testing.assert_allclose(got, anim[:, [0, 1, 2, 4]].astype(np.float32))
+    export(tmp_path / "r.h5", "obj-mesh", tmp_path / "m.obj")
+    m = jaxface.load_mesh(tmp_path / "m.obj")
+    assert m.n_vertices == 4 and m.faces.tolist() == [[0, 1, 3, 2]]
+    info = export(tmp_path / "r.h5", "obj", tmp_path / "seq")
+    assert info["files"] == 2 and sorted(os.listdir(tmp_path / "seq")) == [
+        "frame_00001.obj", "frame_00002.obj"]
+    f2 = jaxface.load_mesh(tmp_path / "seq" / "frame_00002.obj")
+    np.testing.assert_allclose(f2.vertices, anim[1, [0, 1, 2, 4]], atol=1e-7)
+    info = export(tmp_path / "r.h5", "vtk", tmp_path / "vtk")
+    assert info["files"] == 2
+    pvd = (tmp_path / "vtk" / "frame.pvd").read_text()
+    assert pvd.count("<DataSet") == 2 and 'file="frame_00001.vtp"' in pvd
+    import pyvista as pv
+
+    v1 = pv.read(tmp_path / "vtk" / "frame_00001.vtp")
+    np.testing.assert_allclose(v1.points, anim[1, [0, 1, 2, 4]], atol=1e-6)
+    # SVD basis when no operator is stored
+    info = export(tmp_path / "r.h5", "gltf", tmp_path / "r.glb")
+    assert info["basis"] == "svd" and info["max_abs_error"] < 1e-6
+
+
+def test_export_errors(result, tmp_path, capsys):
+    with pytest.raises(ValueError, match="unknown export format 'fbx'"):
+        export(result, "fbx", tmp_path / "x.fbx")
+    with pytest.raises(ValueError, match="cannot write to|does not exist|cannot create"):
+        export(result, "pc2", "/proc/nope/x.pc2")
+    import h5py
+
+    with h5py.File(tmp_path / "noanim.h5", "w") as f:
+        f.attrs["format"] = "jaxface"
+        f.attrs["version"] = 1
+        f.attrs["units"] = "cm"
+        f.attrs["fps"] = 60.0
+    assert main(["export", str(tmp_path / "noanim.h5"), "--format", "pc2", "-o",
+                 str(tmp_path / "x.pc2")]) == 2
+    assert "no /animation/vertices" in capsys.readouterr().err
+
+
+def test_render_demo_png_strip_and_movie(result, tmp_path):
+    import imageio.v2 as imageio
+
+    from jaxface.viz import render_result
+
+    before = (_frames(result)[0]).copy()
+    info = render_result(result, str(tmp_path / "f.png"), "5", markers=True, progress=False)
+    img = imageio.imread(tmp_path / "f.png")
+    assert img.shape[:2] == (720, 640)
+    rgb = img[..., :3].astype(float)
+    face = (np.abs(rgb - 255).sum(-1) > 30).mean()
+    assert 0.05 < face < 0.9 and rgb.std() > 10  # a face, not a blank frame
+    render_result(result, str(tmp_path / "s.png"), "0:40:10", compare=str(result),
+                  progress=False)
+    assert imageio.imread(tmp_path / "s.png").shape[:2] == (720, 640 * 2 * 4)
+    render_result(result, str(tmp_path / "m.mp4"), "0:40:5", progress=False)
+    assert (tmp_path / "m.mp4").stat().st_size > 1000
+    render_result(result, str(tmp_path / "e.png"), "3", truth=str(result), progress=False)
+    np.testing.assert_array_equal(_frames(result)[0], before)  # rendering never writes
+    with pytest.raises(ValueError, match="--frames"):
+        render_result(result, str(tmp_path / "x.png"), "999", progress=False)
+    with pytest.raises(ValueError, match="expected .png, .mp4 or .gif"):
+        render_result(result, str(tmp_path / "x.jpg"), "1", progress=False)
+    del info
+
+
+def _have_consumers():
+    node = shutil.which("node")
+    val = os.path.join(ROOT, ".ci", "node", "node_modules", "gltf-validator")
+    return shutil.which("blender") is not None and node is not None and os.path.isdir(val)
+
+
+@pytest.mark.skipif(not _have_consumers(),
+                    reason="Blender and npm gltf-validator not installed (.ci/run installs them)")
+def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
+    p = subprocess.run(["python", os.path.join(ROOT, "scripts", "check_exports.py"),
+                        str(result), str(tmp_path)], capture_output=True, text=True,
+                       env={**os.environ, "PATH": os.path.dirname(os.sys.executable) + ":" +
+                            os.environ.get("PATH", "")})
+    out = p.stdout + p.stderr
+    assert p.returncode == 0, out[-3000:]
+    assert "PC2: max |blender - jaxface| over" in out and "BLENDER CHECK OK" in out
+    assert "0 errors" in out
+    lines = [ln for ln in out.splitlines() if ln.startswith(("PC2", "MDD"))]
+    for ln in lines:
+        assert float(ln.rsplit("=", 1)[1]) < 1e-5
+    json.dumps(lines)
