@@ -174,3 +174,21 @@ def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
     for ln in lines:
         assert float(ln.rsplit("=", 1)[1]) < 1e-5
     json.dumps(lines)
+
+
+def test_inspection_scripts(tmp_path):
+    """scripts/ keeps small inspection tools built on the same functions; they run."""
+    import sys
+
+    take = jaxface.Take(np.random.default_rng(0).normal(size=(30, 5, 3)).astype(np.float32),
+                        tuple("ABCDE"), 60.0, "mm")
+    m = take.markers.copy()
+    m[5:9, 1] = np.nan
+    jaxface.take.save_take(tmp_path / "t.trc", jaxface.Take(m, take.names, 60.0, "mm"))
+    for args in (["plot_trajectories.py", str(tmp_path / "t.trc"), "-o", str(tmp_path / "p.png")],
+                 ["compare_methods.py", "-o", str(tmp_path / "c.png"), "--methods",
+                  "rbf,surface"]):
+        p = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", args[0]), *args[1:]],
+                           capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr[-2000:]
+    assert (tmp_path / "p.png").stat().st_size > 1000 and (tmp_path / "c.png").stat().st_size > 1000
