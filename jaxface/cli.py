@@ -294,6 +294,16 @@ def cmd_export(a) -> int:
     return 0
 
 
+def cmd_batch(a) -> int:
+    from .batch import format_summary, run_batch
+
+    s = run_batch(a.manifest, a.output, workers=a.workers, scheduler=a.scheduler,
+                  progress=not a.no_progress)
+    print(format_summary(s))
+    print(f"summary: {s['outdir']}/batch_summary.json")
+    return 1 if s["failed"] else 0
+
+
 def cmd_info(a) -> int:
     from .io.h5 import info
 
@@ -410,6 +420,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="axis convention written: y (as stored) or z (x, -z, y)")
     p.add_argument("--start-frame", type=float, default=0.0, help="PC2 start frame")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("batch", help="reconstruct every take of a manifest (resumable)")
+    p.add_argument("manifest", help="TOML or JSON manifest")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("info", help="describe a jaxface HDF5 file")
     p.add_argument("file")

@@ -147,6 +147,13 @@ def deform_chunk(WT, base, D, index, sp_=None, *, frames: int, post: tuple | Non
     return _deform(WT, base, Dc, sp_, post)
 
 
+@partial(jax.jit, static_argnames=("post",))
+def deform_sharded(WT, base, Dc, sp_=None, *, post: tuple | None = None):
+    """Vertices for a chunk ``Dc`` whose frames are sharded across devices (the GEMM has no
+    cross-frame coupling, so every device computes its own frames)."""
+    return _deform(WT, base, Dc, sp_, post)
+
+
 @partial(jax.jit, static_argnames=("kernel", "cross", "masked", "post"))
 def reconstruct_chunk(WT, base, cm, fp, A, present, sp_=None, *, kernel: str, cross: bool,
                       masked: bool, post: tuple | None = None):
@@ -211,6 +218,8 @@ class Reconstructor:
         neutral_frame: int = 0,
         calibrate: bool = True,
         chunk_bytes: int = 4 << 20,
+        cache_dir: str | os.PathLike | None = None,
+        devices: int | str | None = "auto",
         **method_options,
     ):
         if not isinstance(mesh, Mesh):
@@ -256,7 +265,17 @@ class Reconstructor:
                 )
         ctx = BuildContext(mesh, rig, self.control_points, self.rbf, self.kernel,
                            dict(epsilon=epsilon, smoothing=smoothing, degree=degree))
-        op = build_method(method, ctx, **method_options)
+        self.cache_key = operator_key(mesh, rig, method, self.kernel, epsilon, smoothing,
+                                      degree, method_options)
+        self.cache_hit = False
+        op = None
+        if cache_dir is not None:
+            op = _load_operator(cache_dir, self.cache_key)
+            self.cache_hit = op is not None
+        if op is None:
+            op = build_method(method, ctx, **method_options)
+            if cache_dir is not None:
+                _save_operator(cache_dir, self.cache_key, op)
         if op.W.shape != (mesh.n_vertices, rig.n_markers):
             raise AssertionError(f"method {method!r} built W of shape {op.W.shape}")
         self.W = op.W
@@ -279,6 +298,23 @@ class Reconstructor:
         self.build_seconds = time.perf_counter() - t0
         V = mesh.n_vertices
         self.chunk_frames = int(min(1024, _pow2_floor(max(1, self.chunk_bytes // (V * 12)))))
+        # several devices (GPUs, or forced CPU devices): shard each chunk's frames across them
+        devs = jax.local_devices()
+        n_dev = len(devs) if devices == "auto" else int(devices or 1)
+        if n_dev < 1 or n_dev > len(devs):
+            raise JaxfaceError(f"devices: expected 1..{len(devs)} or 'auto', got {devices!r}")
+        self.n_devices = n_dev
+        self._sharding = None
+        if n_dev > 1:
+            from jax.sharding import Mesh as DMesh
+            from jax.sharding import NamedSharding
+            from jax.sharding import PartitionSpec as PS
+
+            dm = DMesh(np.array(devs[:n_dev]), ("frames",))
+            self._sharding = NamedSharding(dm, PS("frames"))
+            rep = NamedSharding(dm, PS())
+            self.chunk_frames = max(n_dev, (self.chunk_frames // n_dev) * n_dev)
+            self._W = jax.device_put(self._W, rep)
         self.motion_frames = 256
         self.pipeline_depth = 3  # chunks in flight (measured best for streaming to HDF5)
 
@@ -457,8 +493,12 @@ class Reconstructor:
                 if motion_out is not None:
                     motion_out[s : s + n] = np.asarray(D)[:n]
                 for j in range(-(-n // Tc)):
-                    r = deform_chunk(self._W, pt.base, D, j, self._sp, frames=Tc,
-                                     post=self._post)
+                    if self._sharding is not None:
+                        Dc = jax.device_put(D[j * Tc : (j + 1) * Tc], self._sharding)
+                        r = deform_sharded(self._W, pt.base, Dc, self._sp, post=self._post)
+                    else:
+                        r = deform_chunk(self._W, pt.base, D, j, self._sp, frames=Tc,
+                                         post=self._post)
                     yield s + j * Tc, min(Tc, n - j * Tc), r
 
         head = pt.head
@@ -550,6 +590,56 @@ class Reconstructor:
             g.create_dataset("base", data=np.asarray(pt.base, np.float32))
             w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
         return os.fspath(path)
+
+
+def operator_key(mesh, rig, method, kernel, epsilon, smoothing, degree, options) -> str:
+    """sha256 of everything the operator depends on (mesh, rig, method and its parameters)."""
+    import hashlib
+    import json
+
+    from . import __version__
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    h.update(json.dumps(rig.to_dict(), sort_keys=True, default=str).encode())
+    h.update(json.dumps([method, kernel, epsilon, smoothing, degree, options, __version__],
+                        sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def _load_operator(cache_dir, key):
+    import json
+
+    from .methods import MethodOperator
+
+    p = os.path.join(os.fspath(cache_dir), f"operator-{key[:32]}.npz")
+    if not os.path.exists(p):
+        return None
+    try:
+        with np.load(p, allow_pickle=False) as d:
+            if str(d["key"]) != key:
+                return None
+            W0 = d["W0"] if "W0" in d.files else None
+            return MethodOperator(d["W"], W0, json.loads(str(d["info"])))
+    except (OSError, ValueError, KeyError):
+        return None  # a damaged cache entry is rebuilt
+
+
+def _save_operator(cache_dir, key, op) -> None:
+    import json
+    import tempfile
+
+    d = os.fspath(cache_dir)
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".operator-", suffix=".npz", dir=d)
+    os.close(fd)
+    arrays = {"W": op.W, "key": np.array(key), "info": np.array(json.dumps(op.info,
+                                                                          default=str))}
+    if op.W0 is not None:
+        arrays["W0"] = op.W0
+    np.savez(tmp, **arrays)
+    os.replace(tmp, os.path.join(d, f"operator-{key[:32]}.npz"))
 
 
 def _write_overlapped(writer, chunks, depth: int = 4) -> None:

@@ -1,0 +1,341 @@
+"""Capture-day batch processing (``jaxface batch``): many takes, one operator, resumable.
+
+Manifest (TOML or JSON)::
+
+    mesh = "face.obj"
+    rig = "rig.json"
+    method = "rbf"                      # and any Reconstructor parameter under [params]
+    takes = ["day1/*.c3d", "extra/t7.trc"]
+    [params]
+    kernel = "linear"
+    [defaults]                          # preprocessing for every take
+    stabilize = "auto"
+    [overrides."t7"]                    # per take (by file stem)
+    neutral_frame = 12
+    frames = [0, 900]                   # frame range [start, stop)
+
+Paths are relative to the manifest. The operator is built once and cached on disk (keyed by a
+hash of mesh, rig, method and parameters), so a second run or a second worker loads it. Each take
+is written to ``OUTDIR/<stem>.h5`` under a temporary name and renamed when complete, with the
+sha256 of its inputs (take file, manifest entry, operator key) in the file: a take whose complete
+output exists with the same checksum is skipped, a half-written one (only a temporary file) is
+redone. A failing take is reported in ``OUTDIR/batch_summary.json`` and does not stop the others.
+
+Runs on a local process pool (each worker one JAX process, threads capped so the workers share
+the cores) or, with ``scheduler="tcp://..."``, on a Dask distributed cluster.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+
+from .errors import JaxfaceError
+
+KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir"}
+TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill", "max_gap",
+             "filter_hz", "spike_speed", "units"}
+
+
+@dataclass
+class Job:
+    name: str
+    path: str
+    options: dict = field(default_factory=dict)
+
+
+@dataclass
+class Manifest:
+    mesh: str
+    rig: str
+    method: str
+    params: dict
+    jobs: list
+    cache_dir: str
+    source: str
+
+
+def _sha(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_manifest(path) -> Manifest:
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise JaxfaceError(f"manifest: file not found: {path}")
+    try:
+        if path.endswith(".toml"):
+            import tomllib
+
+            with open(path, "rb") as fh:
+                d = tomllib.load(fh)
+        else:
+            with open(path) as fh:
+                d = json.load(fh)
+    except (ValueError, OSError) as exc:
+        raise JaxfaceError(f"manifest: {path} cannot be parsed ({exc})") from None
+    unknown = set(d) - KNOWN
+    if unknown:
+        raise JaxfaceError(f"manifest: unknown key(s) {sorted(unknown)}; expected "
+                           f"{sorted(KNOWN)}")
+    base = os.path.dirname(os.path.abspath(path))
+    rel = lambda p: p if os.path.isabs(p) else os.path.join(base, p)  # noqa: E731
+    for key in ("mesh", "rig", "takes"):
+        if key not in d:
+            raise JaxfaceError(f"manifest: '{key}' is missing")
+    mesh, rig = rel(d["mesh"]), rel(d["rig"])
+    for what, p in (("mesh", mesh), ("rig", rig)):
+        if not os.path.exists(p):
+            raise JaxfaceError(f"manifest: {what} file not found: {p}")
+    from .methods import available
+
+    method = d.get("method", "rbf")
+    if method not in available():
+        raise JaxfaceError(f"manifest: unknown method {method!r}; expected one of "
+                           f"{', '.join(available())}")
+    takes = d["takes"]
+    if isinstance(takes, str):
+        takes = [takes]
+    defaults = dict(d.get("defaults", {}))
+    overrides = d.get("overrides", {})
+    jobs, seen = [], {}
+    for entry in takes:
+        if isinstance(entry, dict):
+            if "path" not in entry:
+                raise JaxfaceError(f"manifest: take entry {entry!r} has no 'path'")
+            paths, opts = [rel(entry["path"])], {k: v for k, v in entry.items() if k != "path"}
+        else:
+            pattern = rel(entry)
+            paths = sorted(glob.glob(pattern)) if any(c in entry for c in "*?[") else [pattern]
+            if not paths:
+                raise JaxfaceError(f"manifest: take pattern {entry!r} matches no file")
+            opts = {}
+        for p in paths:
+            name = os.path.splitext(os.path.basename(p))[0]
+            if name in seen:
+                raise JaxfaceError(f"manifest: two takes named {name!r} ({seen[name]} and {p})")
+            seen[name] = p
+            if not os.path.exists(p):
+                raise JaxfaceError(f"manifest: take {name!r}: file not found: {p}")
+            o = {**defaults, **opts, **overrides.get(name, {})}
+            bad = set(o) - TAKE_KEYS
+            if bad:
+                raise JaxfaceError(f"manifest: take {name!r}: unknown option(s) {sorted(bad)}")
+            jobs.append(Job(name, p, o))
+    extra = set(overrides) - set(seen)
+    if extra:
+        raise JaxfaceError(f"manifest: overrides for unknown take(s) {sorted(extra)}")
+    cache = rel(d.get("cache_dir", ".jaxface-cache"))
+    return Manifest(mesh, rig, method, dict(d.get("params", {})), jobs, cache, path)
+
+
+# ----------------------------------------------------------------------------- one take
+
+
+_STATE: dict = {}
+
+
+def _reconstructor(man: Manifest):
+    key = (man.mesh, man.rig, man.method, json.dumps(man.params, sort_keys=True))
+    if _STATE.get("key") != key:
+        from . import load_mesh, load_rig
+
+        mesh = load_mesh(man.mesh)
+        rig = load_rig(man.rig, mesh)
+        _STATE["mesh"], _STATE["rig"] = mesh, rig
+        _STATE["rec"] = {}
+        _STATE["key"] = key
+    return _STATE
+
+
+def input_checksum(man: Manifest, job: Job) -> str:
+    h = hashlib.sha256()
+    h.update(_sha(job.path).encode())
+    h.update(json.dumps(job.options, sort_keys=True).encode())
+    h.update(json.dumps([_sha(man.mesh), _sha(man.rig), man.method, man.params],
+                        sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def is_done(out_path: str, checksum: str) -> bool:
+    if not os.path.exists(out_path):
+        return False
+    try:
+        import h5py
+
+        with h5py.File(out_path, "r") as f:
+            return f["animation/vertices"].attrs.get("input_sha256") == checksum
+    except (OSError, KeyError):
+        return False
+
+
+def process_take(man: Manifest, job: Job, outdir: str) -> dict:
+    """Reconstruct one take into OUTDIR/<name>.h5 (skipped when already complete)."""
+    t0 = time.perf_counter()
+    out = os.path.join(outdir, f"{job.name}.h5")
+    try:
+        checksum = input_checksum(man, job)
+        if is_done(out, checksum):
+            return {"take": job.name, "status": "skipped", "output": out, "frames": 0,
+                    "seconds": time.perf_counter() - t0}
+        import warnings
+
+        from .cli import preprocess
+        from .take import load_take
+
+        st = _reconstructor(man)
+        o = dict(job.options)
+        take = load_take(job.path, **({"units": o["units"]} if "units" in o else {}))
+        if "frames" in o:
+            a, b = o["frames"]
+            take = take.frames(int(a), int(b))
+        nf = int(o.get("neutral_frame", 0))
+        rk = nf
+        if rk not in st["rec"]:
+            from . import Reconstructor
+
+            st["rec"][rk] = Reconstructor(st["mesh"], st["rig"], method=man.method,
+                                          neutral_frame=nf, cache_dir=man.cache_dir,
+                                          **man.params)
+        rec = st["rec"][rk]
+
+        class _A:
+            pass
+
+        args = _A()
+        for k in TAKE_KEYS:
+            setattr(args, k, o.get(k))
+        args.neutral_frame = nf
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            take, head, notes = preprocess(take, args, st["rig"])
+            rec.reconstruct_to_h5(take, out, head=head,
+                                  extra_attrs={"input_sha256": checksum,
+                                               "source": os.path.abspath(job.path)})
+        return {"take": job.name, "status": "done", "output": out, "frames": take.n_frames,
+                "seconds": time.perf_counter() - t0, "notes": notes,
+                "warnings": [str(w.message) for w in caught], "operator_cached": rec.cache_hit}
+    except Exception as exc:  # noqa: BLE001 - one failing take must not stop the batch
+        return {"take": job.name, "status": "failed",
+                "error": f"take {job.name!r} ({job.path}): {type(exc).__name__}: {exc}",
+                "frames": 0, "seconds": time.perf_counter() - t0}
+
+
+# ----------------------------------------------------------------------------- the batch
+
+
+def _thread_env(workers: int) -> dict:
+    per = max(1, (os.cpu_count() or 1) // max(1, workers))
+    flags = os.environ.get("XLA_FLAGS", "")
+    if per == 1 and "multi_thread_eigen" not in flags:
+        flags = (flags + " --xla_cpu_multi_thread_eigen=false "
+                 "intra_op_parallelism_threads=1").strip()
+    return {"XLA_FLAGS": flags, "OMP_NUM_THREADS": str(per), "OPENBLAS_NUM_THREADS": str(per),
+            "MKL_NUM_THREADS": str(per)}
+
+
+def _prebuild(man: Manifest) -> str:
+    """Build (or load) the operator once in this process so that workers find it cached."""
+    from . import Reconstructor, load_mesh, load_rig
+
+    mesh = load_mesh(man.mesh)
+    rig = load_rig(man.rig, mesh)
+    rec = Reconstructor(mesh, rig, method=man.method, cache_dir=man.cache_dir, **man.params)
+    return rec.cache_key
+
+
+def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | None = None,
+              progress: bool = True, cluster=None) -> dict:
+    """Process every take of ``manifest`` into ``outdir``; returns the summary dict."""
+    man = load_manifest(manifest) if not isinstance(manifest, Manifest) else manifest
+    os.makedirs(outdir, exist_ok=True)
+    t0 = time.perf_counter()
+    key = _prebuild(man)
+    build_s = time.perf_counter() - t0
+    workers = workers or max(1, min(len(man.jobs), os.cpu_count() or 1))
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(man.jobs), unit="take", desc="batch", disable=not progress)
+    results, frames = [], 0
+
+    def record(r):
+        nonlocal frames
+        results.append(r)
+        frames += r.get("frames", 0)
+        el = max(time.perf_counter() - t0, 1e-9)
+        done = sum(x["status"] == "done" for x in results)
+        failed = sum(x["status"] == "failed" for x in results)
+        bar.set_postfix(done=done, failed=failed, skipped=len(results) - done - failed,
+                        fps=f"{frames / el:,.0f}")
+        bar.update(1)
+
+    if scheduler is not None or cluster is not None:
+        from dask.distributed import Client
+        from dask.distributed import as_completed as dask_completed
+
+        client = Client(cluster if cluster is not None else scheduler)
+        try:
+            futs = [client.submit(process_take, man, j, os.path.abspath(outdir), pure=False,
+                                  key=f"jaxface-{j.name}-{key[:8]}") for j in man.jobs]
+            for f in dask_completed(futs):
+                record(f.result())
+        finally:
+            client.close()
+        mode = f"dask {scheduler or 'LocalCluster'}"
+    elif workers == 1:
+        for j in man.jobs:
+            record(process_take(man, j, outdir))
+        mode = "serial"
+    else:
+        import multiprocessing as mp
+
+        env = _thread_env(workers)
+        old = {k: os.environ.get(k) for k in env}
+        os.environ.update(env)
+        try:
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+                futs = [ex.submit(process_take, man, j, outdir) for j in man.jobs]
+                for f in as_completed(futs):
+                    record(f.result())
+        finally:
+            for k, v in old.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        mode = f"process pool x{workers}"
+    bar.close()
+    wall = time.perf_counter() - t0
+    results.sort(key=lambda r: r["take"])
+    summary = {
+        "manifest": man.source, "outdir": os.path.abspath(outdir), "mode": mode,
+        "workers": workers, "operator_key": key, "operator_build_s": build_s,
+        "wall_s": wall, "frames": frames, "frames_per_s": frames / max(wall, 1e-9),
+        "done": sum(r["status"] == "done" for r in results),
+        "skipped": sum(r["status"] == "skipped" for r in results),
+        "failed": sum(r["status"] == "failed" for r in results), "takes": results,
+    }
+    with open(os.path.join(outdir, "batch_summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=1)
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"batch: {len(s['takes'])} takes in {s['wall_s']:.1f} s ({s['mode']}): "
+             f"{s['done']} done, {s['skipped']} skipped, {s['failed']} failed; "
+             f"{s['frames_per_s']:,.0f} frames/s",
+             "| take | status | frames | seconds | note |", "|---|---|---|---|---|"]
+    for r in s["takes"]:
+        note = r.get("error", "")
+        lines.append(f"| {r['take']} | {r['status']} | {r['frames']} | {r['seconds']:.2f} | "
+                     f"{note} |")
+    return "\n".join(lines)

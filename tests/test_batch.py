@@ -1,0 +1,113 @@
+import json
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface.batch import load_manifest, run_batch
+from jaxface.mesh import save_obj
+from jaxface.take import save_take
+
+
+@pytest.fixture(scope="module")
+def day(tmp_path_factory, demo):
+    d = tmp_path_factory.mktemp("day")
+    save_obj(d / "face.obj", demo.mesh.vertices, demo.mesh.faces)
+    (d / "rig.json").write_text(json.dumps(demo.rig.to_dict()))
+    (d / "takes").mkdir()
+    for i in range(3):
+        save_take(d / "takes" / f"t{i}.trc", demo.take.frames(0, 40 + 10 * i))
+    (d / "m.toml").write_text(
+        'mesh = "face.obj"\nrig = "rig.json"\nmethod = "rbf"\ntakes = ["takes/*.trc"]\n'
+        '[params]\nkernel = "linear"\n[overrides.t1]\nneutral_frame = 3\nframes = [0, 30]\n')
+    return d
+
+
+def test_manifest_validation(day, tmp_path):
+    m = load_manifest(day / "m.toml")
+    assert [j.name for j in m.jobs] == ["t0", "t1", "t2"]
+    assert m.jobs[1].options == {"neutral_frame": 3, "frames": [0, 30]}
+    bad = tmp_path / "b.json"
+    for d, msg in [
+        ({"mesh": str(day / "face.obj"), "rig": str(day / "rig.json"), "takes": ["nope.trc"]},
+         "take 'nope': file not found"),
+        ({"mesh": str(day / "nope.obj"), "rig": str(day / "rig.json"), "takes": []},
+         "mesh file not found"),
+        ({"mesh": str(day / "face.obj"), "rig": str(day / "rig.json"), "method": "magic",
+          "takes": []}, "unknown method 'magic'"),
+        ({"mesh": str(day / "face.obj"), "rig": str(day / "rig.json"),
+          "takes": [str(day / "takes" / "*.trc")], "overrides": {"t0": {"speed": 2}}},
+         "take 't0': unknown option"),
+    ]:
+        bad.write_text(json.dumps(d))
+        with pytest.raises(ValueError, match=msg):
+            load_manifest(bad)
+
+
+def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
+    out = tmp_path / "out"
+    s = run_batch(day / "m.toml", out, workers=1, progress=False)
+    assert s["done"] == 3 and s["failed"] == 0
+    with jaxface.open_result(out / "t1.h5") as r:
+        assert r.vertices.shape[0] == 30 and r.attrs["params"]["neutral_frame"] == 3
+    with jaxface.open_result(out / "t0.h5") as r:
+        ref = jaxface.Reconstructor(demo.mesh, demo.rig).reconstruct(demo.take.frames(0, 40))
+        np.testing.assert_allclose(r.vertices[()], ref, atol=1e-5)
+    # second run: everything skipped, the operator came from the cache
+    s2 = run_batch(day / "m.toml", out, workers=1, progress=False)
+    assert s2["skipped"] == 3 and s2["done"] == 0
+    assert any(n.startswith("operator-") for n in os.listdir(day / ".jaxface-cache"))
+    # a half-written take (killed run: only a temp file, or a stale output) is redone
+    os.remove(out / "t2.h5")
+    (out / ".t2.h5.partial-xyz").write_bytes(b"half")
+    with h5py.File(out / "t0.h5", "r+") as f:
+        f["animation/vertices"].attrs["input_sha256"] = "stale"
+    s3 = run_batch(day / "m.toml", out, workers=1, progress=False)
+    assert {r["take"]: r["status"] for r in s3["takes"]} == {"t0": "done", "t1": "skipped",
+                                                           "t2": "done"}
+    # a take whose markers the rig lacks fails alone, named in the summary
+    t = demo.take.frames(0, 20)
+    save_take(day / "takes" / "t9.trc", t.select(t.names[:-3]))
+    try:
+        s4 = run_batch(day / "m.toml", out, workers=1, progress=False)
+    finally:
+        os.remove(day / "takes" / "t9.trc")
+    bad = [r for r in s4["takes"] if r["status"] == "failed"]
+    assert len(bad) == 1 and "take 't9'" in bad[0]["error"] and "lacks" in bad[0]["error"]
+    summary = json.loads((out / "batch_summary.json").read_text())
+    assert summary["failed"] == 1 and summary["skipped"] == 3
+
+
+def test_process_pool_and_dask_give_the_same_files(day, tmp_path):
+    pytest.importorskip("dask.distributed")
+    from dask.distributed import LocalCluster
+
+    a = run_batch(day / "m.toml", tmp_path / "pool", workers=2, progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        b = run_batch(day / "m.toml", tmp_path / "dask", cluster=cluster, progress=False)
+    assert a["done"] == b["done"] == 3 and "dask" in b["mode"]
+    for t in ("t0", "t1", "t2"):
+        with jaxface.open_result(tmp_path / "pool" / f"{t}.h5") as r1, \
+                jaxface.open_result(tmp_path / "dask" / f"{t}.h5") as r2:
+            np.testing.assert_array_equal(r1.vertices[()], r2.vertices[()])
+
+
+def test_sharded_equals_unsharded_on_two_cpu_devices():
+    code = (
+        "import numpy as np, jax, jaxface\n"
+        "sc = jaxface.synth.demo_scene(n_frames=70)\n"
+        "a = jaxface.Reconstructor(sc.mesh, sc.rig, devices=1).reconstruct(sc.take)\n"
+        "rec = jaxface.Reconstructor(sc.mesh, sc.rig)\n"
+        "b = rec.reconstruct(sc.take)\n"
+        "assert len(jax.devices()) == 2 and rec.n_devices == 2, jax.devices()\n"
+        "print('maxdiff', float(np.abs(a - b).max()))\n"
+    )
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert float(p.stdout.split("maxdiff")[1]) < 1e-6
