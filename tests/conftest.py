@@ -43,3 +43,14 @@ def ict():
 
     lm = json.loads((ICT / "landmarks_multipie68.json").read_text())
     return d, lm
+
+
+@pytest.fixture(scope="session")
+def ict_face(ict):
+    """(mesh of the face region, landmark vertex indices, names, deltas of the region)."""
+    import jaxface
+
+    d, lm = ict
+    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
+    mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
+    return mesh, np.asarray(lm["indices"]), [str(n) for n in d["names"]], d["deltas"][:, :nv]

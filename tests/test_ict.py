@@ -12,14 +12,9 @@ pytestmark = needs_ict
 
 
 @pytest.fixture(scope="module")
-def face(ict):
-    d, lm = ict
-    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
-    mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
-    idx = np.asarray(lm["indices"])
+def face(ict_face):
+    mesh, idx, names, deltas = ict_face
     rig = jaxface.Rig(tuple(f"LM{i:02d}" for i in range(68)), idx, units="cm")
-    names = [str(n) for n in d["names"]]
-    deltas = d["deltas"][:, :nv]
     return mesh, rig, names, deltas
 
 

@@ -159,13 +159,10 @@ def test_regions_cli_writes_vertex_lists(scene, tmp_path):
 
 
 @needs_ict
-def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict):
+def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict_face):
     from jaxface.metrics import vertex_errors
 
-    d, lm = ict
-    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
-    mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
-    idx = np.asarray(lm["indices"])
+    mesh, idx, shape_names, deltas = ict_face
     names = tuple(f"LM{i:02d}" for i in range(68))
     lower = [f"LM{i:02d}" for i in (*range(55, 60), 65, 66, 67, 48, 54, 7, 8, 9)]
     regions = {
@@ -176,7 +173,7 @@ def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict):
         "upper_face": {"markers": [n for n in names if n not in lower[:8]]},
     }
     rig = jaxface.Rig(names, idx, units="cm", regions=regions)
-    jaw = mesh.vertices + d["deltas"][list(d["names"]).index("jawOpen"), :nv]
+    jaw = mesh.vertices + deltas[shape_names.index("jawOpen")]
     frames = np.stack([mesh.vertices, jaw])
     take = jaxface.Take(frames[:, idx].astype(np.float32), names, 60.0, "cm")
     regs = build_regions(mesh, rig)

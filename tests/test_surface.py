@@ -117,15 +117,12 @@ def test_surface_singular_setups(scene):
 
 
 @needs_ict
-def test_ict_surface_beats_rbf_on_jaw_open(ict):
+def test_ict_surface_beats_rbf_on_jaw_open(ict_face):
     from jaxface.metrics import covered_mask, vertex_errors
 
-    d, lm = ict
-    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
-    mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
-    idx = np.asarray(lm["indices"])
+    mesh, idx, names, deltas = ict_face
     rig = jaxface.Rig(tuple(f"LM{i:02d}" for i in range(68)), idx, units="cm")
-    jaw = mesh.vertices + d["deltas"][list(d["names"]).index("jawOpen"), :nv]
+    jaw = mesh.vertices + deltas[names.index("jawOpen")]
     frames = np.stack([mesh.vertices, jaw])
     take = jaxface.Take(frames[:, idx].astype(np.float32), rig.marker_names, 60.0, "cm")
     cov = covered_mask(mesh.vertices, mesh.vertices[idx], 15.0, "cm")
