@@ -99,6 +99,7 @@ def main(argv=None):
         for noise in noises:
             st = synthesize(model, rig, W, noise_mm=noise, seed=0, segments=segs)
             base_time = None
+            rbf_P = None
             for label, kw in ms.items():
                 if kw["method"] not in avail:
                     continue
@@ -120,6 +121,20 @@ def main(argv=None):
                     base_time = apply_s
                 cp = rec.control_points
                 r_all = evaluate_arrays(P, truth, mesh, cp, "cm")
+                seam = None
+                if kw["method"] == "regions":
+                    # the largest step across each of the method's own region borders,
+                    # relative to plain RBF (a smooth field), in mm
+                    from jaxface.metrics import border_steps
+                    from jaxface.regions import REGION_NAMES, build_regions, region_labels
+
+                    if rbf_P is not None:
+                        lab = region_labels(mesh, build_regions(mesh, rig, kw.get("regions")))
+                        st_ = border_steps(mesh.adjacency, lab, P - mesh.vertices[None],
+                                           REGION_NAMES, reference=rbf_P - mesh.vertices[None])
+                        seam = {k: v * 10.0 for k, v in st_.items() if k != "interior"}
+                if label == "rbf linear":
+                    rbf_P = P
                 per = {}
                 for s, p in zip(segs, peaks, strict=True):
                     r = evaluate_arrays(P, truth, mesh, cp, "cm", frames=[p])
@@ -134,6 +149,7 @@ def main(argv=None):
                     "lower_lip_follow_mm": r_all["lower_lip_follow_mm"],
                     "lip_gap_error_mm": r_all["lip_gap_error_mm"],
                     "border_step_mm": r_all["border_step_mm"],
+                    "region_seam_step_mm": seam,
                     "covered_vertices": r_all["mask_sizes"]["covered"],
                 })
                 e = per
@@ -166,6 +182,16 @@ def main(argv=None):
                       f" | {f(r['upper_lip_drag_mm'])} | {f(r['lower_lip_follow_mm'])} | "
                       f"{f(g['mean'] if g else None)} | {st:.2f} | "
                       f"{f(r['apply_vs_rbf'])}x |")
+    seams = [r for r in results if r.get("region_seam_step_mm")]
+    if seams:
+        print("\n### regions: largest step across each region border (mm, relative to plain "
+              "RBF, whole take)\n")
+        keys = sorted({k for r in seams for k in r["region_seam_step_mm"]})
+        print("| layout | noise | method | " + " | ".join(keys) + " |")
+        print("|---|---|---|" + "---|" * len(keys))
+        for r in seams:
+            print(f"| {r['layout']} | {r['noise_mm']} | {r['method']} | " + " | ".join(
+                f"{r['region_seam_step_mm'].get(k, float('nan')):.2f}" for k in keys) + " |")
     whole = [r for r in results if r["layout"] == layouts[0] and r["noise_mm"] == 0.0]
     if whole:
         print(f"\n### whole face region ({mesh.n_vertices} vertices), {layouts[0]}, noise 0: "
