@@ -7,6 +7,7 @@ For V ~ 5,000 and ~25,000 vertices (procedural face), M = 60 markers, T = 3,600 
   (a) scipy RBFInterpolator refitted per frame (timed on a subset of frames, per frame)
   (b) scipy RBFInterpolator fitted once with all frames as columns
   (c) numpy: precomputed W, one GEMM into a preallocated (V, 3T) output (BLAS natural layout)
+  (c2) the same GEMM into a freshly allocated output (page faults included, like (d))
   (d) jaxface in memory: Reconstructor.reconstruct -> (T, V, 3), fresh output and out=
   (e) jaxface streamed to HDF5 (T = 3,600, and T = 36,000 in a child process for peak RSS)
       against plain h5py writing the same bytes into a contiguous dataset
@@ -121,6 +122,8 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     outc = np.empty((V, 3 * T), np.float32)
     np.matmul(W32, D32, out=outc)
     rows["c_numpy_gemm_preallocated"] = median_time(lambda: np.matmul(W32, D32, out=outc), 5)
+    outc = None
+    rows["c2_numpy_gemm_fresh_output"] = median_time(lambda: W32 @ D32, 5)
 
     # (d) jaxface in memory
     t0 = time.perf_counter()
