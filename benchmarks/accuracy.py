@@ -61,6 +61,9 @@ def methods(layout_regions, names):
         "onering smooth k=3 (sparse apply)": dict(method="onering", reading="smooth",
                                                   iterations=3, apply="sparse"),
         "surface": dict(method="surface"),
+        "surface bdist (RBF on biharmonic distance)": dict(method="surface", variant="bdist"),
+        "surface blend 0.3 biharmonic + 0.7 bdist": dict(method="surface", variant="blend",
+                                                          blend=0.3),
     }
 
 

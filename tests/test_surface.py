@@ -131,3 +131,14 @@ def test_ict_surface_beats_rbf_on_jaw_open(ict_face):
         P = jaxface.Reconstructor(mesh, rig, method=m, cross_map=False).reconstruct(take)
         e[m] = vertex_errors(P[1:], frames[1:])[0, cov].mean()
     assert e["surface"] < 0.5 * e["rbf"], e
+
+
+@pytest.mark.parametrize("variant", ["bdist", "blend"])
+def test_surface_variants_interpolate(scene, variant):
+    rec = jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", variant=variant,
+                                eigenpairs=60, cross_map=False)
+    idx = scene.rig.marker_vertices[:, 0]
+    np.testing.assert_allclose(rec.W[idx], np.eye(len(idx)), atol=1e-8)
+    np.testing.assert_allclose(rec.W.sum(axis=1), 1.0, atol=1e-8)
+    with pytest.raises(ValueError, match="variant must be biharmonic, bdist or blend"):
+        jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", variant="x")

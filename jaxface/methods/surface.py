@@ -51,11 +51,64 @@ def constraint_matrix(rig, n_vertices) -> sp.csr_matrix:
     return B
 
 
+def biharmonic_embedding(mesh, k: int = 300):
+    """Embedding E (V, k) with |E_x - E_y| the biharmonic distance (Lipman, Rustamov and
+    Funkhouser 2010): phi_i / lambda_i from the k smallest non-zero eigenpairs of
+    L phi = lambda M phi."""
+    L, Mm = laplacian(mesh)
+    k = int(min(k, mesh.n_vertices - 2))
+    ev, ph = spla.eigsh(L.tocsc(), k=k + 1, M=Mm.tocsc(), sigma=-1e-6, which="LM")
+    keep = ev > 1e-8 * ev.max()
+    return ph[:, keep] / ev[keep]
+
+
+def bdist_operator(ctx: BuildContext, eigenpairs: int = 300) -> np.ndarray:
+    """RBF (phi = -r) on biharmonic distance, with an affine term in Euclidean coordinates."""
+    from scipy.spatial.distance import cdist
+
+    X = ctx.mesh.vertices
+    rig = ctx.rig
+    E = biharmonic_embedding(ctx.mesh, eigenpairs)
+    EC = np.einsum("mk,mkd->md", rig.marker_weights, E[rig.marker_vertices])
+    C = ctx.control_points
+    dE, dX = cdist(EC, EC), cdist(C, C)
+    m = dE > 0
+    s = float(np.median(dX[m] / dE[m]))  # keep distances in mesh units
+    M = C.shape[0]
+    shift = C.mean(0)
+    sc = float(np.abs(C - shift).max())
+    P = np.concatenate([np.ones((M, 1)), (C - shift) / sc], 1)
+    A = np.zeros((M + 4, M + 4))
+    A[:M, :M] = -dE * s / sc
+    A[:M, M:] = P
+    A[M:, :M] = P.T
+    if np.linalg.cond(A) > 1e14:
+        raise SingularSystemError("method 'surface' (bdist): the RBF system on biharmonic "
+                                  "distance is singular (duplicate or coplanar markers?)")
+    S = np.linalg.solve(A, np.vstack([np.eye(M), np.zeros((4, M))]))
+    W = np.empty((X.shape[0], M))
+    for i in range(0, X.shape[0], 4096):
+        Kx = -cdist(E[i : i + 4096], EC) * s / sc
+        Px = np.concatenate([np.ones((Kx.shape[0], 1)), (X[i : i + 4096] - shift) / sc], 1)
+        W[i : i + 4096] = np.concatenate([Kx, Px], 1) @ S
+    return W
+
+
 @register("surface")
-def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = True
+def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = True,
+          variant: str = "biharmonic", blend: float = 0.3, eigenpairs: int = 300
           ) -> MethodOperator:
+    """``variant``: ``"biharmonic"`` (the energy minimiser, default), ``"bdist"`` (RBF on
+    biharmonic distance), or ``"blend"``: ``blend * biharmonic + (1 - blend) * bdist`` (both
+    interpolate the control points, so the blend does too)."""
     if not 0.0 <= float(alpha) <= 1.0:
         raise JaxfaceError(f"method 'surface': alpha must be in [0, 1], got {alpha!r}")
+    if variant not in ("biharmonic", "bdist", "blend"):
+        raise JaxfaceError(f"method 'surface': variant must be biharmonic, bdist or blend, "
+                           f"got {variant!r}")
+    if variant == "bdist":
+        return MethodOperator(bdist_operator(ctx, eigenpairs), None,
+                              {"variant": "bdist", "eigenpairs": eigenpairs})
     mesh, rig = ctx.mesh, ctx.rig
     V, Mk = mesh.n_vertices, rig.n_markers
     B = constraint_matrix(rig, V)
@@ -127,4 +180,10 @@ def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = Tru
     W = sol[:V]
     if not np.all(np.isfinite(W)):
         raise SingularSystemError("method 'surface': the KKT solve returned non-finite values")
-    return MethodOperator(W, None, {"alpha": float(alpha), "pinned": int(pinned.sum())})
+    info = {"alpha": float(alpha), "pinned": int(pinned.sum()), "variant": variant}
+    if variant == "blend":
+        if not 0.0 <= float(blend) <= 1.0:
+            raise JaxfaceError(f"method 'surface': blend must be in [0, 1], got {blend!r}")
+        W = float(blend) * W + (1.0 - float(blend)) * bdist_operator(ctx, eigenpairs)
+        info.update(blend=float(blend), eigenpairs=eigenpairs)
+    return MethodOperator(W, None, info)
