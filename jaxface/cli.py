@@ -1,4 +1,4 @@
-"""Command line: ``jaxface reconstruct|demo|info``."""
+"""jaxface: optical facial MoCap to facial mesh animation. Start with ``jaxface demo``."""
 
 from __future__ import annotations
 
