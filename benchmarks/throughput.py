@@ -29,9 +29,11 @@ import time
 import numpy as np
 
 
-def median_time(fn, repeat=3):
+def median_time(fn, repeat=3, sync=False):
     ts = []
     for _ in range(repeat):
+        if sync:  # start every write from a clean page cache (no dirty pages from the last)
+            os.sync()
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
@@ -139,7 +141,8 @@ def bench_size(V_target, T, peak, quick, tmpdir):
 
     # (e) streamed to HDF5 vs plain h5py contiguous write of the same bytes
     path = os.path.join(tmpdir, "stream.h5")
-    rows["e_jaxface_streamed_h5"] = median_time(lambda: rec.reconstruct_to_h5(take, path), 3)
+    rows["e_jaxface_streamed_h5"] = median_time(lambda: rec.reconstruct_to_h5(take, path), 3,
+                                                sync=True)
     block = np.ones((rec.chunk_frames, V, 3), np.float32)
     def plain():
         with h5py.File(os.path.join(tmpdir, "plain.h5"), "w") as f:
@@ -147,7 +150,7 @@ def bench_size(V_target, T, peak, quick, tmpdir):
             for s in range(0, T, block.shape[0]):
                 n = min(block.shape[0], T - s)
                 d[s : s + n] = block[:n]
-    rows["e_h5py_plain_contiguous"] = median_time(plain, 3)
+    rows["e_h5py_plain_contiguous"] = median_time(plain, 3, sync=True)
     for p in ("stream.h5", "plain.h5"):
         if os.path.exists(os.path.join(tmpdir, p)):
             os.remove(os.path.join(tmpdir, p))
@@ -169,12 +172,14 @@ def stream_child(V_target, T, path):
     rec = jaxface.Reconstructor(mesh, rig)
     rec.reconstruct(take.frames(0, 64))  # compile
     base = rss_mb()
+    os.sync()
     t = time.perf_counter()
     rec.reconstruct_to_h5(take, path)
     dt = time.perf_counter() - t
     rss = rss_mb()
     os.remove(path)
     block = np.ones((rec.chunk_frames, mesh.n_vertices, 3), np.float32)
+    os.sync()
     t = time.perf_counter()
     with h5py.File(path, "w") as f:
         d = f.create_dataset("v", shape=(T, mesh.n_vertices, 3), dtype=np.float32)
