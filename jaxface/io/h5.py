@@ -94,11 +94,17 @@ class ResultWriter:
         g = f.require_group("animation")
         cf = int(chunk_frames or frame_chunk(V))
         self.chunk_frames = max(1, min(cf, max(1, n_frames)))
+        # write-once data: allocate every chunk up front (laid out in frame order) and never
+        # write fill values
+        dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+        dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+        dcpl.set_fill_time(h5py.h5d.FILL_TIME_NEVER)
         self.dset = g.create_dataset(
             "vertices",
             shape=(n_frames, V, 3),
             dtype=np.float32,
             chunks=(self.chunk_frames, V, 3),
+            dcpl=dcpl,
         )
         self._direct = self.dset.compression is None and not self.dset.shuffle
         a = dict(attrs or {})
