@@ -192,6 +192,12 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         from .cli import preprocess
         from .take import load_take
 
+        # a killed run leaves its temporary file (allocated at full size): clear it
+        for stale in glob.glob(os.path.join(outdir, f".{job.name}.h5.partial-*")):
+            try:
+                os.remove(stale)
+            except OSError:
+                pass
         st = _reconstructor(man)
         o = dict(job.options)
         take = load_take(job.path, **({"units": o["units"]} if "units" in o else {}))

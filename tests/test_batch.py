@@ -69,6 +69,7 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
     s3 = run_batch(day / "m.toml", out, workers=1, progress=False)
     assert {r["take"]: r["status"] for r in s3["takes"]} == {"t0": "done", "t1": "skipped",
                                                            "t2": "done"}
+    assert not list(out.glob(".t2.h5.partial-*"))  # the killed run's temp file is cleared
     # a take whose markers the rig lacks fails alone, named in the summary
     t = demo.take.frames(0, 20)
     save_take(day / "takes" / "t9.trc", t.select(t.names[:-3]))
