@@ -71,6 +71,12 @@ def preprocess(take, a, rig=None):
         if a.stabilize == "auto":
             markers = auto_stabilizers(take, candidates=names)
             notes.append(f"stabilize auto: picked {', '.join(markers)}")
+        elif a.stabilize == "rig":
+            from .errors import JaxfaceError
+
+            if rig is None or not rig.stabilize:
+                raise JaxfaceError("--stabilize rig: the rig has no 'stabilize' marker list")
+            markers = list(rig.stabilize)
         else:
             markers = [m.strip() for m in a.stabilize.split(",") if m.strip()]
         st = stabilize(take, markers, getattr(a, "neutral_frame", 0))
@@ -324,8 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", required=True, help="rig JSON file")
     p.add_argument("-o", "--output", required=True, help="output .h5")
     p.add_argument("--units", default=None, help="take units when the file has none")
-    p.add_argument("--stabilize", default=None, metavar="auto|NAME,NAME,...",
-                   help="remove rigid head motion fitted to these markers")
+    p.add_argument("--stabilize", default=None, metavar="auto|rig|NAME,NAME,...",
+                   help="remove rigid head motion fitted to these markers (auto: the most rigid "
+                        "subset; rig: the rig's 'stabilize' list)")
     p.add_argument("--keep-head-motion", action="store_true",
                    help="re-apply the removed head motion to the output mesh")
     p.add_argument("--fill", choices=["linear", "cubic", "rigid"], default=None,

@@ -275,6 +275,25 @@ def test_rig_fit_recovers_a_known_rig(demo, tmp_path):
     assert np.linalg.norm(r2.control_points(demo.mesh.vertices) - cp, axis=1).max() < 0.05
 
 
+def test_stabilize_from_rig_list(tmp_path, demo, capsys):
+    from jaxface.io.trc import write_trc
+    from jaxface.mesh import save_obj
+
+    write_trc(tmp_path / "t.trc", demo.take)
+    save_obj(tmp_path / "f.obj", demo.mesh.vertices, demo.mesh.faces)
+    d = demo.rig.to_dict()
+    args = ["reconstruct", str(tmp_path / "t.trc"), "--mesh", str(tmp_path / "f.obj"), "--rig",
+            str(tmp_path / "rig.json"), "-o", str(tmp_path / "o.h5"), "--stabilize", "rig",
+            "--no-progress"]
+    (tmp_path / "rig.json").write_text(json.dumps(d))
+    assert main(args) == 2
+    assert "the rig has no 'stabilize' marker list" in capsys.readouterr().err
+    d["stabilize"] = ["Temple_L", "Temple_R", "NoseBridge", "NoseTip"]
+    (tmp_path / "rig.json").write_text(json.dumps(d))
+    assert main(args) == 0
+    assert "stabilized on 4 markers" in capsys.readouterr().out
+
+
 def test_reconstruct_cli_with_preprocessing(tmp_path, demo, capsys):
     from jaxface.io.trc import write_trc
     from jaxface.mesh import save_obj
