@@ -58,6 +58,8 @@ class Manifest:
     jobs: list
     cache_dir: str
     source: str
+    #: sha256 of what every take shares (mesh and rig files, method, parameters)
+    shared_sha: str = ""
 
 
 def _sha(path: str) -> str:
@@ -135,7 +137,10 @@ def load_manifest(path) -> Manifest:
     if extra:
         raise JaxfaceError(f"manifest: overrides for unknown take(s) {sorted(extra)}")
     cache = rel(d.get("cache_dir", ".jaxface-cache"))
-    return Manifest(mesh, rig, method, dict(d.get("params", {})), jobs, cache, path)
+    params = dict(d.get("params", {}))
+    shared = hashlib.sha256(json.dumps([_sha(mesh), _sha(rig), method, params],
+                                       sort_keys=True).encode()).hexdigest()
+    return Manifest(mesh, rig, method, params, jobs, cache, path, shared)
 
 
 # ----------------------------------------------------------------------------- one take
@@ -152,7 +157,7 @@ def _reconstructor(man: Manifest):
         mesh = load_mesh(man.mesh)
         rig = load_rig(man.rig, mesh)
         _STATE["mesh"], _STATE["rig"] = mesh, rig
-        _STATE["rec"] = {}
+        _STATE["rec"] = None
         _STATE["key"] = key
     return _STATE
 
@@ -161,8 +166,7 @@ def input_checksum(man: Manifest, job: Job) -> str:
     h = hashlib.sha256()
     h.update(_sha(job.path).encode())
     h.update(json.dumps(job.options, sort_keys=True).encode())
-    h.update(json.dumps([_sha(man.mesh), _sha(man.rig), man.method, man.params],
-                        sort_keys=True).encode())
+    h.update(man.shared_sha.encode())
     return h.hexdigest()
 
 
@@ -189,7 +193,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                     "seconds": time.perf_counter() - t0}
         import warnings
 
-        from .cli import preprocess
+        from .preprocess import preprocess
         from .take import load_take
 
         # a killed run leaves its temporary file (allocated at full size): clear it
@@ -205,25 +209,17 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
             a, b = o["frames"]
             take = take.frames(int(a), int(b))
         nf = int(o.get("neutral_frame", 0))
-        rk = nf
-        if rk not in st["rec"]:
+        if st["rec"] is None:
             from . import Reconstructor
 
-            st["rec"][rk] = Reconstructor(st["mesh"], st["rig"], method=man.method,
-                                          neutral_frame=nf, cache_dir=man.cache_dir,
-                                          **man.params)
-        rec = st["rec"][rk]
-
-        class _A:
-            pass
-
-        args = _A()
-        for k in TAKE_KEYS:
-            setattr(args, k, o.get(k))
-        args.neutral_frame = nf
+            st["rec"] = Reconstructor(st["mesh"], st["rig"], method=man.method,
+                                      cache_dir=man.cache_dir, **man.params)
+        rec = st["rec"].with_neutral_frame(nf)
+        steps = {k: o.get(k) for k in ("spike_speed", "fill", "max_gap", "filter_hz",
+                                       "stabilize", "keep_head_motion")}
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            take, head, notes = preprocess(take, args, st["rig"])
+            take, head, notes = preprocess(take, rig=st["rig"], neutral_frame=nf, **steps)
             rec.reconstruct_to_h5(take, out, head=head,
                                   extra_attrs={"input_sha256": checksum,
                                                "source": os.path.abspath(job.path)})

@@ -46,56 +46,18 @@ def _rec_kwargs(a):
                 **_method_options(a))
 
 
-def preprocess(take, a, rig=None):
-    """Spikes -> gap fill -> low-pass -> stabilisation, as the options ask; returns
-    (take, stabilisation or None, notes)."""
-    from .gaps import despike, fill_gaps, lowpass
-    from .stabilize import auto_stabilizers, stabilize
-
-    notes = []
-    if getattr(a, "spike_speed", None):
-        take, r = despike(take, a.spike_speed)
-        notes.append(f"spikes: {r['spikes']} samples above {a.spike_speed:g} {take.units}/s "
-                     "treated as gaps")
-    if getattr(a, "fill", None):
-        take, r = fill_gaps(take, a.fill, a.max_gap)
-        notes.append(f"fill ({a.fill}): {r['filled_samples']} samples filled, "
-                     f"{r['left_missing']} left missing")
-    if getattr(a, "filter_hz", None):
-        take, r = lowpass(take, a.filter_hz)
-        notes.append(f"low-pass {a.filter_hz:g} Hz (zero-phase Butterworth order {r['order']})")
-    head = None
-    if getattr(a, "stabilize", None):
-        names = [n for n in (rig.marker_names if rig is not None else take.names)
-                 if n in take.names]
-        if a.stabilize == "auto":
-            markers = auto_stabilizers(take, candidates=names)
-            notes.append(f"stabilize auto: picked {', '.join(markers)}")
-        elif a.stabilize == "rig":
-            from .errors import JaxfaceError
-
-            if rig is None or not rig.stabilize:
-                raise JaxfaceError("--stabilize rig: the rig has no 'stabilize' marker list")
-            markers = list(rig.stabilize)
-        else:
-            markers = [m.strip() for m in a.stabilize.split(",") if m.strip()]
-        st = stabilize(take, markers, getattr(a, "neutral_frame", 0))
-        notes.append(f"stabilized on {len(markers)} markers: rigid-fit RMS "
-                     f"{np.nanmean(st.rms):.3f} {take.units}, one marker left out in "
-                     f"{int((st.rejected >= 0).sum())} frames")
-        take = st.take
-        head = st.keeping(getattr(a, "keep_head_motion", False))
-    return take, head, notes
-
-
 def cmd_reconstruct(a) -> int:
     from . import Reconstructor, load_mesh, load_rig, load_take
+    from .preprocess import preprocess
 
     t0 = time.perf_counter()
     mesh = load_mesh(a.mesh)
     rig = load_rig(a.rig, mesh)
     take = load_take(a.take, **({"units": a.units} if a.units else {}))
-    take, head, notes = preprocess(take, a, rig)
+    take, head, notes = preprocess(
+        take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
+        filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
+        neutral_frame=a.neutral_frame)
     for n in notes:
         print(f"  {n}")
     rec = Reconstructor(mesh, rig, **_rec_kwargs(a))

@@ -24,7 +24,7 @@ import numpy as np
 from .errors import JaxfaceError
 from .io.h5 import open_result
 from .mesh import Mesh
-from .metrics import border_steps, covered_mask
+from .metrics import border_steps, covered_mask, edge_list
 from .regions import geodesic_from, lower_side, mouth_frame
 from .units import scale_factor
 
@@ -132,6 +132,7 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
         X = mesh.vertices
         lab = None
         if "eyes" in masks and "lips" in masks:
+            edges = edge_list(mesh.adjacency)  # once, not per chunk
             lab = np.zeros(mesh.n_vertices, np.int64)
             lab[masks["eyes"]] = 1
             lab[masks["lips"]] = 2
@@ -164,7 +165,7 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
                 gq = np.linalg.norm(Q[:, pairs[:, 0]] - Q[:, pairs[:, 1]], axis=-1)
                 gap_err.append(np.abs(gp - gq) * s_mm)
             if lab is not None:
-                st = border_steps(mesh.adjacency, lab, P - X, ["rest", "eyes", "lips"],
+                st = border_steps(edges, lab, P - X, ["rest", "eyes", "lips"],
                                   reference=Q - X)
                 for k, v in st.items():
                     if k != "interior" and "lips" not in k:

@@ -81,18 +81,21 @@ def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None
                  "method": method, "max_gap_s": max_gap_s}
 
 
-def repair_sparse_frames(take: Take, need: int, protect: int | None = None
-                         ) -> tuple[Take, list[int]]:
-    """Frames with fewer than ``need`` markers present get their missing markers interpolated
-    linearly from the neighbouring frames (held at the ends). Returns the frames repaired."""
+def repair_sparse_frames(take: Take, need: int | None = None, protect: int | None = None,
+                         frames=None) -> tuple[Take, list[int]]:
+    """Interpolate the missing markers of some frames linearly from the neighbouring frames
+    (held at the ends): the given ``frames``, or those with fewer than ``need`` markers present
+    (``protect``: a frame never touched). Returns the take and the frames repaired."""
     A = take.markers.astype(np.float64).copy()
     miss = np.isnan(A).any(axis=2)
-    bad = np.nonzero((~miss).sum(1) < need)[0]
-    bad = [int(t) for t in bad if t != protect]
+    if frames is None:
+        if need is None:
+            raise JaxfaceError("repair_sparse_frames: give need= or frames=")
+        frames = np.nonzero((~miss).sum(1) < need)[0]
+    bad = [int(t) for t in frames if t != protect]
     if not bad:
         return take, []
-    T, M, _ = A.shape
-    for m in range(M):
+    for m in range(A.shape[1]):
         good = np.nonzero(~miss[:, m])[0]
         if good.size == 0:
             raise JaxfaceError(

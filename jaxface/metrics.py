@@ -45,24 +45,33 @@ def summarize(err_mm: np.ndarray, mask=None) -> dict:
     }
 
 
+def edge_list(adjacency) -> tuple[np.ndarray, np.ndarray]:
+    """Each undirected edge of a symmetric adjacency once: (i, j) with i < j."""
+    import scipy.sparse as sp
+
+    A = sp.triu(adjacency, k=1).tocoo()
+    return A.row, A.col
+
+
 def border_steps(adjacency, labels, displacement, names=None, reference=None) -> dict:
     """Largest step (mesh units) across each region border, over all frames.
 
+    ``adjacency``: a symmetric sparse matrix, or its :func:`edge_list`.
     ``displacement`` (T,V,3) or (V,3): vertex motion; ``labels`` (V,) region of each vertex. The
     step of an edge (i, j) is ``|(u_i - u_j) - (r_i - r_j)|`` with ``r`` a smooth reference motion
     (e.g. the global RBF; zero when not given), so genuine motion gradients do not count as steps.
     Edges inside one region give the ``"interior"`` value (its 99th percentile and max).
     """
-    import scipy.sparse as sp
-
     u = np.asarray(displacement, np.float64)
     if u.ndim == 2:
         u = u[None]
     if reference is not None:
         r = np.asarray(reference, np.float64)
         u = u - (r if r.ndim == 3 else r[None])
-    A = sp.triu(adjacency, k=1).tocoo()
-    i, j = A.row, A.col
+    if isinstance(adjacency, tuple):  # precomputed (i, j) edge list
+        i, j = adjacency
+    else:
+        i, j = edge_list(adjacency)
     step = np.linalg.norm(u[:, i] - u[:, j], axis=-1).max(axis=0)  # (E,)
     li, lj = labels[i], labels[j]
     out = {}

@@ -154,19 +154,6 @@ def deform_sharded(WT, base, Dc, sp_=None, *, post: tuple | None = None):
     return _deform(WT, base, Dc, sp_, post)
 
 
-@partial(jax.jit, static_argnames=("kernel", "cross", "masked", "post"))
-def reconstruct_chunk(WT, base, cm, fp, A, present, sp_=None, *, kernel: str, cross: bool,
-                      masked: bool, post: tuple | None = None):
-    """Vertices (Tc, V, 3) for markers ``A`` (Tc, M, 3) in mesh units: the whole pipeline as one
-    pure jitted function (``WT`` is the transposed (M, V) operator).
-
-    ``post`` = ("smooth", k) or ("current", 1) applies the sparse one-ring average ``sp_`` per
-    frame after the GEMM (the unfolded form of ``method="onering"``).
-    """
-    D = _motion(cm, fp, A, present, kernel, cross, masked)
-    return _deform(WT, base, D, sp_, post)
-
-
 def _pow2_floor(n: int) -> int:
     return 1 << max(0, int(n).bit_length() - 1)
 
@@ -265,11 +252,10 @@ class Reconstructor:
                 )
         ctx = BuildContext(mesh, rig, self.control_points, self.rbf, self.kernel,
                            dict(epsilon=epsilon, smoothing=smoothing, degree=degree))
-        self.cache_key = operator_key(mesh, rig, method, self.kernel, epsilon, smoothing,
-                                      degree, method_options)
-        self.cache_hit = False
-        op = None
+        self.cache_key, self.cache_hit, op = None, False, None
         if cache_dir is not None:
+            self.cache_key = operator_key(mesh, rig, method, self.kernel, epsilon, smoothing,
+                                          degree, method_options)
             op = _load_operator(cache_dir, self.cache_key)
             self.cache_hit = op is not None
         if op is None:
@@ -317,6 +303,20 @@ class Reconstructor:
             self._W = jax.device_put(self._W, rep)
         self.motion_frames = 256
         self.pipeline_depth = 3  # chunks in flight (measured best for streaming to HDF5)
+
+    def with_neutral_frame(self, neutral_frame: int) -> Reconstructor:
+        """The same operator for takes whose neutral pose is another frame (nothing rebuilt:
+        the neutral frame only enters the per-take cross map and calibration)."""
+        if not isinstance(neutral_frame, int | np.integer) or neutral_frame < 0:
+            raise JaxfaceError(f"neutral_frame: expected an int >= 0, got {neutral_frame!r}")
+        if int(neutral_frame) == self.neutral_frame:
+            return self
+        import copy
+
+        other = copy.copy(self)
+        other.neutral_frame = int(neutral_frame)
+        other.params = {**self.params, "neutral_frame": int(neutral_frame)}
+        return other
 
     # ------------------------------------------------------------------ info
     @property
@@ -366,14 +366,7 @@ class Reconstructor:
                 f"take: {len(bad)} frame(s) have too few (or coplanar) markers for the RBF "
                 f"(first: {', '.join(map(str, bad[:8]))}); their missing markers were "
                 "interpolated from the neighbouring frames", stacklevel=3)
-            sub = Take(take.markers, take.names, take.fps, take.units, take.meta)
-            m = sub.markers.copy()
-            mask = np.zeros(T, bool)
-            mask[bad] = True
-            # interpolate only those frames: mark every other frame as complete
-            rep, _ = repair_sparse_frames(sub, need=self.n_markers + 1, protect=None)
-            m[mask] = rep.markers[mask]
-            take = Take(m, take.names, take.fps, take.units, take.meta)
+            take, _ = repair_sparse_frames(take, frames=bad)
             present = ~take.missing
         A0 = take.markers[nf].astype(np.float64)
         C = self.control_points
@@ -411,7 +404,7 @@ class Reconstructor:
         """Mesh-space rigid motion per frame for a capture-space head motion
         (``A_t = R_t A_0 + t_t``, translation in ``units``): the cross map applied to the
         rigidly moved neutral markers, fitted back to a rigid motion (Kabsch)."""
-        from .stabilize import kabsch
+        from .stabilize import kabsch_batch
         from .units import scale_factor
 
         R = np.asarray(rotation, np.float64)
@@ -425,13 +418,11 @@ class Reconstructor:
         if pt.cross is None:
             return R, tr
         sys_, coef = pt.cross
+        T, M = R.shape[0], A0.shape[0]
         C0 = sys_.evaluate(A0, coef)
-        Rm = np.empty_like(R)
-        tm = np.empty_like(tr)
-        for t in range(R.shape[0]):
-            Ct = sys_.evaluate(A0 @ R[t].T + tr[t], coef)
-            Rm[t], tm[t] = kabsch(C0, Ct)
-        return Rm, tm
+        moved = np.einsum("tij,mj->tmi", R, A0) + tr[:, None]
+        Ct = sys_.evaluate(moved.reshape(-1, 3), coef).reshape(T, M, 3)
+        return kabsch_batch(np.broadcast_to(C0, Ct.shape), Ct)
 
     def _sparse_frames(self, present: np.ndarray) -> list[int]:
         """Frames whose present markers cannot carry the RBF (too few, or coplanar)."""
@@ -507,8 +498,8 @@ class Reconstructor:
             block = np.asarray(r0)[:n0]
             if head is not None:  # re-apply the head motion in mesh space
                 Rm, tm = head
-                block = (np.einsum("tvk,tjk->tvj", block, Rm[s0 : s0 + n0].astype(np.float32))
-                         + tm[s0 : s0 + n0, None, :].astype(np.float32))
+                block = (np.einsum("tvk,tjk->tvj", block, Rm[s0 : s0 + n0])
+                         + tm[s0 : s0 + n0, None, :])
             return s0, block
 
         try:
@@ -536,7 +527,8 @@ class Reconstructor:
         Rm, tm = self.head_transforms(pt, R, tr, units)
         from dataclasses import replace
 
-        return replace(pt, head=(Rm, tm) if head.keep else None)
+        head32 = (Rm.astype(np.float32), tm.astype(np.float32))
+        return replace(pt, head=head32 if head.keep else None)
 
     def reconstruct(self, take: Take, out: np.ndarray | None = None, progress=None,
                     head=None) -> np.ndarray:

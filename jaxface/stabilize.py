@@ -19,20 +19,32 @@ from .errors import JaxfaceError
 from .take import Take
 
 
-def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
-    """Rigid (R, t) minimising sum w |R p + t - q|^2 (proper rotation, det = +1)."""
+def kabsch_batch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
+    """Per-frame rigid (R (T,3,3), t (T,3)) minimising sum_n w |R p + t - q|^2 for point sets
+    P, Q (T, N, 3) (proper rotations, det = +1); ``w`` (T, N), 0 leaves a point out."""
     P = np.asarray(P, np.float64)
     Q = np.asarray(Q, np.float64)
-    w = np.ones(len(P)) if w is None else np.asarray(w, np.float64)
-    ws = w.sum()
-    cp = (w[:, None] * P).sum(0) / ws
-    cq = (w[:, None] * Q).sum(0) / ws
-    H = ((P - cp) * w[:, None]).T @ (Q - cq)
+    w = np.ones(P.shape[:2]) if w is None else np.asarray(w, np.float64)
+    P = np.where(w[..., None] > 0, P, 0.0)  # left-out points may be NaN
+    Q = np.where(w[..., None] > 0, Q, 0.0)
+    ws = w.sum(1)[:, None, None]
+    cp = (w[..., None] * P).sum(1, keepdims=True) / ws
+    cq = (w[..., None] * Q).sum(1, keepdims=True) / ws
+    H = np.einsum("tn,tni,tnj->tij", w, P - cp, Q - cq)
     U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    D = np.diag([1.0, 1.0, d if d != 0 else 1.0])
-    R = Vt.T @ D @ U.T
-    return R, cq - R @ cp
+    V = np.swapaxes(Vt, 1, 2)
+    d = np.sign(np.linalg.det(V @ np.swapaxes(U, 1, 2)))
+    d[d == 0] = 1.0
+    R = V @ (np.stack([np.ones_like(d), np.ones_like(d), d], 1)[:, :, None]
+             * np.swapaxes(U, 1, 2))
+    return R, cq[:, 0] - np.einsum("tij,tj->ti", R, cp[:, 0])
+
+
+def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
+    """Rigid (R, t) minimising sum w |R p + t - q|^2 (proper rotation, det = +1)."""
+    R, t = kabsch_batch(np.asarray(P)[None], np.asarray(Q)[None],
+                        None if w is None else np.asarray(w)[None])
+    return R[0], t[0]
 
 
 def umeyama(P: np.ndarray, Q: np.ndarray):
@@ -117,36 +129,48 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
         raise JaxfaceError(f"stabilize: a stabilising marker is missing in neutral frame "
                            f"{neutral_frame}")
     T = A.shape[0]
-    Rs = np.repeat(np.eye(3)[None], T, 0)
-    ts = np.zeros((T, 3))
+    ok = ~np.isnan(A[:, idx]).any(2)  # (T, N) stabilisers seen
+    enough = ok.sum(1) >= 3
+    # frames with fewer than 3 stabilisers seen: a placeholder fit, replaced below by the
+    # previous frame's head pose
+    refs = np.broadcast_to(ref, ok.shape + (3,))
+    P = np.where(enough[:, None, None], A[:, idx], refs)
+    w = np.where(enough[:, None], ok, True).astype(np.float64)
+    rows = np.arange(T)
+
+    def fit(w):  # R ref + t ~= P per frame, and the residual of every marker (NaN: unused)
+        R, tr = kabsch_batch(refs, P, w)
+        r = np.linalg.norm(np.einsum("tij,tnj->tni", R, refs) + tr[:, None] - P, axis=2)
+        return R, tr, np.where(w > 0, r, np.nan)
+
+    Rs, ts, r = fit(w)
     rej = np.full(T, -1)
-    rms = np.full(T, np.nan)
-    out = np.empty_like(A)
-    for t in range(T):
-        P = A[t, idx]
-        ok = ~np.isnan(P).any(1)
-        if ok.sum() < 3:
-            # not enough stabilisers seen: keep the previous frame's head pose
-            if t > 0:
-                Rs[t], ts[t] = Rs[t - 1], ts[t - 1]
-            out[t] = (A[t] - ts[t]) @ Rs[t]
-            continue
-        use = np.nonzero(ok)[0]
-        R, tr = kabsch(ref[use], P[use])  # R ref + t ~= P
-        r = np.linalg.norm(ref[use] @ R.T + tr - P[use], axis=1)
-        if use.size >= 4:
-            worst = int(np.argmax(r))
-            others = np.delete(r, worst)
-            if r[worst] > outlier * max(np.median(others), 1e-12) and r[worst] > floor:
-                keep = np.delete(use, worst)
-                R2, t2 = kabsch(ref[keep], P[keep])
-                r2 = np.linalg.norm(ref[keep] @ R2.T + t2 - P[keep], axis=1)
-                if np.sqrt((r2**2).mean()) < np.sqrt((others**2).mean()) * 1.5 + 1e-12:
-                    R, tr, r = R2, t2, r2
-                    rej[t] = use[worst]
-        Rs[t], ts[t] = R, tr
-        rms[t] = float(np.sqrt((r**2).mean()))
-        out[t] = (A[t] - tr) @ R  # R^T (a - t)
+    # robust to one marker misbehaving: refit without the worst when it stands out
+    cand = enough & (ok.sum(1) >= 4)
+    if cand.any():
+        worst = np.nanargmax(r, axis=1)
+        rw = r[rows, worst]
+        others = r.copy()
+        others[rows, worst] = np.nan
+        med = np.nanmedian(others, axis=1)
+        trig = cand & (rw > outlier * np.maximum(med, 1e-12)) & (rw > floor)
+        if trig.any():
+            w2 = w.copy()
+            w2[rows, worst] = 0.0
+            R2, tr2, r2 = fit(np.where(trig[:, None], w2, w))
+            better = np.sqrt(np.nanmean(r2**2, axis=1)) < np.sqrt(
+                np.nanmean(others**2, axis=1)) * 1.5 + 1e-12
+            acc = trig & better
+            Rs[acc], ts[acc], r[acc] = R2[acc], tr2[acc], r2[acc]
+            rej[acc] = worst[acc]
+    rms = np.sqrt(np.nanmean(r**2, axis=1))
+    if not enough.all():
+        last = np.maximum.accumulate(np.where(enough, rows, -1))
+        ident = last < 0
+        Rs = np.where(ident[:, None, None], np.eye(3), Rs[np.maximum(last, 0)])
+        ts = np.where(ident[:, None], 0.0, ts[np.maximum(last, 0)])
+        rms[~enough] = np.nan
+    out = np.einsum("tmj,tji->tmi", A - ts[:, None], Rs)  # R^T (a - t)
     st = Take(out.astype(np.float32), take.names, take.fps, take.units, dict(take.meta))
     return Stabilization(st, Rs, ts, markers, rej, rms)
 

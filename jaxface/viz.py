@@ -19,6 +19,85 @@ def _pyvista():
 VIEWS = {"front": (0.0, 0.0), "three-quarter": (35.0, 10.0), "profile": (90.0, 0.0)}
 
 
+class FrameRenderer:
+    """One off-screen PyVista scene for a mesh, re-rendered frame after frame (movies reuse the
+    plotter and the mesh's cells instead of building them for every frame)."""
+
+    def __init__(self, faces, n_vertices, *, scalars=False, scalar_title="error (mm)",
+                 view="front", window_size=(800, 800), color="#e8c4a8", cmap="inferno",
+                 markers=False, marker_scalars=False):
+        from .mesh import to_polydata
+
+        pv = _pyvista()
+        if view not in VIEWS:
+            raise ValueError(f"view: expected one of {', '.join(VIEWS)}, got {view!r}")
+        self.pv, self.view = pv, view
+        self.poly = to_polydata(np.zeros((n_vertices, 3)), faces)
+        pl = pv.Plotter(off_screen=True, window_size=list(window_size))
+        pl.set_background("white")
+        if scalars:
+            self.poly["scalars"] = np.zeros(n_vertices)
+            pl.add_mesh(self.poly, scalars="scalars", cmap=cmap, smooth_shading=True,
+                        scalar_bar_args={"title": scalar_title, "color": "black"})
+        else:
+            pl.add_mesh(self.poly, color=color, smooth_shading=True, specular=0.2)
+        self.markers = None
+        if markers:
+            self.markers = pv.PolyData(np.zeros((1, 3)))
+            if marker_scalars:
+                self.markers["residual (mm)"] = np.zeros(1)
+                pl.add_mesh(self.markers, scalars="residual (mm)", cmap="coolwarm",
+                            scalar_bar_args={"title": "residual (mm)", "color": "black"})
+            else:
+                pl.add_mesh(self.markers, color="#1f77b4")
+        self.pl = pl
+        self._extra = []  # per-frame actors (labels, segments)
+
+    def render(self, vertices, path=None, *, markers=None, scalars=None, clim=None,
+               labels=None, segments=None, marker_scalars=None):
+        """Image (H, W, 3) uint8 of one frame; also written to ``path`` when given."""
+        pv, pl = self.pv, self.pl
+        V = np.asarray(vertices, np.float64)
+        self.poly.points = V
+        if scalars is not None:
+            self.poly["scalars"] = np.asarray(scalars, np.float64)
+            if clim is not None:
+                pl.update_scalar_bar_range(list(clim))
+        for actor in self._extra:
+            pl.remove_actor(actor)
+        self._extra = []
+        size = 0.012 * float(np.ptp(V, axis=0).max())
+        if self.markers is not None and markers is not None:
+            m = np.asarray(markers, np.float64)
+            keep = np.isfinite(m).all(axis=1)
+            g = pv.PolyData(m[keep])
+            if marker_scalars is not None:
+                g["residual (mm)"] = np.asarray(marker_scalars, np.float64)[keep]
+            self.markers.copy_from(g.glyph(geom=pv.Sphere(radius=size), scale=False,
+                                           orient=False))
+            if labels is not None:
+                self._extra.append(pl.add_point_labels(
+                    m[keep], [n for n, k in zip(labels, keep, strict=True) if k], font_size=10,
+                    point_size=1, shape_opacity=0.3))
+        if segments is not None:
+            a, b = (np.asarray(x, np.float64) for x in segments)
+            n = len(a)
+            lines = np.column_stack([np.full(n, 2), np.arange(n), np.arange(n) + n]).ravel()
+            self._extra.append(pl.add_mesh(pv.PolyData(np.concatenate([a, b]), lines=lines),
+                                           color="red", line_width=3))
+        c = self.poly.center
+        az, el = VIEWS[self.view]
+        dist = 2.6 * float(np.ptp(V, axis=0).max())
+        a_, e_ = np.deg2rad(az), np.deg2rad(el)
+        pos = (c[0] + dist * np.sin(a_) * np.cos(e_), c[1] + dist * np.sin(e_),
+               c[2] + dist * np.cos(a_) * np.cos(e_))
+        pl.camera_position = [pos, c, (0.0, 1.0, 0.0)]
+        return pl.screenshot(path, return_img=True)
+
+    def close(self):
+        self.pl.close()
+
+
 def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim=None,
                  scalar_title="error (mm)", view="front", window_size=(800, 800),
                  labels=None, color="#e8c4a8", cmap="inferno", segments=None,
@@ -27,51 +106,15 @@ def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim
 
     The face looks toward +Z with Y up (ICT / Maya convention); ``view`` turns the camera about Y.
     """
-    from .mesh import to_polydata
-
-    pv = _pyvista()
-    if view not in VIEWS:
-        raise ValueError(f"view: expected one of {', '.join(VIEWS)}, got {view!r}")
-    poly = to_polydata(np.asarray(vertices, np.float64), faces)
-    pl = pv.Plotter(off_screen=True, window_size=list(window_size))
-    pl.set_background("white")
-    if scalars is not None:
-        poly["scalars"] = np.asarray(scalars, np.float64)
-        pl.add_mesh(poly, scalars="scalars", cmap=cmap, clim=clim, smooth_shading=True,
-                    scalar_bar_args={"title": scalar_title, "color": "black"})
-    else:
-        pl.add_mesh(poly, color=color, smooth_shading=True, specular=0.2)
-    if markers is not None:
-        m = np.asarray(markers, np.float64)
-        m = m[np.isfinite(m).all(axis=1)]
-        size = 0.012 * float(np.ptp(np.asarray(vertices), axis=0).max())
-        if marker_scalars is not None:
-            pdm = pv.PolyData(m)
-            pdm["residual (mm)"] = np.asarray(marker_scalars, np.float64)
-            pl.add_mesh(pdm.glyph(geom=pv.Sphere(radius=size), scale=False, orient=False),
-                        scalars="residual (mm)", cmap="coolwarm",
-                        scalar_bar_args={"title": "residual (mm)", "color": "black"})
-        else:
-            pl.add_mesh(pv.PolyData(m).glyph(geom=pv.Sphere(radius=size), scale=False,
-                                             orient=False), color="#1f77b4")
-    if segments is not None:
-        a, b = (np.asarray(x, np.float64) for x in segments)
-        pts = np.concatenate([a, b])
-        n = len(a)
-        lines = np.column_stack([np.full(n, 2), np.arange(n), np.arange(n) + n]).ravel()
-        pl.add_mesh(pv.PolyData(pts, lines=lines), color="red", line_width=3)
-        if labels is not None:
-            pl.add_point_labels(m, list(labels), font_size=10, point_size=1, shape_opacity=0.3)
-    c = poly.center
-    az, el = VIEWS[view]
-    dist = 2.6 * float(np.ptp(np.asarray(vertices), axis=0).max())
-    a, e = np.deg2rad(az), np.deg2rad(el)
-    pos = (c[0] + dist * np.sin(a) * np.cos(e), c[1] + dist * np.sin(e),
-           c[2] + dist * np.cos(a) * np.cos(e))
-    pl.camera_position = [pos, c, (0.0, 1.0, 0.0)]
-    img = pl.screenshot(path, return_img=True)
-    pl.close()
-    return img
+    r = FrameRenderer(faces, len(vertices), scalars=scalars is not None,
+                      scalar_title=scalar_title, view=view, window_size=window_size,
+                      color=color, cmap=cmap, markers=markers is not None,
+                      marker_scalars=marker_scalars is not None)
+    try:
+        return r.render(vertices, path, markers=markers, scalars=scalars, clim=clim,
+                        labels=labels, segments=segments, marker_scalars=marker_scalars)
+    finally:
+        r.close()
 
 
 def parse_frames(spec: str | None, T: int) -> list[int]:
@@ -105,6 +148,7 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
     if ext not in (".png", ".mp4", ".gif"):
         raise JaxfaceError(f"output: expected .png, .mp4 or .gif, got {ext!r}")
     files = [open_result(result)]
+    renderers: dict = {}
     try:
         R = files[0]
         T = R.vertices.shape[0]
@@ -140,8 +184,12 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
                 sc = np.linalg.norm(P - Q, axis=1) * mm
                 clim = (0.0, max(float(np.percentile(sc, 99)), 1e-3))
             mk = P[cp_idx] if cp_idx is not None else None
-            return render_frame(P, faces, markers=mk, scalars=sc, clim=clim, view=view,
-                                window_size=size, labels=names if len(fl) == 1 else None)
+            if id(res) not in renderers:
+                renderers[id(res)] = FrameRenderer(faces, P.shape[0], scalars=sc is not None,
+                                                   view=view, window_size=size,
+                                                   markers=mk is not None)
+            return renderers[id(res)].render(P, markers=mk, scalars=sc, clim=clim,
+                                             labels=names if len(fl) == 1 else None)
 
         def image(f):
             imgs = [panel(R, f)] + [panel(o, f) for o in others]
@@ -164,5 +212,7 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
                 w.append_data(image(f))
         return {"frames": fl}
     finally:
+        for r in renderers.values():
+            r.close()
         for f in files:
             f.close()

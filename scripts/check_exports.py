@@ -47,34 +47,33 @@ def main(argv=None):
     src.close()
     exp.astype("<f4").tofile(os.path.join(a.outdir, "expected.f32"))
     rc = 0
-    if os.path.exists(a.blender):
-        cmd = ["env", "-i", "PATH=/usr/bin:/bin", f"HOME={os.environ.get('HOME', '/root')}",
-               a.blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python",
-               os.path.join(HERE, "blender_check.py"), "--", out["obj-mesh"], out["pc2"],
-               out["mdd"], out["gltf"], os.path.join(a.outdir, "expected.f32"),
-               ",".join(map(str, frames)), str(fps)]
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        lines = [ln for ln in p.stdout.splitlines() if ln.startswith(
-            ("OBJ", "PC2", "MDD", "glTF", "BLENDER"))]
+
+    def consumer(cmd, env=None, keep=None):
+        """Run one consumer; print its report lines; 1 when it failed."""
+        p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        lines = [ln for ln in p.stdout.splitlines() if keep is None or ln.startswith(keep)]
         print("\n".join(lines) or p.stdout[-2000:])
         if p.returncode != 0:
             print(p.stderr[-2000:], file=sys.stderr)
-            rc = 1
+            return 1
+        return 0
+
+    if os.path.exists(a.blender):
+        rc |= consumer(
+            ["env", "-i", "PATH=/usr/bin:/bin", f"HOME={os.environ.get('HOME', '/root')}",
+             a.blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python",
+             os.path.join(HERE, "blender_check.py"), "--", out["obj-mesh"], out["pc2"],
+             out["mdd"], out["gltf"], os.path.join(a.outdir, "expected.f32"),
+             ",".join(map(str, frames)), str(fps)],
+            keep=("OBJ", "PC2", "MDD", "glTF", "BLENDER"))
     else:
         print(f"blender not found at {a.blender}")
         rc = rc if a.allow_missing else 1
     node = shutil.which("node")
-    mod = os.path.join(a.validator, "node_modules", "gltf-validator")
-    if node and os.path.isdir(mod):
-        p = subprocess.run([node, os.path.join(HERE, "validate_gltf.js"), out["gltf"]],
-                           capture_output=True, text=True, env={**os.environ,
-                                                               "NODE_PATH": os.path.join(
-                                                                   a.validator,
-                                                                   "node_modules")})
-        print(p.stdout.strip())
-        if p.returncode != 0:
-            print(p.stderr[-2000:], file=sys.stderr)
-            rc = 1
+    modules = os.path.join(a.validator, "node_modules")
+    if node and os.path.isdir(os.path.join(modules, "gltf-validator")):
+        rc |= consumer([node, os.path.join(HERE, "validate_gltf.js"), out["gltf"]],
+                       env={**os.environ, "NODE_PATH": modules})
     else:
         print(f"gltf-validator not installed under {a.validator} (npm install gltf-validator)")
         rc = rc if a.allow_missing else 1
