@@ -78,7 +78,7 @@ class FrameRenderer:
             if labels is not None:
                 self._extra.append(pl.add_point_labels(
                     m[keep], [n for n, k in zip(labels, keep, strict=True) if k], font_size=10,
-                    point_size=1, shape_opacity=0.3))
+                    point_size=1, shape_opacity=0.3, always_visible=True))
         if segments is not None:
             a, b = (np.asarray(x, np.float64) for x in segments)
             n = len(a)
