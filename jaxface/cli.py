@@ -109,7 +109,9 @@ def cmd_regions(a) -> int:
     regs = build_regions(mesh, rig)
     d = rig.to_dict()
     d["regions"] = regions_to_spec(regs, rig)
-    with open(a.output, "w") as fh:
+    from .io import atomic_output
+
+    with atomic_output(a.output) as tmp, open(tmp, "w") as fh:
         json.dump(d, fh, indent=1)
     for name, r in regs.items():
         print(f"  {name:11s} {r.vertices.size:6d} vertices, driven by {len(r.markers)} markers")
@@ -172,7 +174,9 @@ def cmd_evaluate(a) -> int:
     r = evaluate(a.result, a.truth, masks, covered_mm=a.covered_mm)
     print(format_summary(r))
     if a.json:
-        with open(a.json, "w") as fh:
+        from .io import atomic_output
+
+        with atomic_output(a.json) as tmp, open(tmp, "w") as fh:
             json.dump(r, fh, indent=1)
         print(f"wrote {a.json}")
     if a.png:

@@ -30,6 +30,7 @@ import struct
 import numpy as np
 
 from .errors import FileFormatError, JaxfaceError
+from .io import atomic_output
 from .io.h5 import open_result
 
 FORMATS = ("pc2", "mdd", "obj", "obj-mesh", "vtk", "gltf")
@@ -94,7 +95,6 @@ def _check_out(path, is_dir=False):
 
 
 def write_pc2(src: _Source, path, start_frame: float = 0.0):
-    _check_out(path)
     V = src.keep.size
     with open(path, "wb") as fh:
         fh.write(struct.pack("<12siiffi", b"POINTCACHE2\0", 1, V, float(start_frame), 1.0,
@@ -104,7 +104,6 @@ def write_pc2(src: _Source, path, start_frame: float = 0.0):
 
 
 def write_mdd(src: _Source, path):
-    _check_out(path)
     V = src.keep.size
     with open(path, "wb") as fh:
         fh.write(struct.pack(">ii", src.T, V))
@@ -144,14 +143,12 @@ def _obj_text(vertices, faces):
 
 
 def write_obj_mesh(src: _Source, path):
-    _check_out(path)
     with open(path, "w") as fh:
         fh.write("# jaxface rest mesh (the vertex order of the exported caches)\n")
         fh.write(_obj_text(src.rest, src.faces))
 
 
 def write_obj_sequence(src: _Source, folder, stem="frame"):
-    _check_out(folder, is_dir=True)
     n = 0
     for s, block in src.frames():
         for i, P in enumerate(block):
@@ -164,7 +161,6 @@ def write_obj_sequence(src: _Source, folder, stem="frame"):
 def write_vtk_series(src: _Source, folder, stem="frame"):
     from .mesh import to_polydata
 
-    _check_out(folder, is_dir=True)
     entries = []
     poly = to_polydata(src.rest, src.faces)
     for s, block in src.frames():
@@ -245,7 +241,6 @@ def unit_weights(targets, weights, rest):
 
 
 def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None) -> dict:
-    _check_out(path)
     targets, weights, info = gltf_basis(src, tol, max_rank)
     targets, weights, base = unit_weights(targets, weights, src.rest)
     targets = targets.astype(np.float32)
@@ -341,18 +336,21 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> di
     try:
         info = {"format": fmt, "frames": src.T, "vertices": int(src.keep.size),
                 "dropped_unused_vertices": int(src.vset.shape[1] - src.keep.size), "up": up}
-        if fmt == "pc2":
-            write_pc2(src, out, start_frame)
-        elif fmt == "mdd":
-            write_mdd(src, out)
-        elif fmt == "obj-mesh":
-            write_obj_mesh(src, out)
-        elif fmt == "obj":
-            info["files"] = write_obj_sequence(src, out)
-        elif fmt == "vtk":
-            info["files"] = write_vtk_series(src, out)
-        else:
-            info.update(write_glb(src, out))
+        series = fmt in ("obj", "vtk")
+        _check_out(out, is_dir=series)
+        with atomic_output(out, folder=series) as tmp:
+            if fmt == "pc2":
+                write_pc2(src, tmp, start_frame)
+            elif fmt == "mdd":
+                write_mdd(src, tmp)
+            elif fmt == "obj-mesh":
+                write_obj_mesh(src, tmp)
+            elif fmt == "obj":
+                info["files"] = write_obj_sequence(src, tmp)
+            elif fmt == "vtk":
+                info["files"] = write_vtk_series(src, tmp)
+            else:
+                info.update(write_glb(src, tmp))
         return info
     finally:
         src.close()

@@ -192,7 +192,9 @@ class Rig:
         return d
 
     def save(self, path: str | os.PathLike) -> None:
-        with open(path, "w") as fh:
+        from .io import atomic_output
+
+        with atomic_output(path) as tmp, open(tmp, "w") as fh:
             json.dump(self.to_dict(), fh, indent=1)
 
 

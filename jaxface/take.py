@@ -151,4 +151,10 @@ def save_take(path: str | os.PathLike, take: Take) -> None:
     else:
         raise JaxfaceError(f"output: unsupported extension {ext!r}; expected .trc, .c3d, .csv, "
                            ".h5")
-    w(path, take)
+    from .io import atomic_output
+
+    with atomic_output(path) as tmp:
+        if ext == ".trc":
+            w(tmp, take, name=os.path.basename(path))
+        else:
+            w(tmp, take)

@@ -192,3 +192,32 @@ def test_inspection_scripts(tmp_path):
                            capture_output=True, text=True)
         assert p.returncode == 0, p.stderr[-2000:]
     assert (tmp_path / "p.png").stat().st_size > 1000 and (tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_failed_export_or_convert_leaves_no_file(result, tmp_path, monkeypatch):
+    """A writer that fails half-way leaves neither the target nor a temporary file."""
+    import jaxface.export as ex
+
+    def broken(src, path, *a, **k):
+        target = os.path.join(path, "frame_00001.obj") if os.path.isdir(path) else path
+        with open(target, "wb") as fh:
+            fh.write(b"half")
+        raise OSError("disk full (simulated)")
+
+    monkeypatch.setattr(ex, "write_pc2", broken)
+    with pytest.raises(OSError, match="disk full"):
+        export(result, "pc2", tmp_path / "a.pc2")
+    monkeypatch.setattr(ex, "write_obj_sequence", broken)
+    with pytest.raises(OSError, match="disk full"):
+        export(result, "obj", tmp_path / "seq")
+    import jaxface.io.trc as trc
+
+    def broken_trc(path, take, **k):
+        broken(None, path)
+
+    monkeypatch.setattr(trc, "write_trc", broken_trc)
+    take = jaxface.Take(np.zeros((2, 1, 3), np.float32), ("A",), 60.0, "mm")
+    with pytest.raises(OSError, match="disk full"):
+        jaxface.take.save_take(tmp_path / "t.trc", take)
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name != "seq" or any(p.iterdir())]
+    assert leftovers == [], leftovers

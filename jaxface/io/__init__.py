@@ -1,0 +1,39 @@
+"""Readers and writers of takes and results."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+
+
+@contextmanager
+def atomic_output(path, folder: bool = False):
+    """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds and
+    delete it when it fails, so a failed or interrupted write never leaves a half-written file.
+
+    ``folder=True``: a temporary folder whose files are moved into the folder ``path``."""
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    base, ext = os.path.splitext(os.path.basename(path))
+    if folder:
+        tmp = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=d)
+    else:
+        fd, tmp = tempfile.mkstemp(prefix=f".{base}.partial-", suffix=ext, dir=d)
+        os.close(fd)
+    try:
+        yield tmp
+        if folder:
+            os.makedirs(path, exist_ok=True)
+            for name in sorted(os.listdir(tmp)):
+                os.replace(os.path.join(tmp, name), os.path.join(path, name))
+            os.rmdir(tmp)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        if folder:
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif os.path.exists(tmp):
+            os.remove(tmp)
+        raise

@@ -201,9 +201,9 @@ def read_take(path) -> Take:
 
 def write_take(path, take: Take) -> None:
     """Write a take alone (no animation) as a jaxface HDF5 file."""
-    path = os.fspath(path)
-    tmp = path + ".partial"
-    with h5py.File(tmp, "w") as f:
+    from . import atomic_output
+
+    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["version"] = VERSION
         f.attrs["units"] = take.units
@@ -213,7 +213,6 @@ def write_take(path, take: Take) -> None:
         g.create_dataset("names", data=np.array(take.names, dtype=object), dtype=_STR)
         g.attrs["units"] = take.units
         g.attrs["fps"] = take.fps
-    os.replace(tmp, path)
 
 
 @dataclass

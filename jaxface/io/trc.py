@@ -84,13 +84,13 @@ def _isfloat(s: str) -> bool:
         return False
 
 
-def write_trc(path: str | os.PathLike, take: Take) -> None:
+def write_trc(path: str | os.PathLike, take: Take, name: str | None = None) -> None:
     """Write ``take`` as TRC (NaN written as empty cells). Numbers use 9 significant digits,
     enough to round-trip float32 exactly."""
     path = os.fspath(path)
     T, M, _ = take.markers.shape
     with open(path, "w") as fh:
-        fh.write(f"PathFileType\t4\t(X/Y/Z)\t{os.path.basename(path)}\n")
+        fh.write(f"PathFileType\t4\t(X/Y/Z)\t{name or os.path.basename(path)}\n")
         fh.write(
             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\t"
             "OrigDataStartFrame\tOrigNumFrames\n"
