@@ -139,9 +139,12 @@ def main(argv=None):
                 if label == "rbf linear":
                     rbf_P = P
                 per = {}
+                # each expression at its peak frame: that frame's statistics from the one
+                # evaluation of the whole take (no second pass over masks and frames)
+                pf = r_all["per_frame_mm"]
                 for s, p in zip(segs, peaks, strict=True):
-                    r = evaluate_arrays(P, truth, mesh, cp, "cm", frames=[p])
-                    per[s["name"]] = {k: r["summary_mm"][k] for k in ("covered", "all")}
+                    per[s["name"]] = {k: {q: pf[k][q][p] for q in ("mean", "rms", "p95", "max")}
+                                      for k in ("covered", "all")}
                 results.append({
                     "layout": lay, "noise_mm": noise, "method": label, "params": {
                         k: v for k, v in kw.items() if k != "regions"},
