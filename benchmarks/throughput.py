@@ -8,7 +8,9 @@ For V ~ 5,000 and ~25,000 vertices (procedural face), M = 60 markers, T = 3,600 
   (b) scipy RBFInterpolator fitted once with all frames as columns
   (c) numpy: precomputed W, one GEMM into a preallocated (V, 3T) output (BLAS natural layout)
   (c2) the same GEMM into a freshly allocated output (page faults included, like (d))
-  (d) jaxface in memory: Reconstructor.reconstruct -> (T, V, 3), fresh output and out=
+  (d) jaxface in memory: Reconstructor.reconstruct -> (T, V, 3) numpy, fresh output and out=
+  (d3) jaxface whole take in one jitted call into a reused (donated) device buffer
+       (Reconstructor.reconstruct_device), the JAX analogue of (c)'s preallocated output
   (e) jaxface streamed to HDF5 (T = 3,600, and T = 36,000 in a child process for peak RSS)
       against plain h5py writing the same bytes into a contiguous dataset
 and a large square float32 matmul for this machine's GEMM peak. Medians of several runs;
@@ -38,6 +40,20 @@ def median_time(fn, repeat=3, sync=False):
         fn()
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
+
+
+def paired(base_fn, fn, n=7):
+    """Alternate ``base_fn`` and ``fn`` n times; the median of the per-pair time ratios (robust
+    to the drift of a shared VM, which moves both members of a pair alike)."""
+    r = []
+    for _ in range(n):
+        t = time.perf_counter()
+        base_fn()
+        tb = time.perf_counter() - t
+        t = time.perf_counter()
+        fn()
+        r.append((time.perf_counter() - t) / tb)
+    return float(np.median(r))
 
 
 def gemm_peak(n=4096, repeat=3):
@@ -135,6 +151,25 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     outd = np.empty_like(first)
     rows["d_jaxface_in_memory_out"] = median_time(lambda: rec.reconstruct(take, out=outd), 5)
     compile_s = max(0.0, first_call - rows["d_jaxface_in_memory"])
+    buf = rec.output_buffer(T)
+    t0 = time.perf_counter()
+    buf = rec.reconstruct_device(take, buf)
+    buf.block_until_ready()
+    compile_d3 = time.perf_counter() - t0
+    box = [buf]
+
+    def run_d3():
+        box[0] = rec.reconstruct_device(take, box[0])
+        box[0].block_until_ready()
+    rows["d3_jaxface_device_buffer"] = median_time(run_d3, 5)
+    compile_d3 = max(0.0, compile_d3 - rows["d3_jaxface_device_buffer"])
+    err_d3 = float(np.abs(np.asarray(box[0]) - outd).max())
+    # paired ratios against (c): alternate baseline and candidate, median of the ratios
+    outc = np.empty((V, 3 * T), np.float32)
+    gemm = lambda: np.matmul(W32, D32, out=outc)  # noqa: E731
+    ratios = {"d_out_vs_c": paired(gemm, lambda: rec.reconstruct(take, out=outd)),
+              "d3_vs_c": paired(gemm, run_d3)}
+    outc = box = buf = None
     err = float(np.abs(first - (X[None] + np.einsum("vm,tmk->tvk", rec.W,
                                                     Ct - Ct[0:1]))).max())
     first = outd = None
@@ -158,7 +193,8 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     return {
         "V": V, "M": M, "T": T, "build_s": build, "compile_s": compile_s,
         "chunk_frames": rec.chunk_frames, "max_abs_vs_f64_cm": err, "flops": flops,
-        "times_s": rows, "gemm_peak_gflops": peak,
+        "times_s": rows, "gemm_peak_gflops": peak, "paired_ratios": ratios,
+        "compile_d3_s": compile_d3, "max_abs_d3_vs_d": err_d3,
     }
 
 
@@ -231,15 +267,16 @@ def main(argv=None):
             gf = r["flops"] / t / 1e9
             print(f"| {r['V']} | {r['T']} | {k} | {t:.3f} | {r['T'] / t:,.0f} | {gf:.1f} | "
                   f"{100 * gf / peak:.0f}% | {t / c:.2f}x |")
-    print("\n| V | build (s) | compile (s) | chunk (frames) | jaxface vs (a) | (d) vs (c) | "
-          "(d, out=) vs (c) | streamed vs plain h5py | max abs vs f64 (cm) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| V | build (s) | compile (s) | chunk (frames) | jaxface (d3) vs (a) | (d) vs (c) | "
+          "(d, out=) vs (c), paired | (d3) vs (c), paired | streamed vs plain h5py | "
+          "max abs vs f64 (cm) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results["sizes"]:
         ts = r["times_s"]
         print(f"| {r['V']} | {r['build_s']:.2f} | {r['compile_s']:.2f} | {r['chunk_frames']} | "
-              f"{ts['a_scipy_refit_per_frame'] / ts['d_jaxface_in_memory']:.0f}x faster | "
+              f"{ts['a_scipy_refit_per_frame'] / ts['d3_jaxface_device_buffer']:.0f}x faster | "
               f"{ts['d_jaxface_in_memory'] / ts['c_numpy_gemm_preallocated']:.2f}x | "
-              f"{ts['d_jaxface_in_memory_out'] / ts['c_numpy_gemm_preallocated']:.2f}x | "
+              f"{r['paired_ratios']['d_out_vs_c']:.2f}x | {r['paired_ratios']['d3_vs_c']:.2f}x | "
               f"{ts['e_h5py_plain_contiguous'] / ts['e_jaxface_streamed_h5']:.0%} of plain "
               f"speed | {r['max_abs_vs_f64_cm']:.2e} |")
     ls = results["long_stream"]

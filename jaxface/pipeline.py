@@ -154,6 +154,36 @@ def deform_sharded(WT, base, Dc, sp_=None, *, post: tuple | None = None):
     return _deform(WT, base, Dc, sp_, post)
 
 
+@partial(jax.jit, static_argnames=("frames", "kernel", "cross", "masked", "post", "head"),
+         donate_argnums=(0,))
+def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None, *,
+                frames: int, kernel: str, cross: bool, masked: bool, post: tuple | None,
+                head: bool):
+    """A whole take in one call: rows [0, n) of the donated ``buf`` (Tb, V, 3) are written.
+
+    ``A``/``present`` (Tb, M, 3)/(Tb, M) are padded to the buffer's length; a loop over chunks
+    of ``frames`` frames computes each chunk's marker motion and its vertices and writes them in
+    place, so nothing but the buffer is ever of take size, no output is allocated (XLA reuses the
+    donated memory) and the trip count ``n`` is traced: one compile per buffer shape serves
+    every take that fits. The last chunk is clamped to the buffer (it may rewrite a few earlier
+    rows with the same values); rows >= n hold the padding's result.
+    """
+    Tb = buf.shape[0]
+
+    def body(j, buf):
+        s = jnp.minimum(j * frames, Tb - frames)
+        a = jax.lax.dynamic_slice_in_dim(A, s, frames, axis=0)
+        p = jax.lax.dynamic_slice_in_dim(present, s, frames, axis=0)
+        U = _deform(WT, base, _motion(cm, fp, a, p, kernel, cross, masked), sp_, post)
+        if head:
+            Rc = jax.lax.dynamic_slice_in_dim(R, s, frames, axis=0)
+            tc = jax.lax.dynamic_slice_in_dim(tr, s, frames, axis=0)
+            U = jnp.einsum("tvk,tjk->tvj", U, Rc) + tc[:, None, :]
+        return jax.lax.dynamic_update_slice_in_dim(buf, U.astype(buf.dtype), s, axis=0)
+
+    return jax.lax.fori_loop(0, (n + frames - 1) // frames, body, buf)
+
+
 def _pow2_floor(n: int) -> int:
     return 1 << max(0, int(n).bit_length() - 1)
 
@@ -547,6 +577,55 @@ class Reconstructor:
         for s, block in self.iter_chunks(pt, progress):
             out[s : s + block.shape[0]] = block
         return out
+
+    def output_buffer(self, n_frames: int) -> jax.Array:
+        """A device buffer (n_frames, V, 3) float32 for :meth:`reconstruct_device` to fill.
+
+        Reuse one buffer (of the longest take) across takes: its memory and the compiled
+        whole-take function are then reused too."""
+        if not isinstance(n_frames, int | np.integer) or n_frames < 1:
+            raise JaxfaceError(f"n_frames: expected an int >= 1, got {n_frames!r}")
+        return jnp.zeros((int(n_frames), self.n_vertices, 3), jnp.float32)
+
+    def reconstruct_device(self, take: Take, out: jax.Array | None = None,
+                           head=None) -> jax.Array:
+        """The whole take in one jitted call, into a device array; frames [0, T) are the take.
+
+        ``out``: a buffer from :meth:`output_buffer` (or a previous call) with at least T
+        frames. It is donated: its memory receives the result and it must not be used again
+        (use the returned array, which may be passed back as ``out`` for the next take).
+        Without ``out`` a (T, V, 3) buffer is allocated (and the whole-take function compiled
+        once per take length). Same numbers as :meth:`reconstruct`; on the CPU
+        ``np.asarray(result)[:T]`` is a zero-copy (read-only) view.
+        """
+        pt = self._with_head(self.prepare(take), head)
+        T, V = pt.n_frames, self.n_vertices
+        if out is None:
+            out = self.output_buffer(T)
+        elif (not isinstance(out, jax.Array) or out.ndim != 3 or out.shape[1:] != (V, 3)
+              or out.shape[0] < T or out.dtype != jnp.float32):
+            got = (f"{out.dtype} {tuple(out.shape)}" if isinstance(out, jax.Array) else
+                   f"a {type(out).__name__} (numpy output: reconstruct(take, out=...))")
+            raise JaxfaceError(f"out: expected a float32 jax.Array of shape (>= {T}, {V}, 3) "
+                               f"(see Reconstructor.output_buffer), got {got}")
+        if self._sharding is not None:
+            raise JaxfaceError("reconstruct_device: runs on one device; build the Reconstructor"
+                               " with devices=1 (or use reconstruct, which shards chunks)")
+        Tb = out.shape[0]
+        frames = min(self.chunk_frames, Tb)
+        A, pres = pt.markers, pt.present
+        if Tb > T:  # pad with the neutral frame
+            A = np.concatenate([A, np.repeat(A[self.neutral_frame][None], Tb - T, 0)])
+            pres = np.concatenate([pres, np.ones((Tb - T, pres.shape[1]), bool)])
+        R = tr = None
+        if pt.head is not None:
+            R = np.concatenate([pt.head[0], np.repeat(np.eye(3, dtype=np.float32)[None],
+                                                      Tb - T, 0)])
+            tr = np.concatenate([pt.head[1], np.zeros((Tb - T, 3), np.float32)])
+        return deform_take(out, self._W, pt.base, pt.cm, self._fill, A, pres, np.int32(T),
+                           self._sp, R, tr, frames=frames, kernel=self.cross_kernel,
+                           cross=self.cross_map, masked=not pres.all(), post=self._post,
+                           head=pt.head is not None)
 
     def reconstruct_to_h5(self, take: Take, path: str | os.PathLike, progress=None,
                           extra_attrs: dict | None = None, head=None) -> str:

@@ -77,12 +77,16 @@ class Take:
 
     def to_units(self, units: str) -> Take:
         s = scale_factor(self.units, units)
+        if s == 1.0 and normalize_unit(units) == self.units:
+            return self  # immutable: no copy, no re-validation
         if s == 1.0:
             return Take(self.markers, self.names, self.fps, normalize_unit(units), self.meta)
         return Take(self.markers * np.float32(s), self.names, self.fps, units, self.meta)
 
     def select(self, names, *, what: str = "rig") -> Take:
         """Reorder/subset to ``names``. Missing names are an error that lists them."""
+        if tuple(names) == self.names:
+            return self
         pos = {n: i for i, n in enumerate(self.names)}
         lacking = [n for n in names if n not in pos]
         if lacking:

@@ -271,3 +271,63 @@ def test_write_failure_propagates_and_leaves_no_file(tmp_path, demo, demo_rec, m
     with pytest.raises(OSError, match="disk full"):
         demo_rec.reconstruct_to_h5(demo.take, tmp_path / "o.h5")
     assert not list(tmp_path.iterdir())
+
+
+def test_reconstruct_device_equals_reconstruct_and_reuses_buffer(demo):
+    """The whole-take call (one jit, donated buffer) gives the chunked path's numbers; a buffer
+    reused for shorter takes needs no recompile."""
+    import jax
+
+    from jaxface.pipeline import deform_take
+
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    full = rec.reconstruct(demo.take)
+    P = rec.reconstruct_device(demo.take)  # fresh (T, V, 3) buffer
+    assert isinstance(P, jax.Array) and P.shape == full.shape
+    np.testing.assert_allclose(np.asarray(P), full, atol=2e-6)
+    buf = rec.output_buffer(demo.take.n_frames)
+    buf = rec.reconstruct_device(demo.take, buf)
+    n = deform_take._cache_size()
+    for T in (77, 101, 5):  # partial last chunk, several chunks, one short chunk
+        short = demo.take.frames(0, T)
+        buf = rec.reconstruct_device(short, buf)
+        np.testing.assert_allclose(np.asarray(buf)[:T], rec.reconstruct(short), atol=2e-6)
+    assert deform_take._cache_size() == n
+    # a take with gaps (the masked fill runs inside the loop)
+    m = demo.take.markers.copy()
+    m[30:40, [3, 17]] = np.nan
+    gap = jaxface.Take(m, demo.take.names, 60.0, "mm")
+    buf = rec.reconstruct_device(gap, buf)
+    np.testing.assert_allclose(np.asarray(buf), rec.reconstruct(gap), atol=2e-6)
+
+
+def test_reconstruct_device_head_motion_and_post_operator(demo):
+    from jaxface.stabilize import Stabilization
+
+    T = demo.take.n_frames
+    ang = np.radians(np.linspace(0, 10, T))
+    R = np.zeros((T, 3, 3))
+    R[:, 0, 0] = R[:, 2, 2] = np.cos(ang)
+    R[:, 0, 2], R[:, 2, 0] = np.sin(ang), -np.sin(ang)
+    R[:, 1, 1] = 1
+    tr = np.zeros((T, 3))
+    tr[:, 1] = np.linspace(0, 5, T)
+    head = Stabilization(demo.take, R, tr, (), np.full(T, -1), np.zeros(T), keep=True)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig)
+    np.testing.assert_allclose(np.asarray(rec.reconstruct_device(demo.take, head=head)),
+                               rec.reconstruct(demo.take, head=head), atol=5e-6)
+    ring = jaxface.Reconstructor(demo.mesh, demo.rig, method="onering")
+    np.testing.assert_allclose(np.asarray(ring.reconstruct_device(demo.take)),
+                               ring.reconstruct(demo.take), atol=5e-6)
+
+
+def test_reconstruct_device_errors(demo, demo_rec):
+    V = demo.mesh.n_vertices
+    with pytest.raises(ValueError, match=rf"out: expected a float32 jax.Array of shape "
+                       rf"\(>= 120, {V}, 3\).*got float32 \(50, {V}, 3\)"):
+        demo_rec.reconstruct_device(demo.take, demo_rec.output_buffer(50))
+    with pytest.raises(ValueError,
+                       match=r"out: expected a float32 jax.Array.*got a ndarray \(numpy output"):
+        demo_rec.reconstruct_device(demo.take, np.zeros((120, V, 3), np.float32))
+    with pytest.raises(ValueError, match=r"n_frames: expected an int >= 1, got 0"):
+        demo_rec.output_buffer(0)
