@@ -163,18 +163,27 @@ def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None,
 
     ``A``/``present`` (Tb, M, 3)/(Tb, M) are padded to the buffer's length; a loop over chunks
     of ``frames`` frames computes each chunk's marker motion and its vertices and writes them in
-    place, so nothing but the buffer is ever of take size, no output is allocated (XLA reuses the
+    place (the marker motion, (Tb, M, 3), is computed first in blocks of 256 frames), so
+    nothing but the buffer is ever of take size, no output is allocated (XLA reuses the
     donated memory) and the trip count ``n`` is traced: one compile per buffer shape serves
     every take that fits. The last chunk is clamped to the buffer (it may rewrite a few earlier
     rows with the same values); rows >= n hold the padding's result.
     """
     Tb = buf.shape[0]
+    S = min(256, Tb)  # marker motion in blocks of S frames first (small (S, M, M) temporaries)
+
+    def motion(j, D):
+        s = jnp.minimum(j * S, Tb - S)
+        a = jax.lax.dynamic_slice_in_dim(A, s, S, axis=0)
+        p = jax.lax.dynamic_slice_in_dim(present, s, S, axis=0)
+        return jax.lax.dynamic_update_slice_in_dim(
+            D, _motion(cm, fp, a, p, kernel, cross, masked), s, axis=0)
+
+    D = jax.lax.fori_loop(0, (n + S - 1) // S, motion, jnp.zeros(A.shape, jnp.float32))
 
     def body(j, buf):
         s = jnp.minimum(j * frames, Tb - frames)
-        a = jax.lax.dynamic_slice_in_dim(A, s, frames, axis=0)
-        p = jax.lax.dynamic_slice_in_dim(present, s, frames, axis=0)
-        U = _deform(WT, base, _motion(cm, fp, a, p, kernel, cross, masked), sp_, post)
+        U = _deform(WT, base, jax.lax.dynamic_slice_in_dim(D, s, frames, axis=0), sp_, post)
         if head:
             Rc = jax.lax.dynamic_slice_in_dim(R, s, frames, axis=0)
             tc = jax.lax.dynamic_slice_in_dim(tr, s, frames, axis=0)
