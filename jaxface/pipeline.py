@@ -167,7 +167,8 @@ def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None,
     nothing but the buffer is ever of take size, no output is allocated (XLA reuses the
     donated memory) and the trip count ``n`` is traced: one compile per buffer shape serves
     every take that fits. The last chunk is clamped to the buffer (it may rewrite a few earlier
-    rows with the same values); rows >= n hold the padding's result.
+    rows with the same values); rows >= n hold the padding's result. Returns the buffer and
+    the marker motion D (Tb, M, 3).
     """
     Tb = buf.shape[0]
     S = min(256, Tb)  # marker motion in blocks of S frames first (small (S, M, M) temporaries)
@@ -190,7 +191,7 @@ def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None,
             U = jnp.einsum("tvk,tjk->tvj", U, Rc) + tc[:, None, :]
         return jax.lax.dynamic_update_slice_in_dim(buf, U.astype(buf.dtype), s, axis=0)
 
-    return jax.lax.fori_loop(0, (n + frames - 1) // frames, body, buf)
+    return jax.lax.fori_loop(0, (n + frames - 1) // frames, body, buf), D
 
 
 def _pow2_floor(n: int) -> int:
@@ -341,6 +342,11 @@ class Reconstructor:
             self.chunk_frames = max(n_dev, (self.chunk_frames // n_dev) * n_dev)
             self._W = jax.device_put(self._W, rep)
         self.motion_frames = 256
+        # whole-take path: blocks of several chunks (16 x chunk_bytes), three reusable buffers
+        self.block_frames = int(max(self.chunk_frames, min(
+            4096, _pow2_floor(max(1, 16 * self.chunk_bytes // (V * 12))))))
+        self._pool: list = []
+        self._pool_lock = threading.Lock()
         self.pipeline_depth = 3  # chunks in flight (measured best for streaming to HDF5)
 
     def with_neutral_frame(self, neutral_frame: int) -> Reconstructor:
@@ -583,7 +589,9 @@ class Reconstructor:
         elif out.shape != shape or out.dtype != np.float32:
             raise JaxfaceError(f"out: expected a float32 array of shape {shape}, got "
                                f"{out.dtype} {out.shape}")
-        for s, block in self.iter_chunks(pt, progress):
+        it = (self.iter_chunks(pt, progress) if self._sharding is not None
+              else self._iter_blocks(pt, progress))
+        for s, block in it:
             out[s : s + block.shape[0]] = block
         return out
 
@@ -620,21 +628,76 @@ class Reconstructor:
         if self._sharding is not None:
             raise JaxfaceError("reconstruct_device: runs on one device; build the Reconstructor"
                                " with devices=1 (or use reconstruct, which shards chunks)")
-        Tb = out.shape[0]
-        frames = min(self.chunk_frames, Tb)
-        A, pres = pt.markers, pt.present
-        if Tb > T:  # pad with the neutral frame
-            A = np.concatenate([A, np.repeat(A[self.neutral_frame][None], Tb - T, 0)])
-            pres = np.concatenate([pres, np.ones((Tb - T, pres.shape[1]), bool)])
+        return self._run_block(out, pt, 0, T)[0]
+
+    def _run_block(self, buf, pt: PreparedTake, start: int, n: int):
+        """Dispatch frames [start, start + n) of a prepared take into the donated ``buf``
+        (asynchronous); returns (buf, marker motion) as device arrays."""
+        Tb = buf.shape[0]
+        A, pres = pt.markers[start : start + n], pt.present[start : start + n]
+        if Tb > n:  # pad with the neutral frame
+            A = np.concatenate([A, np.repeat(pt.markers[self.neutral_frame][None], Tb - n, 0)])
+            pres = np.concatenate([pres, np.ones((Tb - n, pres.shape[1]), bool)])
         R = tr = None
         if pt.head is not None:
-            R = np.concatenate([pt.head[0], np.repeat(np.eye(3, dtype=np.float32)[None],
-                                                      Tb - T, 0)])
-            tr = np.concatenate([pt.head[1], np.zeros((Tb - T, 3), np.float32)])
-        return deform_take(out, self._W, pt.base, pt.cm, self._fill, A, pres, np.int32(T),
-                           self._sp, R, tr, frames=frames, kernel=self.cross_kernel,
-                           cross=self.cross_map, masked=not pres.all(), post=self._post,
-                           head=pt.head is not None)
+            eye = np.repeat(np.eye(3, dtype=np.float32)[None], Tb - n, 0)
+            R = np.concatenate([pt.head[0][start : start + n], eye])
+            tr = np.concatenate([pt.head[1][start : start + n], np.zeros((Tb - n, 3), np.float32)])
+        return deform_take(buf, self._W, pt.base, pt.cm, self._fill, A, pres, np.int32(n),
+                           self._sp, R, tr, frames=min(self.chunk_frames, Tb),
+                           kernel=self.cross_kernel, cross=self.cross_map,
+                           masked=not pres.all(), post=self._post, head=pt.head is not None)
+
+    def _acquire(self):
+        with self._pool_lock:
+            if self._pool:
+                return self._pool.pop()
+        return jnp.zeros((self.block_frames, self.n_vertices, 3), jnp.float32)
+
+    def _release(self, buf) -> None:
+        if buf is not None and not buf.is_deleted():
+            with self._pool_lock:
+                if len(self._pool) < 3:
+                    self._pool.append(buf)
+
+    def _iter_blocks(self, pt: PreparedTake, progress=None, motion_out=None):
+        """Yield ``(start, view (n, V, 3))`` block by block (single device).
+
+        Device buffers of ``block_frames`` frames (kept by the Reconstructor, so repeated takes
+        allocate nothing) rotate: block k + 1 is computed while the consumer handles block k.
+        A view is valid until the next item is requested; a consumer that keeps one makes JAX
+        copy instead of reusing the memory (still correct, only slower)."""
+        T, B = pt.n_frames, self.block_frames
+        bar = _progress(progress, T)
+        starts = list(range(0, T, B))
+        # three buffers: block k + 1 computes while block k is handed out and the consumer may
+        # still hold its view of block k - 1 (a loop variable is rebound only on the next item)
+        bufs = [self._acquire() for _ in range(min(3, len(starts)))]
+        try:
+            res = self._run_block(bufs[0], pt, 0, min(B, T))
+            bufs[0] = None
+            for k, s in enumerate(starts):
+                n = min(B, T - s)
+                nxt = None
+                if k + 1 < len(starts):
+                    s1, i1 = starts[k + 1], (k + 1) % len(bufs)
+                    nxt = self._run_block(bufs[i1], pt, s1, min(B, T - s1))
+                    bufs[i1] = None
+                out, D = res
+                if motion_out is not None:
+                    motion_out[s : s + n] = np.asarray(D)[:n]
+                view = np.asarray(out)[:n]
+                yield s, view
+                del view
+                bufs[k % len(bufs)] = out
+                res = nxt
+                if bar is not None:
+                    bar.update(n)
+        finally:
+            for b in bufs:
+                self._release(b)
+            if bar is not None:
+                bar.close()
 
     def reconstruct_to_h5(self, take: Take, path: str | os.PathLike, progress=None,
                           extra_attrs: dict | None = None, head=None) -> str:
@@ -661,7 +724,11 @@ class Reconstructor:
             chunk_frames=self._chunk_size(pt.n_frames), extra=extra,
         ) as w:
             motion = np.zeros((pt.n_frames, self.n_markers, 3), np.float32)
-            _write_overlapped(w, self.iter_chunks(pt, progress, motion_out=motion))
+            if self._sharding is not None:
+                _write_overlapped(w, self.iter_chunks(pt, progress, motion_out=motion))
+            else:  # the next block computes (XLA threads) while this one is written
+                for s, block in self._iter_blocks(pt, progress, motion_out=motion):
+                    w.write(s, block)
             # the linear structure of the result, for exact subspace exports (glTF morphs):
             # vertices = base + operator @ marker_motion (before any re-applied head motion)
             g = w.f["animation"]

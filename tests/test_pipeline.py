@@ -156,7 +156,7 @@ def test_interrupted_write_leaves_no_file(tmp_path, demo, demo_rec, monkeypatch)
         yield 0, np.zeros((1, demo.mesh.n_vertices, 3), np.float32)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(demo_rec, "iter_chunks", boom)
+    monkeypatch.setattr(demo_rec, "_iter_blocks", boom)
     with pytest.raises(KeyboardInterrupt):
         demo_rec.reconstruct_to_h5(demo.take, out)
     assert not out.exists() and not list(tmp_path.iterdir())
@@ -331,3 +331,31 @@ def test_reconstruct_device_errors(demo, demo_rec):
         demo_rec.reconstruct_device(demo.take, np.zeros((120, V, 3), np.float32))
     with pytest.raises(ValueError, match=r"n_frames: expected an int >= 1, got 0"):
         demo_rec.output_buffer(0)
+
+
+def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
+    """reconstruct/reconstruct_to_h5 run the whole-take kernel in blocks over two reusable
+    device buffers: same numbers as the per-chunk path, for several blocks with a partial last
+    one, with no allocation and no compile for a second take."""
+    from jaxface.pipeline import deform_take
+
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=2 * demo.mesh.n_vertices * 12)
+    assert (rec.chunk_frames, rec.block_frames) == (2, 32)  # 120 frames: 4 blocks, last of 24
+    ref = np.concatenate([b for _, b in rec.iter_chunks(demo.take)])
+    P = rec.reconstruct(demo.take)
+    np.testing.assert_allclose(P, ref, atol=2e-6)
+    ptrs = sorted(b.unsafe_buffer_pointer() for b in rec._pool)
+    n = deform_take._cache_size()
+    P2 = rec.reconstruct(demo.take.frames(0, 77))
+    np.testing.assert_allclose(P2, ref[:77], atol=2e-6)
+    assert sorted(b.unsafe_buffer_pointer() for b in rec._pool) == ptrs  # memory reused
+    assert deform_take._cache_size() == n
+    out = tmp_path / "b.h5"
+    rec.reconstruct_to_h5(demo.take, out)
+    with jaxface.open_result(out) as r:
+        np.testing.assert_array_equal(r.vertices[:], P)
+        motion = r.file["animation/marker_motion"][:]
+    pt = rec.prepare(demo.take)
+    np.testing.assert_allclose(motion[50:51], np.asarray(jaxface.pipeline.marker_motion(
+        pt.cm, rec._fill, pt.markers[50:51], pt.present[50:51], kernel="linear", cross=True,
+        masked=False)), atol=1e-6)

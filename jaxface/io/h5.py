@@ -122,11 +122,14 @@ class ResultWriter:
         n = block.shape[0]
         cf = self.chunk_frames
         T = self.dset.shape[0]
-        if self._direct and start % cf == 0 and (n == cf or start + n == T) and n <= cf:
-            b = np.ascontiguousarray(block, dtype=np.float32)
-            if n < cf:
-                b = np.concatenate([b, np.zeros((cf - n,) + b.shape[1:], np.float32)])
-            self.dset.id.write_direct_chunk((start, 0, 0), b)
+        if self._direct and start % cf == 0 and (n % cf == 0 or start + n == T):
+            block = np.ascontiguousarray(block, dtype=np.float32)
+            for i in range(0, n, cf):
+                b = block[i : i + cf]
+                if b.shape[0] < cf:
+                    b = np.concatenate([b, np.zeros((cf - b.shape[0],) + b.shape[1:],
+                                                    np.float32)])
+                self.dset.id.write_direct_chunk((start + i, 0, 0), b)
         else:
             self.dset[start : start + n] = block
         self.written = max(self.written, start + n)
