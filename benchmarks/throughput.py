@@ -12,9 +12,13 @@ For V ~ 5,000 and ~25,000 vertices (procedural face), M = 60 markers, T = 3,600 
   (d3) jaxface whole take in one jitted call into a reused (donated) device buffer
        (Reconstructor.reconstruct_device), the JAX analogue of (c)'s preallocated output
   (e) jaxface streamed to HDF5 (T = 3,600, and T = 36,000 in a child process for peak RSS)
-      against plain h5py writing the same bytes into a contiguous dataset
+      against plain h5py writing the same bytes into a contiguous dataset: alternating pairs,
+      each into a new file after os.sync()
 and a large square float32 matmul for this machine's GEMM peak. Medians of several runs;
 compile time reported separately; every JAX result is block_until_ready'd (np.asarray).
+Ratios marked "paired" alternate baseline and candidate and take the median of the per-pair
+ratios: on a shared VM whose speed drifts by 1.5-4x this is far steadier than a ratio of
+medians taken minutes apart.
 """
 
 from __future__ import annotations
@@ -97,7 +101,6 @@ def rss_mb():
 
 
 def bench_size(V_target, T, peak, quick, tmpdir):
-    import h5py
     import jax
     from scipy.interpolate import RBFInterpolator
 
@@ -174,21 +177,12 @@ def bench_size(V_target, T, peak, quick, tmpdir):
                                                     Ct - Ct[0:1]))).max())
     first = outd = None
 
-    # (e) streamed to HDF5 vs plain h5py contiguous write of the same bytes
-    path = os.path.join(tmpdir, "stream.h5")
-    rows["e_jaxface_streamed_h5"] = median_time(lambda: rec.reconstruct_to_h5(take, path), 3,
-                                                sync=True)
-    block = np.ones((rec.chunk_frames, V, 3), np.float32)
-    def plain():
-        with h5py.File(os.path.join(tmpdir, "plain.h5"), "w") as f:
-            d = f.create_dataset("v", shape=(T, V, 3), dtype=np.float32)
-            for s in range(0, T, block.shape[0]):
-                n = min(block.shape[0], T - s)
-                d[s : s + n] = block[:n]
-    rows["e_h5py_plain_contiguous"] = median_time(plain, 3, sync=True)
-    for p in ("stream.h5", "plain.h5"):
-        if os.path.exists(os.path.join(tmpdir, p)):
-            os.remove(os.path.join(tmpdir, p))
+    # (e) streamed to HDF5 vs plain h5py contiguous write of the same bytes; alternating pairs,
+    # each into a new file from a clean page cache (os.sync), median of the per-pair ratios
+    e = stream_pairs(rec, take, V, T, tmpdir, 3)
+    rows["e_jaxface_streamed_h5"] = e["stream_s"]
+    rows["e_h5py_plain_contiguous"] = e["plain_h5py_s"]
+    ratios["e_plain_over_stream"] = e["plain_over_stream"]
     jax.clear_caches()
     return {
         "V": V, "M": M, "T": T, "build_s": build, "compile_s": compile_s,
@@ -198,35 +192,53 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     }
 
 
-def stream_child(V_target, T, path):
-    """Run in a child: stream a long take to HDF5 and report wall time and peak RSS."""
+def plain_write(path, T, V, chunk_frames):
+    block = np.ones((chunk_frames, V, 3), np.float32)
     import h5py
 
+    with h5py.File(path, "w") as f:
+        d = f.create_dataset("v", shape=(T, V, 3), dtype=np.float32)
+        for s in range(0, T, chunk_frames):
+            n = min(chunk_frames, T - s)
+            d[s : s + n] = block[:n]
+
+
+def stream_pairs(rec, take, V, T, tmpdir, pairs):
+    """Alternate jaxface streaming and a plain h5py contiguous write of the same bytes, each
+    into a new file after os.sync(); medians and the median per-pair speed ratio."""
+    ours, plain, ratio = [], [], []
+    for _ in range(pairs):
+        ts = []
+        for kind in ("plain", "ours"):
+            path = os.path.join(tmpdir, kind + ".h5")
+            os.sync()
+            t = time.perf_counter()
+            if kind == "ours":
+                rec.reconstruct_to_h5(take, path)
+            else:
+                plain_write(path, T, V, rec.chunk_frames)
+            ts.append(time.perf_counter() - t)
+            os.remove(path)
+        plain.append(ts[0])
+        ours.append(ts[1])
+        ratio.append(ts[0] / ts[1])
+    return {"stream_s": float(np.median(ours)), "plain_h5py_s": float(np.median(plain)),
+            "plain_over_stream": float(np.median(ratio)), "pairs": pairs}
+
+
+def stream_child(V_target, T, tmpdir, pairs):
+    """Run in a child: stream a long take to HDF5 (alternating with plain h5py) and report
+    wall times and peak RSS."""
     import jaxface
 
     mesh, rig, take = scene(V_target, T)
     rec = jaxface.Reconstructor(mesh, rig)
     rec.reconstruct(take.frames(0, 64))  # compile
     base = rss_mb()
-    os.sync()
-    t = time.perf_counter()
-    rec.reconstruct_to_h5(take, path)
-    dt = time.perf_counter() - t
-    rss = rss_mb()
-    os.remove(path)
-    block = np.ones((rec.chunk_frames, mesh.n_vertices, 3), np.float32)
-    os.sync()
-    t = time.perf_counter()
-    with h5py.File(path, "w") as f:
-        d = f.create_dataset("v", shape=(T, mesh.n_vertices, 3), dtype=np.float32)
-        for s in range(0, T, block.shape[0]):
-            n = min(block.shape[0], T - s)
-            d[s : s + n] = block[:n]
-    dplain = time.perf_counter() - t
-    os.remove(path)
-    return {"V": mesh.n_vertices, "T": T, "stream_s": dt, "plain_h5py_s": dplain,
-            "peak_rss_mb": rss, "rss_before_stream_mb": base,
-            "bytes": T * mesh.n_vertices * 12}
+    r = stream_pairs(rec, take, mesh.n_vertices, T, tmpdir, pairs)
+    r.update({"V": mesh.n_vertices, "T": T, "peak_rss_mb": rss_mb(),
+              "rss_before_stream_mb": base, "bytes": T * mesh.n_vertices * 12})
+    return r
 
 
 def main(argv=None):
@@ -234,10 +246,12 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
     ap.add_argument("--json", default="benchmarks/results/throughput.json")
-    ap.add_argument("--child", nargs=3, metavar=("V", "T", "PATH"), help=argparse.SUPPRESS)
+    ap.add_argument("--child", nargs=4, metavar=("V", "T", "DIR", "PAIRS"),
+                    help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        print(json.dumps(stream_child(int(a.child[0]), int(a.child[1]), a.child[2])))
+        print(json.dumps(stream_child(int(a.child[0]), int(a.child[1]), a.child[2],
+                                      int(a.child[3]))))
         return 0
     sizes = [(2000, 600)] if a.quick else [(5000, 3600), (25000, 3600)]
     long_T = 3000 if a.quick else 36000
@@ -253,8 +267,8 @@ def main(argv=None):
         for V, T in sizes:
             results["sizes"].append(bench_size(V, T, peak, a.quick, tmp))
         out = subprocess.run(
-            [sys.executable, __file__, "--child", str(long_V), str(long_T),
-             os.path.join(tmp, "long.h5")], capture_output=True, text=True, check=True)
+            [sys.executable, __file__, "--child", str(long_V), str(long_T), tmp,
+             "1" if a.quick else "3"], capture_output=True, text=True, check=True)
         results["long_stream"] = json.loads(out.stdout.strip().splitlines()[-1])
 
     print(f"\nGEMM peak (numpy float32 square matmul): {peak:.1f} GFLOP/s; "
@@ -277,14 +291,15 @@ def main(argv=None):
               f"{ts['a_scipy_refit_per_frame'] / ts['d3_jaxface_device_buffer']:.0f}x faster | "
               f"{ts['d_jaxface_in_memory'] / ts['c_numpy_gemm_preallocated']:.2f}x | "
               f"{r['paired_ratios']['d_out_vs_c']:.2f}x | {r['paired_ratios']['d3_vs_c']:.2f}x | "
-              f"{ts['e_h5py_plain_contiguous'] / ts['e_jaxface_streamed_h5']:.0%} of plain "
+              f"{r['paired_ratios']['e_plain_over_stream']:.0%} of plain "
               f"speed | {r['max_abs_vs_f64_cm']:.2e} |")
     ls = results["long_stream"]
     gb = ls["bytes"] / 1e9
     print(f"\nLong take streamed to HDF5: V={ls['V']}, T={ls['T']} ({gb:.1f} GB): "
           f"{ls['stream_s']:.1f} s ({ls['T'] / ls['stream_s']:,.0f} frames/s, "
-          f"{gb / ls['stream_s']:.2f} GB/s) vs plain h5py {ls['plain_h5py_s']:.1f} s -> "
-          f"{ls['plain_h5py_s'] / ls['stream_s']:.0%} of plain h5py speed; "
+          f"{gb / ls['stream_s']:.2f} GB/s) vs plain h5py {ls['plain_h5py_s']:.1f} s (medians "
+          f"of {ls['pairs']} alternating pairs) -> {ls['plain_over_stream']:.0%} of plain h5py "
+          "speed (median per-pair ratio); "
           f"peak RSS {ls['peak_rss_mb']:.0f} MB")
     os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
     with open(a.json, "w") as fh:
