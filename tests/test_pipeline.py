@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -359,3 +361,16 @@ def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
     np.testing.assert_allclose(motion[50:51], np.asarray(jaxface.pipeline.marker_motion(
         pt.cm, rec._fill, pt.markers[50:51], pt.present[50:51], kernel="linear", cross=True,
         masked=False)), atol=1e-6)
+
+
+def test_partial_path_is_fresh_and_beside_target(tmp_path):
+    """Temporary outputs are created fresh (truncating an existing empty file makes ext4 flush
+    the whole file on close), beside the target, with its extension."""
+    from jaxface.io import partial_path
+
+    target = tmp_path / "take.h5"
+    names = {partial_path(target) for _ in range(50)}
+    assert len(names) == 50
+    for n in names:
+        assert not os.path.exists(n) and os.path.dirname(n) == str(tmp_path)
+        assert os.path.basename(n).startswith(".take.partial-") and n.endswith(".h5")

@@ -3,9 +3,26 @@
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import tempfile
 from contextlib import contextmanager
+
+
+def partial_path(path, ext: str | None = None) -> str:
+    """A unique, not yet existing ``.NAME.partial-XXXX`` path beside ``path``.
+
+    The file is not created: a writer that creates it fresh avoids truncating an existing
+    (empty) file, which on ext4 (``auto_da_alloc``) forces a write-back of the whole file on
+    close (about 0.3 s per GB here)."""
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    base, e = os.path.splitext(os.path.basename(path))
+    ext = e if ext is None else ext
+    while True:
+        tmp = os.path.join(d, f".{base}.partial-{secrets.token_hex(6)}{ext}")
+        if not os.path.lexists(tmp):
+            return tmp
 
 
 @contextmanager
@@ -20,8 +37,7 @@ def atomic_output(path, folder: bool = False):
     if folder:
         tmp = tempfile.mkdtemp(prefix=f".{base}.partial-", dir=d)
     else:
-        fd, tmp = tempfile.mkstemp(prefix=f".{base}.partial-", suffix=ext, dir=d)
-        os.close(fd)
+        tmp = partial_path(path)
     try:
         yield tmp
         if folder:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 
 import h5py
@@ -63,11 +62,10 @@ class ResultWriter:
         d = os.path.dirname(os.path.abspath(self.path))
         if not os.path.isdir(d):
             raise JaxfaceError(f"output: folder does not exist: {d}")
-        fd, self.tmp = tempfile.mkstemp(
-            prefix="." + os.path.basename(self.path) + ".partial-", dir=d
-        )
-        os.close(fd)
-        self.f = h5py.File(self.tmp, "w")
+        from . import partial_path
+
+        self.tmp = partial_path(self.path)
+        self.f = h5py.File(self.tmp, "w-")  # created fresh (see partial_path)
         f = self.f
         f.attrs["format"] = FORMAT
         f.attrs["version"] = VERSION
