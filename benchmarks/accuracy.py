@@ -60,10 +60,15 @@ def methods(layout_regions, names):
         "onering smooth k=3": dict(method="onering", reading="smooth", iterations=3),
         "onering smooth k=3 (sparse apply)": dict(method="onering", reading="smooth",
                                                   iterations=3, apply="sparse"),
-        "surface": dict(method="surface"),
+        "surface": dict(method="surface"),  # thin plate in tension, 10 mm (default)
+        "surface tension 6 mm": dict(method="surface", tension_mm=6.0),
+        "surface tension 15 mm": dict(method="surface", tension_mm=15.0),
+        "surface biharmonic (no tension)": dict(method="surface", tension_mm=None),
         "surface bdist (RBF on biharmonic distance)": dict(method="surface", variant="bdist"),
         "surface blend 0.3 biharmonic + 0.7 bdist": dict(method="surface", variant="blend",
-                                                          blend=0.3),
+                                                          blend=0.3, tension_mm=None),
+        "surface blend 0.7 tension + 0.3 bdist": dict(method="surface", variant="blend",
+                                                       blend=0.7),
     }
 
 

@@ -9,7 +9,7 @@
     rec.reconstruct_to_h5(take, "out.h5")     # streamed, same numbers
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from . import synth
 from .errors import FileFormatError, JaxfaceError, RigError, SingularSystemError

@@ -22,11 +22,16 @@ def test_exact_at_control_points_and_constant_motion(scene, surf):
     np.testing.assert_allclose(surf.W.sum(axis=1), 1.0, atol=1e-8)  # constants reproduced
 
 
-def test_linear_motion_reproduced_away_from_borders(scene, surf):
+@pytest.mark.parametrize("tension_mm, bound", [(None, 0.05), (10.0, 0.08)])
+def test_linear_motion_reproduced_away_from_borders(scene, surf, tension_mm, bound):
+    """Pure biharmonic: linear functions are reproduced away from borders (5 % here on the
+    curved demo face); the default thin plate in tension (a membrane term) nearly so."""
+    rec = surf if tension_mm == 10.0 else jaxface.Reconstructor(
+        scene.mesh, scene.rig, method="surface", cross_map=False, tension_mm=tension_mm)
     X = scene.mesh.vertices
-    C = surf.control_points
+    C = rec.control_points
     L = np.array([[0.02, 0.01, 0.0], [0.0, 0.03, 0.01], [0.01, 0.0, 0.02]])
-    U = surf.W @ (C @ L.T)
+    U = rec.W @ (C @ L.T)
     err = np.linalg.norm(U - X @ L.T, axis=1)
     # distance to the nearest border (outer, slit, eyes) over the surface
     from jaxface.regions import geodesic_from
@@ -35,8 +40,7 @@ def test_linear_motion_reproduced_away_from_borders(scene, surf):
     d = geodesic_from(scene.mesh, border)
     inner = d > 2.5
     scale = np.linalg.norm(X @ L.T - (X @ L.T).mean(0), axis=1).max()
-    print(err[inner].max() / scale, err[~inner].max() / scale)
-    assert err[inner].max() < 0.05 * scale, err[inner].max() / scale
+    assert err[inner].max() < bound * scale, err[inner].max() / scale
 
 
 def test_separate_lips_do_not_move_each_other():
@@ -142,3 +146,33 @@ def test_surface_variants_interpolate(scene, variant):
     np.testing.assert_allclose(rec.W.sum(axis=1), 1.0, atol=1e-8)
     with pytest.raises(ValueError, match="variant must be biharmonic, bdist or blend"):
         jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", variant="x")
+
+
+@needs_ict
+def test_ict_default_surface_beats_rbf_on_every_expression(ict_face):
+    """The default (thin plate in tension, 10 mm) beats Euclidean RBF on the mean and the p95
+    of every preset expression over the covered face, 68 landmarks (docs/methods.md)."""
+    from jaxface.blendshapes import PRESET_GROUPS
+    from jaxface.metrics import covered_mask
+
+    mesh, idx, names, deltas = ict_face
+    rig = jaxface.Rig(tuple(f"LM{i:02d}" for i in range(68)), idx, units="cm")
+    cov = covered_mask(mesh.vertices, mesh.vertices[idx], 15.0, "cm")
+    W = {m: jaxface.Reconstructor(mesh, rig, method=m, cross_map=False).W
+         for m in ("rbf", "surface")}
+    for group, shapes in PRESET_GROUPS.items():
+        d = sum(deltas[names.index(n)].astype(np.float64) for n in shapes)
+        stats = {}
+        for m, Wm in W.items():
+            e = np.linalg.norm(Wm @ d[idx] - d, axis=1)[cov] * 10
+            stats[m] = (e.mean(), np.percentile(e, 95))
+        assert stats["surface"][0] < stats["rbf"][0] and stats["surface"][1] < stats["rbf"][1], (
+            group, stats)
+
+
+def test_surface_tension_errors(scene):
+    with pytest.raises(ValueError, match=r"tension_mm must be a positive length in mm or None "
+                       r"\(pure biharmonic\), got -1"):
+        jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", tension_mm=-1)
+    with pytest.raises(ValueError, match=r"alpha must be in \[0, 1\], got 2"):
+        jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", alpha=2)

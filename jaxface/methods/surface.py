@@ -1,9 +1,14 @@
 """``method="surface"``: topology-aware interpolation over the mesh surface (beyond the paper).
 
 The vertex motion ``u`` minimises the discrete energy ``u^T Q u`` subject to ``B u = d`` at the
-control points, with
+control points, with the thin-plate-in-tension energy (default)
 
-    Q = alpha * L M^-1 L + (1 - alpha) * L        (alpha=1: biharmonic, 0: harmonic)
+    Q = L M^-1 L + L / ell^2                      (ell = tension_mm, in mesh units)
+
+a biharmonic (thin plate) energy plus a harmonic (membrane) term: below the tension length
+``ell`` the interpolant behaves like a membrane, above it like a plate (the surface analogue of
+splines in tension; ``tension_mm=None`` is the pure biharmonic energy). The legacy form
+``Q = alpha L M^-1 L + (1 - alpha) L`` is available with ``alpha`` (it depends on the mesh units).
 
 ``L`` the cotangent Laplacian of the intrinsic Delaunay triangulation (``robust-laplacian``; quads
 are triangulated for the operator only) and ``M`` the lumped mass, with natural boundary
@@ -94,15 +99,26 @@ def bdist_operator(ctx: BuildContext, eigenpairs: int = 300) -> np.ndarray:
     return W
 
 
+#: default tension length (mm): the best on the ICT face with 68 landmarks (docs/methods.md)
+TENSION_MM = 10.0
+
+
 @register("surface")
-def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = True,
-          variant: str = "biharmonic", blend: float = 0.3, eigenpairs: int = 300
-          ) -> MethodOperator:
+def build(ctx: BuildContext, tension_mm: float | None = TENSION_MM, alpha: float | None = None,
+          pin_free_components: bool = True, variant: str = "biharmonic", blend: float = 0.3,
+          eigenpairs: int = 300) -> MethodOperator:
     """``variant``: ``"biharmonic"`` (the energy minimiser, default), ``"bdist"`` (RBF on
-    biharmonic distance), or ``"blend"``: ``blend * biharmonic + (1 - blend) * bdist`` (both
-    interpolate the control points, so the blend does too)."""
-    if not 0.0 <= float(alpha) <= 1.0:
+    biharmonic distance), or ``"blend"``: ``blend * energy + (1 - blend) * bdist`` (both
+    interpolate the control points, so the blend does too).
+
+    ``tension_mm``: tension length of the energy ``L M^-1 L + L / ell^2`` in mm (converted to
+    the rig's units); ``None`` for the pure biharmonic energy. ``alpha`` (legacy, overrides
+    ``tension_mm``): ``alpha L M^-1 L + (1 - alpha) L``."""
+    if alpha is not None and not 0.0 <= float(alpha) <= 1.0:
         raise JaxfaceError(f"method 'surface': alpha must be in [0, 1], got {alpha!r}")
+    if tension_mm is not None and not (np.isfinite(float(tension_mm)) and float(tension_mm) > 0):
+        raise JaxfaceError(f"method 'surface': tension_mm must be a positive length in mm or "
+                           f"None (pure biharmonic), got {tension_mm!r}")
     if variant not in ("biharmonic", "bdist", "blend"):
         raise JaxfaceError(f"method 'surface': variant must be biharmonic, bdist or blend, "
                            f"got {variant!r}")
@@ -160,7 +176,18 @@ def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = Tru
         raise JaxfaceError(f"rig.pinned: vertex {int(clash[0])} is pinned and carries a marker")
     L, Mm = laplacian(mesh)
     Minv = sp.diags(1.0 / Mm.diagonal())
-    Q = float(alpha) * (L @ Minv @ L) + (1.0 - float(alpha)) * L
+    if alpha is not None:
+        Q = float(alpha) * (L @ Minv @ L) + (1.0 - float(alpha)) * L
+        energy = {"alpha": float(alpha)}
+    elif tension_mm is None:
+        Q = L @ Minv @ L
+        energy = {"tension_mm": None}
+    else:
+        from ..units import scale_factor
+
+        ell = float(tension_mm) * scale_factor("mm", rig.units)
+        Q = L @ Minv @ L + L / ell**2
+        energy = {"tension_mm": float(tension_mm)}
     # constraints: markers (B u = d) and pinned vertices (u = 0)
     P = sp.csr_matrix((np.ones(int(pinned.sum())), (np.arange(int(pinned.sum())),
                                                       np.nonzero(pinned)[0])),
@@ -180,7 +207,7 @@ def build(ctx: BuildContext, alpha: float = 1.0, pin_free_components: bool = Tru
     W = sol[:V]
     if not np.all(np.isfinite(W)):
         raise SingularSystemError("method 'surface': the KKT solve returned non-finite values")
-    info = {"alpha": float(alpha), "pinned": int(pinned.sum()), "variant": variant}
+    info = {**energy, "pinned": int(pinned.sum()), "variant": variant}
     if variant == "blend":
         if not 0.0 <= float(blend) <= 1.0:
             raise JaxfaceError(f"method 'surface': blend must be in [0, 1], got {blend!r}")
