@@ -224,7 +224,9 @@ class Reconstructor:
     cross_kernel, cross_epsilon, cross_smoothing : the cross-mapping RBF (default: linear).
     neutral_frame : frame of each take whose markers define the neutral pose.
     calibrate : subtract the neutral-frame deformation (paper Eq. 1).
-    chunk_bytes : memory budget of one output chunk (frames x V x 3 float32).
+    chunk_bytes : memory budget of one output chunk (frames x V x 3 float32); a block is 16
+        chunks, and three block buffers are kept on the device between takes (see
+        :meth:`free_buffers`).
     **method_options : passed to the method builder.
     """
 
@@ -647,6 +649,12 @@ class Reconstructor:
                            self._sp, R, tr, frames=min(self.chunk_frames, Tb),
                            kernel=self.cross_kernel, cross=self.cross_map,
                            masked=not pres.all(), post=self._post, head=pt.head is not None)
+
+    def free_buffers(self) -> None:
+        """Drop the device buffers kept between takes (3 x ``block_frames`` x V x 12 bytes);
+        the next take allocates them again."""
+        with self._pool_lock:
+            self._pool.clear()
 
     def _acquire(self):
         with self._pool_lock:

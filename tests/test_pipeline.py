@@ -352,6 +352,9 @@ def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
     np.testing.assert_allclose(P2, ref[:77], atol=2e-6)
     assert sorted(b.unsafe_buffer_pointer() for b in rec._pool) == ptrs  # memory reused
     assert deform_take._cache_size() == n
+    rec.free_buffers()
+    assert rec._pool == []
+    np.testing.assert_allclose(rec.reconstruct(demo.take), P, atol=0)
     out = tmp_path / "b.h5"
     rec.reconstruct_to_h5(demo.take, out)
     with jaxface.open_result(out) as r:
