@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
@@ -408,11 +409,34 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def enable_compile_cache() -> str | None:
+    """Persist compiled XLA code between runs of the CLI (a second ``jaxface reconstruct`` on
+    the same mesh skips most of the compile). Directory: ``$JAXFACE_XLA_CACHE`` or
+    ``$XDG_CACHE_HOME/jaxface/xla`` (``~/.cache/jaxface/xla``); ``JAXFACE_XLA_CACHE=0`` turns it
+    off, and a cache the user configured for JAX is left alone. Returns the directory used."""
+    import jax
+
+    setting = os.environ.get("JAXFACE_XLA_CACHE", "")
+    if setting == "0" or jax.config.jax_compilation_cache_dir:
+        return None
+    d = setting or os.path.join(os.environ.get("XDG_CACHE_HOME") or
+                                os.path.join(os.path.expanduser("~"), ".cache"), "jaxface", "xla")
+    try:
+        os.makedirs(d, exist_ok=True)
+    except OSError:
+        return None  # read-only home: run without the cache
+    jax.config.update("jax_compilation_cache_dir", d)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    return d
+
+
 def main(argv=None) -> int:
     from .errors import JaxfaceError
 
     ap = build_parser()
     a = ap.parse_args(argv)
+    if argv is None:  # the installed command (in-process callers keep their JAX settings)
+        enable_compile_cache()
     warnings.simplefilter("default")
     try:
         return int(a.func(a) or 0)

@@ -40,3 +40,25 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert "mesh: file not found: nope.obj" in capsys.readouterr().err
     assert main(["info", str(tmp_path / "bad.trc")]) == 2
     assert "not a readable HDF5 file" in capsys.readouterr().err
+
+
+def test_installed_command_persists_compiled_code(tmp_path):
+    """The command (argv from the shell) keeps compiled XLA code in a cache directory, so a
+    second run skips the compile; JAXFACE_XLA_CACHE=0 turns it off."""
+    import os
+    import subprocess
+    import sys
+
+    cache = tmp_path / "xla"
+    env = dict(os.environ, JAXFACE_XLA_CACHE=str(cache))
+    cmd = [sys.executable, "-m", "jaxface.cli", "demo", "-o", str(tmp_path / "d.h5"),
+           "--frames", "60", "--no-progress"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert cache.is_dir() and any(cache.iterdir())
+    env["JAXFACE_XLA_CACHE"] = "0"
+    off = tmp_path / "off"
+    env["XDG_CACHE_HOME"] = str(off)
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert not off.exists()
