@@ -5,7 +5,8 @@
                                   [--json benchmarks/results/accuracy.json]
 
 Builds the "each" preset (every expression ramps 0 -> 1 -> 0 alone) on the ICT face region,
-synthesises the take at both shipped layouts (docs/examples: 68 landmarks, studio 60) at noise 0
+synthesises the take at the shipped layouts (docs/examples: 68 landmarks, the 66 without the
+inner mouth corners, studio 60) at noise 0
 and 0.2 mm, reconstructs it with every method (and kernels), and reports per expression the
 error at its peak frame (weight 1) over the covered face (vertices within 15 mm of a marker):
 mean / p95 / max in mm, plus the lip metrics over the whole take (upper-lip drag in the
@@ -89,7 +90,8 @@ def main(argv=None):
     W, segs = preset_curves(model, "each")
     peaks = [s["peak"] for s in segs]
     truth = model.frames(W)
-    layouts = ["ict_landmarks68.json"] + ([] if a.quick else ["ict_studio60.json"])
+    layouts = ["ict_landmarks68.json"] + ([] if a.quick else ["ict_landmarks66.json",
+                                                               "ict_studio60.json"])
     noises = [0.0] + ([] if a.quick else [0.2])
     results = []
     avail = set(jaxface.available_methods())
