@@ -225,8 +225,8 @@ class Reconstructor:
     neutral_frame : frame of each take whose markers define the neutral pose.
     calibrate : subtract the neutral-frame deformation (paper Eq. 1).
     chunk_bytes : memory budget of one output chunk (frames x V x 3 float32); a block is 16
-        chunks, and three block buffers are kept on the device between takes (see
-        :meth:`free_buffers`).
+        chunks, and up to ``blocks_in_flight + 2`` block buffers are kept on the device between
+        takes (see :meth:`free_buffers`).
     **method_options : passed to the method builder.
     """
 
@@ -344,9 +344,10 @@ class Reconstructor:
             self.chunk_frames = max(n_dev, (self.chunk_frames // n_dev) * n_dev)
             self._W = jax.device_put(self._W, rep)
         self.motion_frames = 256
-        # whole-take path: blocks of several chunks (16 x chunk_bytes), three reusable buffers
+        # whole-take path: blocks of several chunks (16 x chunk_bytes) in reusable device buffers
         self.block_frames = int(max(self.chunk_frames, min(
             4096, _pow2_floor(max(1, 16 * self.chunk_bytes // (V * 12))))))
+        self.blocks_in_flight = 4  # measured best on 2 cores (2: 0.37 s, 4: 0.31 s at V=25k)
         self._pool: list = []
         self._pool_lock = threading.Lock()
         self.pipeline_depth = 3  # chunks in flight (measured best for streaming to HDF5)
@@ -651,8 +652,8 @@ class Reconstructor:
                            masked=not pres.all(), post=self._post, head=pt.head is not None)
 
     def free_buffers(self) -> None:
-        """Drop the device buffers kept between takes (3 x ``block_frames`` x V x 12 bytes);
-        the next take allocates them again."""
+        """Drop the device buffers kept between takes (up to ``blocks_in_flight + 2`` of
+        ``block_frames`` x V x 12 bytes); the next take allocates them again."""
         with self._pool_lock:
             self._pool.clear()
 
@@ -665,44 +666,48 @@ class Reconstructor:
     def _release(self, buf) -> None:
         if buf is not None and not buf.is_deleted():
             with self._pool_lock:
-                if len(self._pool) < 3:
+                if len(self._pool) < self.blocks_in_flight + 2:
                     self._pool.append(buf)
 
     def _iter_blocks(self, pt: PreparedTake, progress=None, motion_out=None):
         """Yield ``(start, view (n, V, 3))`` block by block (single device).
 
         Device buffers of ``block_frames`` frames (kept by the Reconstructor, so repeated takes
-        allocate nothing) rotate: block k + 1 is computed while the consumer handles block k.
-        A view is valid until the next item is requested; a consumer that keeps one makes JAX
-        copy instead of reusing the memory (still correct, only slower)."""
+        allocate nothing) rotate: ``blocks_in_flight`` blocks compute while the consumer handles
+        the current one. Independent executions overlap on XLA's threads (the single-threaded
+        interleave of one block runs beside the GEMM of another: 0.31 s instead of 0.40 s for
+        V = 25k, T = 3,600). A view is valid until the next item is requested; a consumer that
+        keeps one makes JAX copy instead of reusing the memory (still correct, only slower)."""
         T, B = pt.n_frames, self.block_frames
         bar = _progress(progress, T)
         starts = list(range(0, T, B))
-        # three buffers: block k + 1 computes while block k is handed out and the consumer may
-        # still hold its view of block k - 1 (a loop variable is rebound only on the next item)
-        bufs = [self._acquire() for _ in range(min(3, len(starts)))]
+        depth = max(1, int(self.blocks_in_flight))
+        free: list = []  # buffers ready for the next dispatch
+        pending: deque = deque()  # (start, n, (buffer, motion)) dispatched, in order
+        held = None  # the buffer of the block yielded last (the consumer may still view it)
+        nxt = 0
         try:
-            res = self._run_block(bufs[0], pt, 0, min(B, T))
-            bufs[0] = None
-            for k, s in enumerate(starts):
-                n = min(B, T - s)
-                nxt = None
-                if k + 1 < len(starts):
-                    s1, i1 = starts[k + 1], (k + 1) % len(bufs)
-                    nxt = self._run_block(bufs[i1], pt, s1, min(B, T - s1))
-                    bufs[i1] = None
-                out, D = res
+            while nxt < len(starts) or pending:
+                while nxt < len(starts) and len(pending) < depth:
+                    s = starts[nxt]
+                    n = min(B, T - s)
+                    buf = free.pop() if free else self._acquire()
+                    pending.append((s, n, self._run_block(buf, pt, s, n)))
+                    nxt += 1
+                s, n, (out, D) = pending.popleft()
                 if motion_out is not None:
                     motion_out[s : s + n] = np.asarray(D)[:n]
                 view = np.asarray(out)[:n]
                 yield s, view
                 del view
-                bufs[k % len(bufs)] = out
-                res = nxt
+                # the consumer has asked for the next item: it is done with the block before
+                if held is not None:
+                    free.append(held)
+                held = out
                 if bar is not None:
                     bar.update(n)
         finally:
-            for b in bufs:
+            for b in free + [held] + [r[2][0] for r in pending]:
                 self._release(b)
             if bar is not None:
                 bar.close()
