@@ -618,20 +618,21 @@ class Reconstructor:
         once per take length). Same numbers as :meth:`reconstruct`; on the CPU
         ``np.asarray(result)[:T]`` is a zero-copy (read-only) view.
         """
-        pt = self._with_head(self.prepare(take), head)
-        T, V = pt.n_frames, self.n_vertices
-        if out is None:
-            out = self.output_buffer(T)
-        elif (not isinstance(out, jax.Array) or out.ndim != 3 or out.shape[1:] != (V, 3)
-              or out.shape[0] < T or out.dtype != jnp.float32):
+        if self._sharding is not None:
+            raise JaxfaceError("reconstruct_device: runs on one device; build the Reconstructor"
+                               " with devices=1 (or use reconstruct, which shards chunks)")
+        if not isinstance(take, Take):
+            raise JaxfaceError(f"take: expected a jaxface.Take, got {type(take).__name__}")
+        T, V = take.n_frames, self.n_vertices
+        if out is not None and (not isinstance(out, jax.Array) or out.ndim != 3
+                                or out.shape[1:] != (V, 3) or out.shape[0] < T
+                                or out.dtype != jnp.float32):
             got = (f"{out.dtype} {tuple(out.shape)}" if isinstance(out, jax.Array) else
                    f"a {type(out).__name__} (numpy output: reconstruct(take, out=...))")
             raise JaxfaceError(f"out: expected a float32 jax.Array of shape (>= {T}, {V}, 3) "
                                f"(see Reconstructor.output_buffer), got {got}")
-        if self._sharding is not None:
-            raise JaxfaceError("reconstruct_device: runs on one device; build the Reconstructor"
-                               " with devices=1 (or use reconstruct, which shards chunks)")
-        return self._run_block(out, pt, 0, T)[0]
+        pt = self._with_head(self.prepare(take), head)
+        return self._run_block(self.output_buffer(T) if out is None else out, pt, 0, T)[0]
 
     def _run_block(self, buf, pt: PreparedTake, start: int, n: int):
         """Dispatch frames [start, start + n) of a prepared take into the donated ``buf``

@@ -121,15 +121,21 @@ def test_float32_agrees_with_float64(demo, demo_rec):
 
 def test_no_recompile_for_second_take_of_other_length(demo):
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    from jaxface.pipeline import deform_take
+
+    def compiled():
+        return (marker_motion._cache_size(), deform_chunk._cache_size(),
+                deform_take._cache_size())
+
     rec.reconstruct(demo.take)  # 120 frames, chunks of 16
-    n = marker_motion._cache_size(), deform_chunk._cache_size()
+    n = compiled()
     rec.reconstruct(demo.take.frames(0, 77))
     rec.reconstruct(demo.take.frames(0, 101))
-    assert (marker_motion._cache_size(), deform_chunk._cache_size()) == n
+    assert compiled() == n
     # a second reconstructor on the same mesh and rig shares the compiled function too
     rec2 = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
     rec2.reconstruct(demo.take.frames(0, 55))
-    assert (marker_motion._cache_size(), deform_chunk._cache_size()) == n
+    assert compiled() == n
 
 
 def test_streamed_h5_equals_in_memory(tmp_path, demo, demo_rec):

@@ -9,7 +9,7 @@ import tempfile
 from contextlib import contextmanager
 
 
-def partial_path(path, ext: str | None = None) -> str:
+def partial_path(path) -> str:
     """A unique, not yet existing ``.NAME.partial-XXXX`` path beside ``path``.
 
     The file is not created: a writer that creates it fresh avoids truncating an existing
@@ -17,8 +17,7 @@ def partial_path(path, ext: str | None = None) -> str:
     close (about 0.3 s per GB here)."""
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
-    base, e = os.path.splitext(os.path.basename(path))
-    ext = e if ext is None else ext
+    base, ext = os.path.splitext(os.path.basename(path))
     while True:
         tmp = os.path.join(d, f".{base}.partial-{secrets.token_hex(6)}{ext}")
         if not os.path.lexists(tmp):
