@@ -11,6 +11,8 @@ For V ~ 5,000 and ~25,000 vertices (procedural face), M = 60 markers, T = 3,600 
   (d) jaxface in memory: Reconstructor.reconstruct -> (T, V, 3) numpy, fresh output and out=
   (d3) jaxface whole take in one jitted call into a reused (donated) device buffer
        (Reconstructor.reconstruct_device), the JAX analogue of (c)'s preallocated output
+  (dx, dx3) the same two through the pure-XLA apply (native=False), the path without the
+       native kernel (jaxface.native)
   (e) jaxface streamed to HDF5 (T = 3,600, and T = 36,000 in a child process for peak RSS)
       against plain h5py writing the same bytes into a contiguous dataset: alternating pairs,
       each into a new file after os.sync()
@@ -46,14 +48,20 @@ def median_time(fn, repeat=3, sync=False):
     return float(np.median(ts))
 
 
-def paired(base_fn, fn, n=7):
+def paired(base_fn, fn, n=7, gap=0.25):
     """Alternate ``base_fn`` and ``fn`` n times; the median of the per-pair time ratios (robust
-    to the drift of a shared VM, which moves both members of a pair alike)."""
+    to the drift of a shared VM, which moves both members of a pair alike).
+
+    ``gap`` seconds of sleep separate the runs: OpenBLAS's worker threads spin for about 0.1 s
+    after a GEMM, and on 2 cores they would take CPU from whatever runs next (measured: the
+    V = 5k candidate 1.6x slower right after the numpy GEMM than 0.25 s later)."""
     r = []
     for _ in range(n):
+        time.sleep(gap)
         t = time.perf_counter()
         base_fn()
         tb = time.perf_counter() - t
+        time.sleep(gap)
         t = time.perf_counter()
         fn()
         r.append((time.perf_counter() - t) / tb)
@@ -167,12 +175,25 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     rows["d3_jaxface_device_buffer"] = median_time(run_d3, 5)
     compile_d3 = max(0.0, compile_d3 - rows["d3_jaxface_device_buffer"])
     err_d3 = float(np.abs(np.asarray(box[0]) - outd).max())
+    # the pure-XLA apply (the path without the native kernel) as a named baseline
+    xla = jaxface.Reconstructor(mesh, rig, native=False)
+    xla.reconstruct(take, out=outd)
+    xbox = [xla.reconstruct_device(take)]
+
+    def run_x3():
+        xbox[0] = xla.reconstruct_device(take, xbox[0])
+        xbox[0].block_until_ready()
+    run_x3()
+    rows["dx_xla_path_in_memory_out"] = median_time(lambda: xla.reconstruct(take, out=outd), 5)
+    rows["dx3_xla_path_device_buffer"] = median_time(run_x3, 5)
     # paired ratios against (c): alternate baseline and candidate, median of the ratios
     outc = np.empty((V, 3 * T), np.float32)
     gemm = lambda: np.matmul(W32, D32, out=outc)  # noqa: E731
     ratios = {"d_out_vs_c": paired(gemm, lambda: rec.reconstruct(take, out=outd)),
-              "d3_vs_c": paired(gemm, run_d3)}
-    outc = box = buf = None
+              "d3_vs_c": paired(gemm, run_d3),
+              "xla_out_vs_c": paired(gemm, lambda: xla.reconstruct(take, out=outd)),
+              "xla3_vs_c": paired(gemm, run_x3)}
+    outc = box = buf = xbox = xla = None
     err = float(np.abs(first - (X[None] + np.einsum("vm,tmk->tvk", rec.W,
                                                     Ct - Ct[0:1]))).max())
     first = outd = None
@@ -188,7 +209,7 @@ def bench_size(V_target, T, peak, quick, tmpdir):
         "V": V, "M": M, "T": T, "build_s": build, "compile_s": compile_s,
         "chunk_frames": rec.chunk_frames, "max_abs_vs_f64_cm": err, "flops": flops,
         "times_s": rows, "gemm_peak_gflops": peak, "paired_ratios": ratios,
-        "compile_d3_s": compile_d3, "max_abs_d3_vs_d": err_d3,
+        "compile_d3_s": compile_d3, "max_abs_d3_vs_d": err_d3, "native": rec.native,
     }
 
 
@@ -263,6 +284,9 @@ def main(argv=None):
 
     results["env"]["jax"] = jax.__version__
     results["env"]["device"] = str(jax.devices()[0])
+    from jaxface import native
+
+    results["env"]["apply"] = native.status()
     with tempfile.TemporaryDirectory(dir=os.environ.get("JAXFACE_BENCH_TMP")) as tmp:
         for V, T in sizes:
             results["sizes"].append(bench_size(V, T, peak, a.quick, tmp))
@@ -272,7 +296,8 @@ def main(argv=None):
         results["long_stream"] = json.loads(out.stdout.strip().splitlines()[-1])
 
     print(f"\nGEMM peak (numpy float32 square matmul): {peak:.1f} GFLOP/s; "
-          f"device {results['env']['device']}, {os.cpu_count()} CPUs\n")
+          f"device {results['env']['device']}, {os.cpu_count()} CPUs; apply: "
+          f"{results['env']['apply']}\n")
     print("| V | T | baseline | time (s) | frames/s | GFLOP/s | % peak | vs (c) numpy |")
     print("|---|---|---|---|---|---|---|---|")
     for r in results["sizes"]:
@@ -282,15 +307,17 @@ def main(argv=None):
             print(f"| {r['V']} | {r['T']} | {k} | {t:.3f} | {r['T'] / t:,.0f} | {gf:.1f} | "
                   f"{100 * gf / peak:.0f}% | {t / c:.2f}x |")
     print("\n| V | build (s) | compile (s) | chunk (frames) | jaxface (d3) vs (a) | (d) vs (c) | "
-          "(d, out=) vs (c), paired | (d3) vs (c), paired | streamed vs plain h5py | "
-          "max abs vs f64 (cm) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "(d, out=) vs (c), paired | (d3) vs (c), paired | XLA path: (d, out=) / (d3) vs (c), "
+          "paired | streamed vs plain h5py | max abs vs f64 (cm) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results["sizes"]:
         ts = r["times_s"]
         print(f"| {r['V']} | {r['build_s']:.2f} | {r['compile_s']:.2f} | {r['chunk_frames']} | "
               f"{ts['a_scipy_refit_per_frame'] / ts['d3_jaxface_device_buffer']:.0f}x faster | "
               f"{ts['d_jaxface_in_memory'] / ts['c_numpy_gemm_preallocated']:.2f}x | "
               f"{r['paired_ratios']['d_out_vs_c']:.2f}x | {r['paired_ratios']['d3_vs_c']:.2f}x | "
+              f"{r['paired_ratios']['xla_out_vs_c']:.2f}x / "
+              f"{r['paired_ratios']['xla3_vs_c']:.2f}x | "
               f"{r['paired_ratios']['e_plain_over_stream']:.0%} of plain "
               f"speed | {r['max_abs_vs_f64_cm']:.2e} |")
     ls = results["long_stream"]

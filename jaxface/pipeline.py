@@ -154,11 +154,28 @@ def deform_sharded(WT, base, Dc, sp_=None, *, post: tuple | None = None):
     return _deform(WT, base, Dc, sp_, post)
 
 
-@partial(jax.jit, static_argnames=("frames", "kernel", "cross", "masked", "post", "head"),
+def _take_motion(cm, fp, A, present, n, kernel, cross, masked):
+    """Marker motion D (Tb, M, 3) for rows [0, n) of A (blocks of 256 frames; small
+    (S, M, M) temporaries); rows beyond the last block stay zero."""
+    Tb = A.shape[0]
+    S = min(256, Tb)
+
+    def motion(j, D):
+        s = jnp.minimum(j * S, Tb - S)
+        a = jax.lax.dynamic_slice_in_dim(A, s, S, axis=0)
+        p = jax.lax.dynamic_slice_in_dim(present, s, S, axis=0)
+        return jax.lax.dynamic_update_slice_in_dim(
+            D, _motion(cm, fp, a, p, kernel, cross, masked), s, axis=0)
+
+    return jax.lax.fori_loop(0, (n + S - 1) // S, motion, jnp.zeros(A.shape, jnp.float32))
+
+
+@partial(jax.jit, static_argnames=("frames", "kernel", "cross", "masked", "post", "head",
+                                   "native"),
          donate_argnums=(0,))
 def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None, *,
                 frames: int, kernel: str, cross: bool, masked: bool, post: tuple | None,
-                head: bool):
+                head: bool, native: bool = False):
     """A whole take in one call: rows [0, n) of the donated ``buf`` (Tb, V, 3) are written.
 
     ``A``/``present`` (Tb, M, 3)/(Tb, M) are padded to the buffer's length; a loop over chunks
@@ -169,18 +186,16 @@ def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None,
     every take that fits. The last chunk is clamped to the buffer (it may rewrite a few earlier
     rows with the same values); rows >= n hold the padding's result. Returns the buffer and
     the marker motion D (Tb, M, 3).
+
+    ``native``: ``WT`` is the packed operator of :func:`jaxface.native.pack_operator` and the
+    native kernel writes rows [0, n) in one call (rows >= n are left as they were).
     """
     Tb = buf.shape[0]
-    S = min(256, Tb)  # marker motion in blocks of S frames first (small (S, M, M) temporaries)
+    D = _take_motion(cm, fp, A, present, n, kernel, cross, masked)
+    if native:
+        from . import native as _native
 
-    def motion(j, D):
-        s = jnp.minimum(j * S, Tb - S)
-        a = jax.lax.dynamic_slice_in_dim(A, s, S, axis=0)
-        p = jax.lax.dynamic_slice_in_dim(present, s, S, axis=0)
-        return jax.lax.dynamic_update_slice_in_dim(
-            D, _motion(cm, fp, a, p, kernel, cross, masked), s, axis=0)
-
-    D = jax.lax.fori_loop(0, (n + S - 1) // S, motion, jnp.zeros(A.shape, jnp.float32))
+        return _native.deform_into_buffer(buf, WT, base, D, n, R, tr, head=head), D
 
     def body(j, buf):
         s = jnp.minimum(j * frames, Tb - frames)
@@ -192,6 +207,19 @@ def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None,
         return jax.lax.dynamic_update_slice_in_dim(buf, U.astype(buf.dtype), s, axis=0)
 
     return jax.lax.fori_loop(0, (n + frames - 1) // frames, body, buf), D
+
+
+@partial(jax.jit, static_argnames=("kernel", "cross", "masked", "head", "n_vertices"))
+def deform_take_host(address, Wp, base, cm, fp, A, present, n, R=None, tr=None, *,
+                     kernel: str, cross: bool, masked: bool, head: bool, n_vertices: int):
+    """Like :func:`deform_take` with the native kernel, but rows [0, n) go straight into the
+    host (numpy) array that ``address`` describes (:func:`jaxface.native.host_address`).
+    Returns (n, marker motion D); the caller keeps the array alive until n is ready."""
+    from . import native as _native
+
+    D = _take_motion(cm, fp, A, present, n, kernel, cross, masked)
+    return _native.deform_into_host(address, Wp, base, D, n, R, tr, n_vertices=n_vertices,
+                                    head=head), D
 
 
 def _pow2_floor(n: int) -> int:
@@ -227,6 +255,10 @@ class Reconstructor:
     chunk_bytes : memory budget of one output chunk (frames x V x 3 float32); a block is 16
         chunks, and up to ``blocks_in_flight + 2`` block buffers are kept on the device between
         takes (see :meth:`free_buffers`).
+    native : the apply kernel on the CPU: ``None`` (default) uses the native kernel of
+        :mod:`jaxface.native` where it can be built (a C++ compiler) and applies (one CPU
+        device, a method without a sparse per-frame operator), else XLA; ``True`` requires it,
+        ``False`` always uses XLA. Both give the same numbers to float32 rounding.
     **method_options : passed to the method builder.
     """
 
@@ -249,6 +281,7 @@ class Reconstructor:
         chunk_bytes: int = 4 << 20,
         cache_dir: str | os.PathLike | None = None,
         devices: int | str | None = "auto",
+        native: bool | None = None,
         **method_options,
     ):
         if not isinstance(mesh, Mesh):
@@ -308,6 +341,10 @@ class Reconstructor:
             raise AssertionError(f"method {method!r} built W of shape {op.W.shape}")
         self.W = op.W
         self.W0 = op.W if op.W0 is None else op.W0
+        # the neutral-frame calibration of every take's base mesh: X + Wc (g(A_0) - C)
+        # (zero operator for the usual W0 == W with calibration: the base is the rest mesh)
+        self._Wc = (None if (self.calibrate and op.W0 is None) else
+                    self.W - self.W0 if self.calibrate else self.W)
         self.method_info = op.info
         # device copies (float32)
         if op.sparse is not None:
@@ -343,14 +380,45 @@ class Reconstructor:
             rep = NamedSharding(dm, PS())
             self.chunk_frames = max(n_dev, (self.chunk_frames // n_dev) * n_dev)
             self._W = jax.device_put(self._W, rep)
+        self.native = self._use_native(native)
+        if self.native:
+            from . import native as _native
+
+            self._Wp = jnp.asarray(_native.pack_operator(np.asarray(self._W)))
         self.motion_frames = 256
         # whole-take path: blocks of several chunks (16 x chunk_bytes) in reusable device buffers
         self.block_frames = int(max(self.chunk_frames, min(
             4096, _pow2_floor(max(1, 16 * self.chunk_bytes // (V * 12))))))
         self.blocks_in_flight = 4  # measured best on 2 cores (2: 0.37 s, 4: 0.31 s at V=25k)
+        # native kernel writing into the caller's array: nothing is allocated per block, so
+        # blocks are larger (~256 MB; fewer calls: 0.26 s instead of 0.29 s at V=25k, T=3,600)
+        self.host_block_frames = int(max(self.block_frames, min(
+            4096, _pow2_floor(max(1, (256 << 20) // (V * 12))))))
         self._pool: list = []
         self._pool_lock = threading.Lock()
         self.pipeline_depth = 3  # chunks in flight (measured best for streaming to HDF5)
+
+    def _use_native(self, native) -> bool:
+        if native not in (None, True, False):
+            raise JaxfaceError(f"native: expected None, True or False, got {native!r}")
+        if native is False:
+            return False
+        why = None
+        if jax.default_backend() != "cpu":
+            why = f"the default backend is {jax.default_backend()!r} (the kernel is for the CPU)"
+        elif self.n_devices > 1:
+            why = f"the apply is sharded over {self.n_devices} devices (use devices=1)"
+        elif self._post is not None:
+            why = f"method {self.method!r} applies a sparse per-frame operator"
+        else:
+            from . import native as _native
+
+            if _native.available():
+                return True
+            why = _native.status()
+        if native is True:
+            raise JaxfaceError(f"native=True: the native kernel cannot be used: {why}")
+        return False
 
     def with_neutral_frame(self, neutral_frame: int) -> Reconstructor:
         """The same operator for takes whose neutral pose is another frame (nothing rebuilt:
@@ -385,6 +453,12 @@ class Reconstructor:
     # ------------------------------------------------------------------ per take
     def prepare(self, take: Take) -> PreparedTake:
         """Convert, match and validate a take; fit its cross map (float64)."""
+        from ._blas import one_thread
+
+        with one_thread():  # tiny solves: keep OpenBLAS's spinning threads off the apply
+            return self._prepare(take)
+
+    def _prepare(self, take: Take) -> PreparedTake:
         if not isinstance(take, Take):
             raise JaxfaceError(f"take: expected a jaxface.Take, got {type(take).__name__}")
         take = match_rig(take.to_units(self.rig.units), self.rig.marker_names)
@@ -442,7 +516,7 @@ class Reconstructor:
             g0 = A0
             z = jnp.zeros((0,), jnp.float32)
             cm = CrossMapParams(jnp.asarray(A0, jnp.float32), z, z, z, z, z, z, z)
-        base = self.mesh.vertices + (self.W - (self.W0 if self.calibrate else 0.0)) @ (g0 - C)
+        base = self.mesh.vertices if self._Wc is None else self.mesh.vertices + self._Wc @ (g0 - C)
         return PreparedTake(
             take.markers, present, cm, jnp.asarray(base, jnp.float32), T, take.fps, take,
             (cm_sys, coef) if self.cross_map else None,
@@ -592,6 +666,9 @@ class Reconstructor:
         elif out.shape != shape or out.dtype != np.float32:
             raise JaxfaceError(f"out: expected a float32 array of shape {shape}, got "
                                f"{out.dtype} {out.shape}")
+        if self.native and out.flags.c_contiguous and out.flags.writeable:
+            self._fill_host(pt, out, progress)  # the kernel writes into out, no copies
+            return out
         it = (self.iter_chunks(pt, progress) if self._sharding is not None
               else self._iter_blocks(pt, progress))
         for s, block in it:
@@ -634,10 +711,9 @@ class Reconstructor:
         pt = self._with_head(self.prepare(take), head)
         return self._run_block(self.output_buffer(T) if out is None else out, pt, 0, T)[0]
 
-    def _run_block(self, buf, pt: PreparedTake, start: int, n: int):
-        """Dispatch frames [start, start + n) of a prepared take into the donated ``buf``
-        (asynchronous); returns (buf, marker motion) as device arrays."""
-        Tb = buf.shape[0]
+    def _block_inputs(self, pt: PreparedTake, start: int, n: int, Tb: int):
+        """Markers, presence and head motion of frames [start, start + n), padded to Tb rows
+        (with the neutral frame and the identity)."""
         A, pres = pt.markers[start : start + n], pt.present[start : start + n]
         if Tb > n:  # pad with the neutral frame
             A = np.concatenate([A, np.repeat(pt.markers[self.neutral_frame][None], Tb - n, 0)])
@@ -647,10 +723,101 @@ class Reconstructor:
             eye = np.repeat(np.eye(3, dtype=np.float32)[None], Tb - n, 0)
             R = np.concatenate([pt.head[0][start : start + n], eye])
             tr = np.concatenate([pt.head[1][start : start + n], np.zeros((Tb - n, 3), np.float32)])
-        return deform_take(buf, self._W, pt.base, pt.cm, self._fill, A, pres, np.int32(n),
-                           self._sp, R, tr, frames=min(self.chunk_frames, Tb),
-                           kernel=self.cross_kernel, cross=self.cross_map,
-                           masked=not pres.all(), post=self._post, head=pt.head is not None)
+        return A, pres, R, tr
+
+    def _run_block(self, buf, pt: PreparedTake, start: int, n: int):
+        """Dispatch frames [start, start + n) of a prepared take into the donated ``buf``
+        (asynchronous); returns (buf, marker motion) as device arrays."""
+        Tb = buf.shape[0]
+        A, pres, R, tr = self._block_inputs(pt, start, n, Tb)
+        return deform_take(buf, self._Wp if self.native else self._W, pt.base, pt.cm,
+                           self._fill, A, pres, np.int32(n), self._sp, R, tr,
+                           frames=min(self.chunk_frames, Tb), kernel=self.cross_kernel,
+                           cross=self.cross_map, masked=not pres.all(), post=self._post,
+                           head=pt.head is not None, native=self.native)
+
+    def _run_host(self, dst: np.ndarray, pt: PreparedTake, start: int):
+        """Native kernel: frames [start, start + len(dst)) straight into the C-contiguous
+        float32 host array ``dst`` (n, V, 3); returns (n, marker motion) once written."""
+        from . import native as _native
+
+        n = dst.shape[0]
+        Tb = self.block_frames if n <= self.block_frames else self.host_block_frames
+        A, pres, R, tr = self._block_inputs(pt, start, n, Tb)
+        done, D = deform_take_host(
+            _native.host_address(dst), self._Wp, pt.base, pt.cm, self._fill, A, pres,
+            np.int32(n), R, tr, kernel=self.cross_kernel, cross=self.cross_map,
+            masked=not pres.all(), head=pt.head is not None, n_vertices=self.n_vertices)
+        done.block_until_ready()  # dst must outlive the write
+        return done, D
+
+    def _fill_host(self, pt: PreparedTake, out: np.ndarray, progress=None,
+                   motion_out=None) -> None:
+        """Native kernel, in memory: every block written in place into ``out``."""
+        T, B = pt.n_frames, self.host_block_frames
+        bar = _progress(progress, T)
+        try:
+            for s in range(0, T, B):
+                n = min(B, T - s)
+                _, D = self._run_host(out[s : s + n], pt, s)
+                if motion_out is not None:
+                    motion_out[s : s + n] = np.asarray(D)[:n]
+                if bar is not None:
+                    bar.update(n)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def _iter_host_blocks(self, pt: PreparedTake, progress=None, motion_out=None):
+        """Native kernel, streamed: yield ``(start, view (n, V, 3))`` of host blocks that a
+        worker thread fills (the kernel runs on every core and releases the GIL) while the
+        consumer handles the previous ones. A view is valid until the next item is
+        requested."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        T, B = pt.n_frames, self.block_frames
+        V = self.n_vertices
+        bar = _progress(progress, T)
+        starts = list(range(0, T, B))
+        depth = max(1, int(self.blocks_in_flight) - 1)
+        free: list = []
+        pending: deque = deque()  # (start, n, block, future)
+        held = None
+        nxt = 0
+
+        def work(block, s):
+            return self._run_host(block, pt, s)[1]
+
+        ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxface-apply")
+        try:
+            while nxt < len(starts) or pending:
+                while nxt < len(starts) and len(pending) < depth:
+                    s = starts[nxt]
+                    n = min(B, T - s)
+                    block = free.pop() if free else np.empty((B, V, 3), np.float32)
+                    pending.append((s, n, block, ex.submit(work, block[:n], s)))
+                    nxt += 1
+                s, n, block, fut = pending.popleft()
+                D = fut.result()
+                if motion_out is not None:
+                    motion_out[s : s + n] = np.asarray(D)[:n]
+                yield s, block[:n]
+                if held is not None:
+                    free.append(held)
+                held = block
+                if bar is not None:
+                    bar.update(n)
+        finally:
+            # the kernel writes into the blocks: wait for every dispatched write before they
+            # can be freed
+            for *_, fut in pending:
+                try:
+                    fut.result()
+                except Exception:  # noqa: BLE001 - already failing; the first error wins
+                    pass
+            ex.shutdown(wait=True)
+            if bar is not None:
+                bar.close()
 
     def free_buffers(self) -> None:
         """Drop the device buffers kept between takes (up to ``blocks_in_flight + 2`` of
@@ -679,6 +846,9 @@ class Reconstructor:
         interleave of one block runs beside the GEMM of another: 0.31 s instead of 0.40 s for
         V = 25k, T = 3,600). A view is valid until the next item is requested; a consumer that
         keeps one makes JAX copy instead of reusing the memory (still correct, only slower)."""
+        if self.native:
+            yield from self._iter_host_blocks(pt, progress, motion_out)
+            return
         T, B = pt.n_frames, self.block_frames
         bar = _progress(progress, T)
         starts = list(range(0, T, B))

@@ -67,7 +67,9 @@ class Take:
     @property
     def missing(self) -> np.ndarray:
         """(T,M) bool: True where a marker sample is missing."""
-        return np.isnan(self.markers).any(axis=2)
+        # __post_init__ makes a sample missing as a whole, so x alone tells (and a reduction
+        # over the 3-wide last axis costs 10x more)
+        return np.isnan(self.markers[:, :, 0])
 
     def __repr__(self) -> str:
         return (
@@ -79,9 +81,15 @@ class Take:
         s = scale_factor(self.units, units)
         if s == 1.0 and normalize_unit(units) == self.units:
             return self  # immutable: no copy, no re-validation
-        if s == 1.0:
-            return Take(self.markers, self.names, self.fps, normalize_unit(units), self.meta)
-        return Take(self.markers * np.float32(s), self.names, self.fps, units, self.meta)
+        # already validated: scaling keeps shape, dtype, finiteness and the gaps, so the copy
+        # skips __post_init__'s checks (a few ms per 10k frames)
+        m = self.markers if s == 1.0 else self.markers * np.float32(s)
+        m.setflags(write=False)
+        out = object.__new__(Take)
+        for k, v in (("markers", m), ("names", self.names), ("fps", self.fps),
+                     ("units", normalize_unit(units, "units")), ("meta", self.meta)):
+            object.__setattr__(out, k, v)
+        return out
 
     def select(self, names, *, what: str = "rig") -> Take:
         """Reorder/subset to ``names``. Missing names are an error that lists them."""

@@ -102,7 +102,9 @@ def test_sharded_equals_unsharded_on_two_cpu_devices():
     code = (
         "import numpy as np, jax, jaxface\n"
         "sc = jaxface.synth.demo_scene(n_frames=70)\n"
-        "a = jaxface.Reconstructor(sc.mesh, sc.rig, devices=1).reconstruct(sc.take)\n"
+        # the single-device XLA path (the native kernel sums in another order)
+        "a = jaxface.Reconstructor(sc.mesh, sc.rig, devices=1, native=False)"
+        ".reconstruct(sc.take)\n"
         "rec = jaxface.Reconstructor(sc.mesh, sc.rig)\n"
         "b = rec.reconstruct(sc.take)\n"
         "assert len(jax.devices()) == 2 and rec.n_devices == 2, jax.devices()\n"

@@ -61,4 +61,4 @@ def test_installed_command_persists_compiled_code(tmp_path):
     env["XDG_CACHE_HOME"] = str(off)
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert not off.exists()
+    assert not (off / "jaxface" / "xla").exists()

@@ -347,7 +347,8 @@ def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
     one, with no allocation and no compile for a second take."""
     from jaxface.pipeline import deform_take
 
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=2 * demo.mesh.n_vertices * 12)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=2 * demo.mesh.n_vertices * 12,
+                                native=False)  # the XLA block path (native: test_native.py)
     assert (rec.chunk_frames, rec.block_frames) == (2, 32)  # 120 frames: 4 blocks, last of 24
     ref = np.concatenate([b for _, b in rec.iter_chunks(demo.take)])
     P = rec.reconstruct(demo.take)

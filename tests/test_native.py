@@ -1,0 +1,139 @@
+"""The native CPU apply kernel (jaxface.native) against the XLA path."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface import native
+
+pytestmark = pytest.mark.skipif(not native.available(),
+                                reason=f"native kernel unavailable: {native.status()}")
+
+# the two paths sum the 60 marker terms in another order: float32 rounding, in cm
+ATOL = 2e-5
+
+
+@pytest.fixture(scope="module")
+def recs(demo):
+    kw = dict(chunk_bytes=8 * demo.mesh.n_vertices * 12)  # blocks of 128 frames
+    return (jaxface.Reconstructor(demo.mesh, demo.rig, native=True, **kw),
+            jaxface.Reconstructor(demo.mesh, demo.rig, native=False, **kw))
+
+
+def test_default_uses_native_where_it_can(demo, demo_rec):
+    assert demo_rec.native and native.status().startswith("native (")
+    ring = jaxface.Reconstructor(demo.mesh, demo.rig, method="onering", reading="smooth",
+                                 iterations=2, apply="sparse")
+    assert not ring.native  # a sparse per-frame operator: XLA
+    with pytest.raises(ValueError, match=r"native=True: the native kernel cannot be used: "
+                       r"method 'onering' applies a sparse per-frame operator"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, method="onering", reading="smooth",
+                              iterations=2, apply="sparse", native=True)
+    with pytest.raises(ValueError, match=r"native: expected None, True or False, got 'yes'"):
+        jaxface.Reconstructor(demo.mesh, demo.rig, native="yes")
+
+
+def test_native_equals_xla_every_entry_point(tmp_path, demo, recs):
+    nat, xla = recs
+    assert demo.mesh.n_vertices % 16 != 0  # the last 16-vertex panel is partial
+    ref = xla.reconstruct(demo.take)
+    P = nat.reconstruct(demo.take)
+    assert P.dtype == np.float32 and P.shape == ref.shape
+    np.testing.assert_allclose(P, ref, atol=ATOL)
+    # f32 kernel against the float64 operator
+    pt = nat.prepare(demo.take)
+    D = np.asarray(jaxface.pipeline.marker_motion(
+        pt.cm, nat._fill, pt.markers, pt.present, kernel=nat.cross_kernel, cross=True,
+        masked=False), np.float64)
+    P64 = np.asarray(pt.base, np.float64)[None] + np.einsum("vm,tmk->tvk", nat.W, D)
+    np.testing.assert_allclose(P, P64, atol=ATOL)
+    # into a caller's array (written in place), and a non-contiguous one (copied in blocks)
+    out = np.full(ref.shape, np.nan, np.float32)
+    assert nat.reconstruct(demo.take, out=out) is out
+    np.testing.assert_array_equal(out, P)
+    wide = np.zeros((ref.shape[0], ref.shape[1], 6), np.float32)
+    nat.reconstruct(demo.take, out=wide[:, :, :3])
+    np.testing.assert_array_equal(wide[:, :, :3], P)
+    # streamed, with the marker motion stored beside
+    nat.reconstruct_to_h5(demo.take, tmp_path / "n.h5")
+    with jaxface.open_result(tmp_path / "n.h5") as r:
+        np.testing.assert_array_equal(r.vertices[:], P)
+        np.testing.assert_allclose(r.file["animation/marker_motion"][:], D, atol=1e-5)
+    # the device buffer (donated, written in place by the kernel)
+    buf = nat.reconstruct_device(demo.take)
+    np.testing.assert_array_equal(np.asarray(buf), P)
+
+
+def test_native_gaps_head_motion_and_short_takes(demo, recs):
+    from jaxface.pipeline import deform_take, deform_take_host
+    from jaxface.stabilize import Stabilization
+
+    nat, xla = recs
+    m = demo.take.markers.copy()
+    m[30:40, [3, 17]] = np.nan
+    gap = jaxface.Take(m, demo.take.names, 60.0, "mm")
+    np.testing.assert_allclose(nat.reconstruct(gap), xla.reconstruct(gap), atol=ATOL)
+    T = demo.take.n_frames
+    ang = np.radians(np.linspace(0, 10, T))
+    R = np.zeros((T, 3, 3))
+    R[:, 0, 0] = R[:, 2, 2] = np.cos(ang)
+    R[:, 0, 2], R[:, 2, 0] = np.sin(ang), -np.sin(ang)
+    R[:, 1, 1] = 1
+    tr = np.zeros((T, 3))
+    tr[:, 1] = np.linspace(0, 5, T)
+    head = Stabilization(demo.take, R, tr, (), np.full(T, -1), np.zeros(T), keep=True)
+    ref = xla.reconstruct(demo.take, head=head)
+    np.testing.assert_allclose(nat.reconstruct(demo.take, head=head), ref, atol=ATOL)
+    np.testing.assert_allclose(np.asarray(nat.reconstruct_device(demo.take, head=head)), ref,
+                               atol=ATOL)
+    # takes of other lengths (one frame, an odd count, several blocks) compile nothing new
+    nat.reconstruct(demo.take.frames(0, 7))
+    buf = nat.output_buffer(T)
+    buf = nat.reconstruct_device(demo.take, buf)
+    n_host, n_dev = deform_take_host._cache_size(), deform_take._cache_size()
+    for n in (1, 3, 77, T):
+        short = demo.take.frames(0, n)
+        P = nat.reconstruct(short)
+        np.testing.assert_allclose(P, xla.reconstruct(short), atol=ATOL)
+        buf = nat.reconstruct_device(short, buf)
+        np.testing.assert_array_equal(np.asarray(buf)[:n], P)
+    assert (deform_take_host._cache_size(), deform_take._cache_size()) == (n_host, n_dev)
+
+
+def test_kernel_checks_its_operands(demo, recs):
+    """The kernel refuses a destination with fewer rows than frames (no write past it)."""
+    nat, _ = recs
+    pt = nat.prepare(demo.take)
+    small = np.zeros((3, nat.n_vertices, 3), np.float32)
+    A, pres, R, tr = nat._block_inputs(pt, 0, 10, nat.block_frames)
+    with pytest.raises(Exception, match="frame count out of range"):
+        jaxface.pipeline.deform_take_host(
+            native.host_address(small), nat._Wp, pt.base, pt.cm, nat._fill, A, pres,
+            np.int32(10), kernel=nat.cross_kernel, cross=True, masked=False, head=False,
+            n_vertices=nat.n_vertices)[0].block_until_ready()
+    assert not small.any()
+
+
+def test_native_can_be_switched_off():
+    code = ("import jaxface, jaxface.native as n\n"
+            "sc = jaxface.synth.demo_scene(n_frames=5)\n"
+            "print(n.status(), jaxface.Reconstructor(sc.mesh, sc.rig).native)\n")
+    env = {**os.environ, "JAXFACE_NATIVE": "0"}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip() == "xla (disabled by JAXFACE_NATIVE=0) False"
+
+
+def test_build_is_cached_and_keyed(tmp_path, monkeypatch):
+    """A fresh cache directory gets one library; a second build reuses it."""
+    monkeypatch.setenv("JAXFACE_NATIVE_CACHE", str(tmp_path))
+    lib = native._build()
+    assert lib.parent == tmp_path and lib.suffix == ".so"
+    mtime = lib.stat().st_mtime_ns
+    assert native._build() == lib and lib.stat().st_mtime_ns == mtime
+    assert [p.name for p in tmp_path.iterdir()] == [lib.name]  # no temporary left behind
