@@ -137,3 +137,19 @@ def test_build_is_cached_and_keyed(tmp_path, monkeypatch):
     mtime = lib.stat().st_mtime_ns
     assert native._build() == lib and lib.stat().st_mtime_ns == mtime
     assert [p.name for p in tmp_path.iterdir()] == [lib.name]  # no temporary left behind
+
+
+def test_streamed_blocks_survive_an_early_stop(demo):
+    """A consumer that stops after the first block (an error while writing HDF5) leaves no
+    write in flight: the generator waits for the worker before the blocks are dropped."""
+    import threading
+
+    nat = jaxface.Reconstructor(demo.mesh, demo.rig, native=True,
+                                chunk_bytes=2 * demo.mesh.n_vertices * 12)  # 4 blocks of 32
+    pt = nat.prepare(demo.take)
+    it = nat._iter_blocks(pt)
+    s, first = next(it)
+    assert s == 0 and first.shape == (nat.block_frames, nat.n_vertices, 3)
+    it.close()
+    assert not [t for t in threading.enumerate() if t.name.startswith("jaxface-apply")]
+    np.testing.assert_array_equal(first, nat.reconstruct(demo.take)[: first.shape[0]])
