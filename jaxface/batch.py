@@ -242,7 +242,7 @@ def _thread_env(workers: int) -> dict:
         flags = (flags + " --xla_cpu_multi_thread_eigen=false "
                  "intra_op_parallelism_threads=1").strip()
     return {"XLA_FLAGS": flags, "OMP_NUM_THREADS": str(per), "OPENBLAS_NUM_THREADS": str(per),
-            "MKL_NUM_THREADS": str(per)}
+            "MKL_NUM_THREADS": str(per), "JAXFACE_NATIVE_THREADS": str(per)}
 
 
 def _prebuild(man: Manifest) -> str:

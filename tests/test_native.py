@@ -153,3 +153,18 @@ def test_streamed_blocks_survive_an_early_stop(demo):
     it.close()
     assert not [t for t in threading.enumerate() if t.name.startswith("jaxface-apply")]
     np.testing.assert_array_equal(first, nat.reconstruct(demo.take)[: first.shape[0]])
+
+
+def test_build_refuses_other_cpus_with_a_reason(tmp_path, monkeypatch):
+    import platform
+
+    monkeypatch.setenv("JAXFACE_NATIVE_CACHE", str(tmp_path))
+    monkeypatch.setattr(platform, "machine", lambda: "arm64")
+    with pytest.raises(RuntimeError, match=r"written for x86-64 \(AVX2, FMA\); this CPU is arm64"):
+        native._build()
+    monkeypatch.undo()
+    monkeypatch.setenv("JAXFACE_NATIVE_CACHE", str(tmp_path))
+    monkeypatch.setenv("CXX", "/nonexistent/c++")
+    monkeypatch.setattr(native, "_compiler", lambda: None)
+    with pytest.raises(RuntimeError, match="no C\\+\\+ compiler found"):
+        native._build()

@@ -17,9 +17,11 @@ and registered as two XLA FFI targets called from inside the jitted whole-take f
   whose address travels as an operand (CPU only; the Python side checks shape, dtype, layout
   and size, keeps the array alive and waits for the call).
 
-Without a compiler, on a platform other than the CPU, or with ``JAXFACE_NATIVE=0``, jaxface uses
-the pure-XLA path, which gives the same numbers (to float32 rounding: the sums run in another
-order). :func:`status` says which is in use and why.
+Without a compiler, on a CPU other than x86-64 with AVX2 and FMA (the register tiling needs
+256-bit FMA units; elsewhere GCC's lowering was slower than XLA), on a platform other than the
+CPU, or with ``JAXFACE_NATIVE=0``, jaxface uses the pure-XLA path, which gives the same numbers
+(to float32 rounding: the sums run in another order). :func:`status` says which is in use and
+why.
 """
 
 from __future__ import annotations
@@ -79,6 +81,9 @@ def _build() -> pathlib.Path:
     import jax.ffi
     import jaxlib
 
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        raise RuntimeError(f"the kernel is written for x86-64 (AVX2, FMA); this CPU is "
+                           f"{platform.machine()}")
     cxx = _compiler()
     if cxx is None:
         raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
@@ -101,10 +106,10 @@ def _build() -> pathlib.Path:
             raise RuntimeError(f"compiling {SOURCE.name} failed ({' '.join(cmd)}):\n"
                                f"{r.stderr.strip()[-2000:]}")
         os.replace(tmp, lib)  # atomic: concurrent builders race harmlessly
+        return lib
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    return lib
 
 
 def _load() -> dict:

@@ -17,9 +17,12 @@
 
 #include "xla/ffi/api/ffi.h"
 
-#if defined(__AVX2__)
-#include <immintrin.h>
+#if !defined(__AVX2__) || !defined(__FMA__)
+// The register tiling assumes 256-bit vectors with FMA; GCC lowers them onto narrower units
+// 10-40x slower than XLA (measured on SSE2-only x86-64), so other CPUs use the XLA path.
+#error "the jaxface native kernel needs x86-64 with AVX2 and FMA"
 #endif
+#include <immintrin.h>
 
 namespace ffi = xla::ffi;
 
@@ -32,7 +35,6 @@ inline v8 load(const float* p) { return *reinterpret_cast<const v8u*>(p); }
 
 // 8 vertices: x, y, z vectors -> 24 interleaved floats (nv <= 8 of them written)
 inline void store3(float* o, v8 x, v8 y, v8 z, int nv) {
-#if defined(__AVX2__)
   if (nv == 8) {
     __m256 X = (__m256)x, Y = (__m256)y, Z = (__m256)z;
     __m256 px = _mm256_permutevar8x32_ps(X, _mm256_setr_epi32(0, 0, 0, 1, 0, 0, 2, 0));
@@ -52,7 +54,6 @@ inline void store3(float* o, v8 x, v8 y, v8 z, int nv) {
     _mm256_storeu_ps(o + 16, o2);
     return;
   }
-#endif
   for (int i = 0; i < nv; ++i) {
     o[3 * i] = x[i];
     o[3 * i + 1] = y[i];
