@@ -108,6 +108,30 @@ def _fill_missing(fp: FillParams, D, present):
     return jnp.where(present[:, :, None], D, full)
 
 
+#: frames per batched gap-fill solve (only groups that hold a frame with a gap are solved)
+FILL_GROUP = 32
+
+
+def _fill_gaps(fp: FillParams, D, present):
+    """:func:`_fill_missing` for the frames that have gaps only: they are moved to the front
+    (a stable sort), filled in groups of FILL_GROUP while a group holds one, and moved back.
+    The batched (M+4)^2 solves cost ~35 us a frame; real takes have gaps in a few frames."""
+    S = D.shape[0]
+    G = min(FILL_GROUP, S)
+    gap = ~jnp.all(present, axis=1)
+    order = jnp.argsort(~gap, stable=True)  # frames with gaps first
+    Ds, ps = D[order], present[order]
+
+    def group(i, Ds):
+        s = jnp.minimum(i * G, S - G)  # the last group may refill a few frames: idempotent
+        d = jax.lax.dynamic_slice_in_dim(Ds, s, G, axis=0)
+        q = jax.lax.dynamic_slice_in_dim(ps, s, G, axis=0)
+        return jax.lax.dynamic_update_slice_in_dim(Ds, _fill_missing(fp, d, q), s, axis=0)
+
+    Ds = jax.lax.fori_loop(0, (jnp.sum(gap) + G - 1) // G, group, Ds)
+    return D.at[order].set(Ds)
+
+
 def _motion(cm, fp, A, present, kernel, cross, masked):
     A = jnp.where(present[:, :, None], A, cm.a0[None])
     if cross:
@@ -115,7 +139,7 @@ def _motion(cm, fp, A, present, kernel, cross, masked):
     else:
         D = A - cm.a0[None]
     if masked:
-        D = _fill_missing(fp, D, present)
+        D = _fill_gaps(fp, D, present)
     return D
 
 
@@ -154,11 +178,15 @@ def deform_sharded(WT, base, Dc, sp_=None, *, post: tuple | None = None):
     return _deform(WT, base, Dc, sp_, post)
 
 
+#: frames per marker-motion step inside the whole-take functions ((S, M, M) temporaries)
+MOTION_BLOCK = 256
+
+
 def _take_motion(cm, fp, A, present, n, kernel, cross, masked):
     """Marker motion D (Tb, M, 3) for rows [0, n) of A (blocks of 256 frames; small
     (S, M, M) temporaries); rows beyond the last block stay zero."""
     Tb = A.shape[0]
-    S = min(256, Tb)
+    S = min(MOTION_BLOCK, Tb)
 
     def motion(j, D):
         s = jnp.minimum(j * S, Tb - S)

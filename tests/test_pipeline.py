@@ -384,3 +384,28 @@ def test_partial_path_is_fresh_and_beside_target(tmp_path):
     for n in names:
         assert not os.path.exists(n) and os.path.dirname(n) == str(tmp_path)
         assert os.path.basename(n).startswith(".take.partial-") and n.endswith(".h5")
+
+
+def test_gap_fill_solves_only_frames_with_gaps_and_matches_the_full_solve(demo_rec):
+    """The compacted fill (frames with gaps moved to the front, solved in groups) equals the
+    batched solve over every frame, for gaps in more frames than a group, in a partial last
+    group, and in none."""
+    import jax
+
+    from jaxface.pipeline import FILL_GROUP, _fill_gaps, _fill_missing
+
+    rng = np.random.default_rng(3)
+    M, S = demo_rec.n_markers, 256
+    D = rng.standard_normal((S, M, 3)).astype(np.float32)
+    for n_gap in (0, 1, FILL_GROUP + 5, S):
+        present = np.ones((S, M), bool)
+        rows = rng.choice(S, n_gap, replace=False)
+        for t in rows:
+            present[t, rng.choice(M, rng.integers(1, 6), replace=False)] = False
+        D0 = np.where(present[:, :, None], D, 0.0).astype(np.float32)
+        full = np.asarray(jax.jit(_fill_missing)(demo_rec._fill, D0, present))
+        ours = np.asarray(jax.jit(_fill_gaps)(demo_rec._fill, D0, present))
+        np.testing.assert_allclose(ours, full, atol=1e-6)
+        complete = present.all(axis=1)
+        np.testing.assert_array_equal(ours[complete], D0[complete])
+        assert not np.allclose(ours[~complete], D0[~complete]) or n_gap == 0
