@@ -67,8 +67,13 @@ def cmd_reconstruct(a) -> int:
     t2 = time.perf_counter()
     print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "
           f"kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct {t2 - t1:.2f} s "
-          f"({take.n_frames / max(t2 - t1, 1e-9):.0f} frames/s)")
+          f"({take.n_frames / max(t2 - t1, 1e-9):.0f} frames/s, {_apply(rec)} apply)")
     return 0
+
+
+def _apply(rec) -> str:
+    """'native' or 'XLA': which apply kernel ran (jaxface.native)."""
+    return "native" if getattr(rec, "native", False) else "XLA"
 
 
 def cmd_demo(a) -> int:
@@ -92,7 +97,7 @@ def cmd_demo(a) -> int:
     print(f"jaxface demo: {sc.take.n_frames} frames, {sc.mesh.n_vertices} vertices, "
           f"{sc.rig.n_markers} markers -> {a.output}")
     print(f"  method {a.method}, kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct+write "
-          f"{t2 - t1:.2f} s")
+          f"{t2 - t1:.2f} s ({_apply(rec)} apply)")
     print(f"  error vs ground truth: mean {s_all['mean']:.2f} mm, p95 {s_all['p95']:.2f} mm, "
           f"max {s_all['max']:.2f} mm (all vertices); covered face ({int(cov.sum())} vertices) "
           f"mean {s_cov['mean']:.2f} mm, p95 {s_cov['p95']:.2f} mm")
