@@ -54,3 +54,21 @@ def ict_face(ict):
     nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
     mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
     return mesh, np.asarray(lm["indices"]), [str(n) for n in d["names"]], d["deltas"][:, :nv]
+
+
+@pytest.fixture(scope="session")
+def demo_head(demo):
+    """A head motion for the demo take (a 10 degree turn and a 5 cm rise), kept."""
+    import numpy as np
+
+    from jaxface.stabilize import Stabilization
+
+    T = demo.take.n_frames
+    ang = np.radians(np.linspace(0, 10, T))
+    R = np.zeros((T, 3, 3))
+    R[:, 0, 0] = R[:, 2, 2] = np.cos(ang)
+    R[:, 0, 2], R[:, 2, 0] = np.sin(ang), -np.sin(ang)
+    R[:, 1, 1] = 1
+    tr = np.zeros((T, 3))
+    tr[:, 1] = np.linspace(0, 5, T)
+    return Stabilization(demo.take, R, tr, (), np.full(T, -1), np.zeros(T), keep=True)

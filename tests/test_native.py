@@ -68,9 +68,8 @@ def test_native_equals_xla_every_entry_point(tmp_path, demo, recs):
     np.testing.assert_array_equal(np.asarray(buf), P)
 
 
-def test_native_gaps_head_motion_and_short_takes(demo, recs):
+def test_native_gaps_head_motion_and_short_takes(demo, demo_head, recs):
     from jaxface.pipeline import deform_take, deform_take_host
-    from jaxface.stabilize import Stabilization
 
     nat, xla = recs
     m = demo.take.markers.copy()
@@ -78,14 +77,7 @@ def test_native_gaps_head_motion_and_short_takes(demo, recs):
     gap = jaxface.Take(m, demo.take.names, 60.0, "mm")
     np.testing.assert_allclose(nat.reconstruct(gap), xla.reconstruct(gap), atol=ATOL)
     T = demo.take.n_frames
-    ang = np.radians(np.linspace(0, 10, T))
-    R = np.zeros((T, 3, 3))
-    R[:, 0, 0] = R[:, 2, 2] = np.cos(ang)
-    R[:, 0, 2], R[:, 2, 0] = np.sin(ang), -np.sin(ang)
-    R[:, 1, 1] = 1
-    tr = np.zeros((T, 3))
-    tr[:, 1] = np.linspace(0, 5, T)
-    head = Stabilization(demo.take, R, tr, (), np.full(T, -1), np.zeros(T), keep=True)
+    head = demo_head
     ref = xla.reconstruct(demo.take, head=head)
     np.testing.assert_allclose(nat.reconstruct(demo.take, head=head), ref, atol=ATOL)
     np.testing.assert_allclose(np.asarray(nat.reconstruct_device(demo.take, head=head)), ref,

@@ -309,18 +309,8 @@ def test_reconstruct_device_equals_reconstruct_and_reuses_buffer(demo):
     np.testing.assert_allclose(np.asarray(buf), rec.reconstruct(gap), atol=2e-6)
 
 
-def test_reconstruct_device_head_motion_and_post_operator(demo):
-    from jaxface.stabilize import Stabilization
-
-    T = demo.take.n_frames
-    ang = np.radians(np.linspace(0, 10, T))
-    R = np.zeros((T, 3, 3))
-    R[:, 0, 0] = R[:, 2, 2] = np.cos(ang)
-    R[:, 0, 2], R[:, 2, 0] = np.sin(ang), -np.sin(ang)
-    R[:, 1, 1] = 1
-    tr = np.zeros((T, 3))
-    tr[:, 1] = np.linspace(0, 5, T)
-    head = Stabilization(demo.take, R, tr, (), np.full(T, -1), np.zeros(T), keep=True)
+def test_reconstruct_device_head_motion_and_post_operator(demo, demo_head):
+    head = demo_head
     rec = jaxface.Reconstructor(demo.mesh, demo.rig)
     np.testing.assert_allclose(np.asarray(rec.reconstruct_device(demo.take, head=head)),
                                rec.reconstruct(demo.take, head=head), atol=5e-6)
