@@ -373,6 +373,7 @@ class Reconstructor:
         # (zero operator for the usual W0 == W with calibration: the base is the rest mesh)
         self._Wc = (None if (self.calibrate and op.W0 is None) else
                     self.W - self.W0 if self.calibrate else self.W)
+        self._rest_dev = None
         self.method_info = op.info
         # device copies (float32)
         if op.sparse is not None:
@@ -534,19 +535,23 @@ class Reconstructor:
             phi0 = cm_sys.kernel(
                 np.sqrt(((cn[:, None] - cn[None]) ** 2).sum(-1)) * cm_sys.kscale, np
             )
-            cm = CrossMapParams(
-                jnp.asarray(a0f), jnp.asarray(cm_sys.shift, jnp.float32),
-                jnp.asarray(1.0 / cm_sys.scale, jnp.float32), jnp.asarray(cn, jnp.float32),
-                jnp.asarray(phi0, jnp.float32), jnp.asarray(lam, jnp.float32),
-                jnp.asarray(beta[1:4], jnp.float32), jnp.asarray(cm_sys.kscale, jnp.float32),
-            )
+            f32 = partial(np.asarray, dtype=np.float32)
+            # one transfer for the eight small arrays (jnp.asarray each: 1.4 ms a take)
+            cm = CrossMapParams(*jax.device_put((
+                a0f, f32(cm_sys.shift), f32(1.0 / cm_sys.scale), f32(cn), f32(phi0), f32(lam),
+                f32(beta[1:4]), f32(cm_sys.kscale))))
         else:
             g0 = A0
-            z = jnp.zeros((0,), jnp.float32)
-            cm = CrossMapParams(jnp.asarray(A0, jnp.float32), z, z, z, z, z, z, z)
-        base = self.mesh.vertices if self._Wc is None else self.mesh.vertices + self._Wc @ (g0 - C)
+            z = np.zeros((0,), np.float32)
+            cm = CrossMapParams(*jax.device_put((A0.astype(np.float32), z, z, z, z, z, z, z)))
+        if self._Wc is None:  # the rest mesh, on the device once
+            if self._rest_dev is None:
+                self._rest_dev = jnp.asarray(self.mesh.vertices, jnp.float32)
+            base = self._rest_dev
+        else:
+            base = jnp.asarray(self.mesh.vertices + self._Wc @ (g0 - C), jnp.float32)
         return PreparedTake(
-            take.markers, present, cm, jnp.asarray(base, jnp.float32), T, take.fps, take,
+            take.markers, present, cm, base, T, take.fps, take,
             (cm_sys, coef) if self.cross_map else None,
         )
 
