@@ -182,11 +182,28 @@ def deform_sharded(WT, base, Dc, sp_=None, *, post: tuple | None = None):
 MOTION_BLOCK = 256
 
 
-def _take_motion(cm, fp, A, present, n, kernel, cross, masked):
+def _take_motion(cm, fp, A, present, n, kernel, cross, masked, native=False):
     """Marker motion D (Tb, M, 3) for rows [0, n) of A (blocks of 256 frames; small
-    (S, M, M) temporaries); rows beyond the last block stay zero."""
+    (S, M, M) temporaries); rows beyond the last block stay zero.
+
+    ``native``: the linear-kernel cross map runs in the native kernel (one call, every core),
+    the gap fill stays here."""
     Tb = A.shape[0]
     S = min(MOTION_BLOCK, Tb)
+    if native and cross and kernel == "linear":
+        from . import native as _native
+
+        D = _native.cross_linear(cm, jnp.where(present[:, :, None], A, cm.a0[None]), n)
+        if not masked:
+            return D
+
+        def fill(j, D):
+            s = jnp.minimum(j * S, Tb - S)
+            d = jax.lax.dynamic_slice_in_dim(D, s, S, axis=0)
+            p = jax.lax.dynamic_slice_in_dim(present, s, S, axis=0)
+            return jax.lax.dynamic_update_slice_in_dim(D, _fill_gaps(fp, d, p), s, axis=0)
+
+        return jax.lax.fori_loop(0, (n + S - 1) // S, fill, D)
 
     def motion(j, D):
         s = jnp.minimum(j * S, Tb - S)
@@ -219,7 +236,7 @@ def deform_take(buf, WT, base, cm, fp, A, present, n, sp_=None, R=None, tr=None,
     native kernel writes rows [0, n) in one call (rows >= n are left as they were).
     """
     Tb = buf.shape[0]
-    D = _take_motion(cm, fp, A, present, n, kernel, cross, masked)
+    D = _take_motion(cm, fp, A, present, n, kernel, cross, masked, native)
     if native:
         from . import native as _native
 
@@ -245,7 +262,7 @@ def deform_take_host(address, Wp, base, cm, fp, A, present, n, R=None, tr=None, 
     Returns (n, marker motion D); the caller keeps the array alive until n is ready."""
     from . import native as _native
 
-    D = _take_motion(cm, fp, A, present, n, kernel, cross, masked)
+    D = _take_motion(cm, fp, A, present, n, kernel, cross, masked, True)
     return _native.deform_into_host(address, Wp, base, D, n, R, tr, n_vertices=n_vertices,
                                     head=head), D
 

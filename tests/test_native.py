@@ -75,7 +75,8 @@ def test_native_gaps_head_motion_and_short_takes(demo, demo_head, recs):
     m = demo.take.markers.copy()
     m[30:40, [3, 17]] = np.nan
     gap = jaxface.Take(m, demo.take.names, 60.0, "mm")
-    np.testing.assert_allclose(nat.reconstruct(gap), xla.reconstruct(gap), atol=ATOL)
+    # the masked gap solves (condition ~1e3) amplify the rounding of the two cross maps
+    np.testing.assert_allclose(nat.reconstruct(gap), xla.reconstruct(gap), atol=1e-4)
     T = demo.take.n_frames
     head = demo_head
     ref = xla.reconstruct(demo.take, head=head)
@@ -160,3 +161,25 @@ def test_build_refuses_other_cpus_with_a_reason(tmp_path, monkeypatch):
     monkeypatch.setattr(native, "_compiler", lambda: None)
     with pytest.raises(RuntimeError, match="no C\\+\\+ compiler found"):
         native._build()
+
+
+def test_native_cross_map_equals_xla(demo, recs):
+    """The linear-kernel cross map of the kernel matches XLA's, is exactly zero for a marker
+    at its neutral position, and leaves rows >= n zero."""
+    from functools import partial
+
+    import jax
+
+    from jaxface.pipeline import _take_motion
+
+    nat, _ = recs
+    pt = nat.prepare(demo.take)
+    A = np.array(pt.markers)
+    A[7, 4] = A[0, 4]  # back at the neutral position
+    f = partial(_take_motion, pt.cm, nat._fill, kernel="linear", cross=True, masked=False)
+    ref = np.asarray(jax.jit(partial(f, native=False))(A, pt.present, 100))
+    got = np.asarray(jax.jit(partial(f, native=True))(A, pt.present, 100))
+    assert np.abs(ref).max() > 0.1
+    np.testing.assert_allclose(got[:100], ref[:100], atol=1e-6)
+    assert (got[7, 4] == 0).all() and (got[0] == 0).all()
+    assert (got[100:] == 0).all()

@@ -15,7 +15,9 @@ and registered as two XLA FFI targets called from inside the jitted whole-take f
 * ``jaxface_deform_buffer`` writes into a donated device buffer (aliased in place);
 * ``jaxface_deform_host`` writes straight into the caller's C-contiguous float32 numpy array,
   whose address travels as an operand (CPU only; the Python side checks shape, dtype, layout
-  and size, keeps the array alive and waits for the call).
+  and size, keeps the array alive and waits for the call);
+* ``jaxface_cross_linear`` computes the per-frame cross map for the linear kernel (the default
+  cross kernel), vectorised over the centres, on every core.
 
 Without a compiler, on a CPU other than x86-64 with AVX2 and FMA (the register tiling needs
 256-bit FMA units; elsewhere GCC's lowering was slower than XLA), on a platform other than the
@@ -98,7 +100,7 @@ def _build() -> pathlib.Path:
     d.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=lib.name + ".", suffix=".tmp", dir=d)
     os.close(fd)
-    cmd = [cxx, "-O3", "-march=native", "-std=c++17", "-fPIC", "-shared", "-w",
+    cmd = [cxx, "-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-fPIC", "-shared", "-w",
            "-I", jax.ffi.include_dir(), "-o", tmp, str(SOURCE), "-pthread"]
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -129,7 +131,8 @@ def _load() -> dict:
             path = _build()
             lib = ctypes.CDLL(str(path))
             for name, sym in (("jaxface_deform_buffer", "JaxfaceDeformBuffer"),
-                              ("jaxface_deform_host", "JaxfaceDeformHost")):
+                              ("jaxface_deform_host", "JaxfaceDeformHost"),
+                              ("jaxface_cross_linear", "JaxfaceCrossLinear")):
                 jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, sym)),
                                             platform="cpu")
             _state.update(ok=True, reason=f"native kernel {path}", lib=lib, path=str(path))
@@ -208,6 +211,23 @@ def deform_into_host(address, Wp, base, D, n, R, tr, *, n_vertices: int, head: b
     return call(Wp, pack_base(base), D, jnp.asarray(n, jnp.int32).reshape(()), R, tr, address,
                 head=np.int32(head), nthreads=np.int32(threads()),
                 n_vertices=np.int64(n_vertices))
+
+
+def cross_linear(cm, A, n):
+    """Inside jit: the linear-kernel cross map D (Tb, M, 3) = g(A) - g(A_0) for rows [0, n)
+    of A (missing markers already at their neutral position); rows >= n are zero."""
+    import jax
+    import jax.numpy as jnp
+
+    call = jax.ffi.ffi_call("jaxface_cross_linear", jax.ShapeDtypeStruct(A.shape, jnp.float32),
+                            vmap_method="sequential")
+
+    def f(x):
+        return jnp.asarray(x, jnp.float32)
+
+    return call(f(A), f(cm.a0), f(cm.shift), f(cm.inv_scale), f(cm.centers_n), f(cm.phi0),
+                f(cm.lam), f(cm.lin), f(cm.kscale), jnp.asarray(n, jnp.int32).reshape(()),
+                nthreads=np.int32(threads()))
 
 
 def _head_operands(R, tr, head):

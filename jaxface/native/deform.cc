@@ -10,6 +10,7 @@
 //   jaxface_deform_host:   writes rows [0, n) to a host address given as an operand (the
 //                          caller's numpy array; used on the CPU only)
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <thread>
@@ -201,7 +202,112 @@ ffi::Error DeformHost(ffi::Buffer<ffi::F32> wp, ffi::Buffer<ffi::F32> bp,
   return ffi::Error::Success();
 }
 
+// The per-frame cross map with the linear kernel phi(s) = -s (the default cross kernel):
+//   D[t, m] = sum_i (phi(|an_tm - cn_i| ks) - phi0[m, i]) lam[i] + (a_tm - a0_m) s lin
+// with an = (a - shift) s; exactly zero for a marker at its neutral position. XLA computes it
+// as an (S, M, M) elementwise pass plus a dot with 3 columns on one thread; here every frame is
+// one pass over the M centres, vectorised over them, on every core.
+struct Cross {
+  const float *A, *a0, *shift, *cn, *phi0, *lam, *lin;
+  float inv_scale, ks;
+  float* D;
+  int64_t M;
+};
+
+inline float hsum(v8 v) {
+  return ((v[0] + v[4]) + (v[1] + v[5])) + ((v[2] + v[6]) + (v[3] + v[7]));
+}
+
+void cross_range(const Cross& c, int64_t t0, int64_t t1) {
+  const int64_t M = c.M, Mp = (M + 7) / 8 * 8;
+  // the centres, their coefficients and phi0 as zero-padded structure-of-arrays rows of Mp
+  // (a padded centre has lam = 0, so it adds nothing)
+  std::vector<float> buf(static_cast<size_t>(6 * Mp + M * Mp), 0.0f);
+  float *cx = buf.data(), *cy = cx + Mp, *cz = cy + Mp, *lx = cz + Mp, *ly = lx + Mp,
+        *lz = ly + Mp, *p0 = lz + Mp;
+  for (int64_t i = 0; i < M; ++i) {
+    cx[i] = c.cn[3 * i];
+    cy[i] = c.cn[3 * i + 1];
+    cz[i] = c.cn[3 * i + 2];
+    lx[i] = c.lam[3 * i];
+    ly[i] = c.lam[3 * i + 1];
+    lz[i] = c.lam[3 * i + 2];
+    for (int64_t k = 0; k < M; ++k) p0[k * Mp + i] = c.phi0[k * M + i];
+  }
+  const v8 ks = v8{} + c.ks;
+  for (int64_t t = t0; t < t1; ++t) {
+    for (int64_t m = 0; m < M; ++m) {
+      const float* a = c.A + (t * M + m) * 3;
+      const float* z = c.a0 + m * 3;
+      float* d = c.D + (t * M + m) * 3;
+      if (a[0] == z[0] && a[1] == z[1] && a[2] == z[2]) {
+        d[0] = d[1] = d[2] = 0.0f;
+        continue;
+      }
+      const v8 ax = v8{} + (a[0] - c.shift[0]) * c.inv_scale;
+      const v8 ay = v8{} + (a[1] - c.shift[1]) * c.inv_scale;
+      const v8 az = v8{} + (a[2] - c.shift[2]) * c.inv_scale;
+      const float* q = p0 + m * Mp;
+      v8 sx{}, sy{}, sz{};
+      for (int64_t i = 0; i < Mp; i += 8) {
+        const v8 dx = ax - load(cx + i), dy = ay - load(cy + i), dz = az - load(cz + i);
+        const v8 r = (v8)_mm256_sqrt_ps((__m256)(dx * dx + dy * dy + dz * dz));
+        const v8 f = -(r * ks) - load(q + i);
+        sx += f * load(lx + i);
+        sy += f * load(ly + i);
+        sz += f * load(lz + i);
+      }
+      const float ux = (a[0] - z[0]) * c.inv_scale, uy = (a[1] - z[1]) * c.inv_scale,
+                  uz = (a[2] - z[2]) * c.inv_scale;
+      d[0] = hsum(sx) + ux * c.lin[0] + uy * c.lin[3] + uz * c.lin[6];
+      d[1] = hsum(sy) + ux * c.lin[1] + uy * c.lin[4] + uz * c.lin[7];
+      d[2] = hsum(sz) + ux * c.lin[2] + uy * c.lin[5] + uz * c.lin[8];
+    }
+  }
+}
+
+ffi::Error CrossLinear(ffi::Buffer<ffi::F32> A, ffi::Buffer<ffi::F32> a0,
+                       ffi::Buffer<ffi::F32> shift, ffi::Buffer<ffi::F32> inv_scale,
+                       ffi::Buffer<ffi::F32> cn, ffi::Buffer<ffi::F32> phi0,
+                       ffi::Buffer<ffi::F32> lam, ffi::Buffer<ffi::F32> lin,
+                       ffi::Buffer<ffi::F32> kscale, ffi::Buffer<ffi::S32> n,
+                       ffi::ResultBuffer<ffi::F32> D, int32_t nthreads) {
+  auto ad = A.dimensions();
+  if (ad.size() != 3 || ad[2] != 3 || a0.element_count() != static_cast<size_t>(3 * ad[1]) ||
+      cn.element_count() != a0.element_count() || lam.element_count() != a0.element_count() ||
+      phi0.element_count() != static_cast<size_t>(ad[1] * ad[1]) || lin.element_count() != 9 ||
+      shift.element_count() != 3)
+    return ffi::Error::InvalidArgument("jaxface_cross_linear: operand shapes do not agree");
+  const int64_t T = ad[0], nn = std::min<int64_t>(n.typed_data()[0], T);
+  Cross c{A.typed_data(), a0.typed_data(), shift.typed_data(), cn.typed_data(),
+          phi0.typed_data(), lam.typed_data(), lin.typed_data(), inv_scale.typed_data()[0],
+          kscale.typed_data()[0], D->typed_data(), ad[1]};
+  std::fill(c.D + nn * ad[1] * 3, c.D + T * ad[1] * 3, 0.0f);  // rows >= n: zero, like XLA
+  const int k = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(nthreads, nn / 64)));
+  std::vector<std::thread> pool;
+  for (int i = 1; i < k; ++i)
+    pool.emplace_back(cross_range, std::cref(c), nn * i / k, nn * (i + 1) / k);
+  cross_range(c, 0, nn / k);
+  for (auto& th : pool) th.join();
+  return ffi::Error::Success();
+}
+
 }  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceCrossLinear, CrossLinear,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // A
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // a0
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // shift
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // inv_scale
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // centres (normalised)
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // phi0
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // lam
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // lin
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // kscale
+                                  .Arg<ffi::Buffer<ffi::S32>>()  // n
+                                  .Ret<ffi::Buffer<ffi::F32>>()
+                                  .Attr<int32_t>("nthreads"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceDeformBuffer, DeformBuffer,
                               ffi::Ffi::Bind()
