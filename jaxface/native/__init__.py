@@ -153,10 +153,15 @@ def status() -> str:
 
 
 def threads() -> int:
-    """Threads per kernel call: the CPUs this process may run on (``JAXFACE_NATIVE_THREADS``)."""
-    env = os.environ.get("JAXFACE_NATIVE_THREADS")
+    """Threads per kernel call: the CPUs this process may run on, or ``JAXFACE_NATIVE_THREADS``
+    (read when a function is traced: set it before the first reconstruction)."""
+    env = os.environ.get("JAXFACE_NATIVE_THREADS", "").strip()
     if env:
-        return max(1, int(env))
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"JAXFACE_NATIVE_THREADS: expected a thread count, got {env!r}") \
+                from None
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # macOS
