@@ -120,11 +120,11 @@ def main(argv=None):
                     print(f"  {lay} {label}: {exc}", file=sys.stderr)
                     continue
                 build = time.perf_counter() - t0
-                rec.reconstruct(st.take)  # compile
+                P = rec.reconstruct(st.take)  # compile
                 ts = []
-                for _ in range(3):
+                for _ in range(3):  # into the same array: no page faults of a fresh output
                     t0 = time.perf_counter()
-                    P = rec.reconstruct(st.take)
+                    rec.reconstruct(st.take, out=P)
                     ts.append(time.perf_counter() - t0)
                 apply_s = float(np.median(ts))
                 if label == "rbf linear":
