@@ -108,6 +108,19 @@ def _fill_missing(fp: FillParams, D, present):
     return jnp.where(present[:, :, None], D, full)
 
 
+def _by_blocks(fn, n, S, out, *arrays):
+    """Rows [0, n) of ``out`` <- ``fn`` of the same rows of ``arrays``, S rows at a time (the
+    last block is clamped to the end and may redo a few rows: ``fn`` must be row-wise)."""
+    Tb = out.shape[0]
+
+    def body(j, out):
+        s = jnp.minimum(j * S, Tb - S)
+        parts = [jax.lax.dynamic_slice_in_dim(x, s, S, axis=0) for x in arrays]
+        return jax.lax.dynamic_update_slice_in_dim(out, fn(*parts), s, axis=0)
+
+    return jax.lax.fori_loop(0, (n + S - 1) // S, body, out)
+
+
 #: frames per batched gap-fill solve (only groups that hold a frame with a gap are solved)
 FILL_GROUP = 32
 
@@ -116,19 +129,11 @@ def _fill_gaps(fp: FillParams, D, present):
     """:func:`_fill_missing` for the frames that have gaps only: they are moved to the front
     (a stable sort), filled in groups of FILL_GROUP while a group holds one, and moved back.
     The batched (M+4)^2 solves cost ~35 us a frame; real takes have gaps in a few frames."""
-    S = D.shape[0]
-    G = min(FILL_GROUP, S)
     gap = ~jnp.all(present, axis=1)
     order = jnp.argsort(~gap, stable=True)  # frames with gaps first
     Ds, ps = D[order], present[order]
-
-    def group(i, Ds):
-        s = jnp.minimum(i * G, S - G)  # the last group may refill a few frames: idempotent
-        d = jax.lax.dynamic_slice_in_dim(Ds, s, G, axis=0)
-        q = jax.lax.dynamic_slice_in_dim(ps, s, G, axis=0)
-        return jax.lax.dynamic_update_slice_in_dim(Ds, _fill_missing(fp, d, q), s, axis=0)
-
-    Ds = jax.lax.fori_loop(0, (jnp.sum(gap) + G - 1) // G, group, Ds)
+    Ds = _by_blocks(partial(_fill_missing, fp), jnp.sum(gap), min(FILL_GROUP, D.shape[0]),
+                    Ds, Ds, ps)
     return D.at[order].set(Ds)
 
 
@@ -188,31 +193,14 @@ def _take_motion(cm, fp, A, present, n, kernel, cross, masked, native=False):
 
     ``native``: the linear-kernel cross map runs in the native kernel (one call, every core),
     the gap fill stays here."""
-    Tb = A.shape[0]
-    S = min(MOTION_BLOCK, Tb)
+    S = min(MOTION_BLOCK, A.shape[0])
     if native and cross and kernel == "linear":
         from . import native as _native
 
         D = _native.cross_linear(cm, jnp.where(present[:, :, None], A, cm.a0[None]), n)
-        if not masked:
-            return D
-
-        def fill(j, D):
-            s = jnp.minimum(j * S, Tb - S)
-            d = jax.lax.dynamic_slice_in_dim(D, s, S, axis=0)
-            p = jax.lax.dynamic_slice_in_dim(present, s, S, axis=0)
-            return jax.lax.dynamic_update_slice_in_dim(D, _fill_gaps(fp, d, p), s, axis=0)
-
-        return jax.lax.fori_loop(0, (n + S - 1) // S, fill, D)
-
-    def motion(j, D):
-        s = jnp.minimum(j * S, Tb - S)
-        a = jax.lax.dynamic_slice_in_dim(A, s, S, axis=0)
-        p = jax.lax.dynamic_slice_in_dim(present, s, S, axis=0)
-        return jax.lax.dynamic_update_slice_in_dim(
-            D, _motion(cm, fp, a, p, kernel, cross, masked), s, axis=0)
-
-    return jax.lax.fori_loop(0, (n + S - 1) // S, motion, jnp.zeros(A.shape, jnp.float32))
+        return _by_blocks(partial(_fill_gaps, fp), n, S, D, D, present) if masked else D
+    return _by_blocks(lambda a, p: _motion(cm, fp, a, p, kernel, cross, masked), n, S,
+                      jnp.zeros(A.shape, jnp.float32), A, present)
 
 
 @partial(jax.jit, static_argnames=("frames", "kernel", "cross", "masked", "post", "head",
@@ -431,7 +419,7 @@ class Reconstructor:
             from . import native as _native
 
             self._Wp = jnp.asarray(_native.pack_operator(np.asarray(self._W)))
-        self.motion_frames = 256
+        self.motion_frames = MOTION_BLOCK
         # whole-take path: blocks of several chunks (16 x chunk_bytes) in reusable device buffers
         self.block_frames = int(max(self.chunk_frames, min(
             4096, _pow2_floor(max(1, 16 * self.chunk_bytes // (V * 12))))))
@@ -788,7 +776,7 @@ class Reconstructor:
 
     def _run_host(self, dst: np.ndarray, pt: PreparedTake, start: int):
         """Native kernel: frames [start, start + len(dst)) straight into the C-contiguous
-        float32 host array ``dst`` (n, V, 3); returns (n, marker motion) once written."""
+        float32 host array ``dst`` (n, V, 3); returns the marker motion once written."""
         from . import native as _native
 
         n = dst.shape[0]
@@ -799,73 +787,19 @@ class Reconstructor:
             np.int32(n), R, tr, kernel=self.cross_kernel, cross=self.cross_map,
             masked=not pres.all(), head=pt.head is not None, n_vertices=self.n_vertices)
         done.block_until_ready()  # dst must outlive the write
-        return done, D
+        return D
 
-    def _fill_host(self, pt: PreparedTake, out: np.ndarray, progress=None,
-                   motion_out=None) -> None:
+    def _fill_host(self, pt: PreparedTake, out: np.ndarray, progress=None) -> None:
         """Native kernel, in memory: every block written in place into ``out``."""
         T, B = pt.n_frames, self.host_block_frames
         bar = _progress(progress, T)
         try:
             for s in range(0, T, B):
                 n = min(B, T - s)
-                _, D = self._run_host(out[s : s + n], pt, s)
-                if motion_out is not None:
-                    motion_out[s : s + n] = np.asarray(D)[:n]
+                self._run_host(out[s : s + n], pt, s)
                 if bar is not None:
                     bar.update(n)
         finally:
-            if bar is not None:
-                bar.close()
-
-    def _iter_host_blocks(self, pt: PreparedTake, progress=None, motion_out=None):
-        """Native kernel, streamed: yield ``(start, view (n, V, 3))`` of host blocks that a
-        worker thread fills (the kernel runs on every core and releases the GIL) while the
-        consumer handles the previous ones. A view is valid until the next item is
-        requested."""
-        from concurrent.futures import ThreadPoolExecutor
-
-        T, B = pt.n_frames, self.block_frames
-        V = self.n_vertices
-        bar = _progress(progress, T)
-        starts = list(range(0, T, B))
-        depth = max(1, int(self.blocks_in_flight) - 1)
-        free: list = []
-        pending: deque = deque()  # (start, n, block, future)
-        held = None
-        nxt = 0
-
-        def work(block, s):
-            return self._run_host(block, pt, s)[1]
-
-        ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxface-apply")
-        try:
-            while nxt < len(starts) or pending:
-                while nxt < len(starts) and len(pending) < depth:
-                    s = starts[nxt]
-                    n = min(B, T - s)
-                    block = free.pop() if free else np.empty((B, V, 3), np.float32)
-                    pending.append((s, n, block, ex.submit(work, block[:n], s)))
-                    nxt += 1
-                s, n, block, fut = pending.popleft()
-                D = fut.result()
-                if motion_out is not None:
-                    motion_out[s : s + n] = np.asarray(D)[:n]
-                yield s, block[:n]
-                if held is not None:
-                    free.append(held)
-                held = block
-                if bar is not None:
-                    bar.update(n)
-        finally:
-            # the kernel writes into the blocks: wait for every dispatched write before they
-            # can be freed
-            for *_, fut in pending:
-                try:
-                    fut.result()
-                except Exception:  # noqa: BLE001 - already failing; the first error wins
-                    pass
-            ex.shutdown(wait=True)
             if bar is not None:
                 bar.close()
 
@@ -890,46 +824,79 @@ class Reconstructor:
     def _iter_blocks(self, pt: PreparedTake, progress=None, motion_out=None):
         """Yield ``(start, view (n, V, 3))`` block by block (single device).
 
-        Device buffers of ``block_frames`` frames (kept by the Reconstructor, so repeated takes
-        allocate nothing) rotate: ``blocks_in_flight`` blocks compute while the consumer handles
-        the current one. Independent executions overlap on XLA's threads (the single-threaded
-        interleave of one block runs beside the GEMM of another: 0.31 s instead of 0.40 s for
-        V = 25k, T = 3,600). A view is valid until the next item is requested; a consumer that
-        keeps one makes JAX copy instead of reusing the memory (still correct, only slower)."""
-        if self.native:
-            yield from self._iter_host_blocks(pt, progress, motion_out)
+        Buffers of ``block_frames`` frames rotate: several blocks compute while the consumer
+        handles the current one, and a block's buffer is reused once the consumer has asked
+        for the next item (a view is valid until then).
+
+        * XLA path: device buffers, kept by the Reconstructor (repeated takes allocate
+          nothing), ``blocks_in_flight`` of them dispatched at once. Independent executions
+          overlap on XLA's threads (the single-threaded interleave of one block runs beside the
+          GEMM of another: 0.31 s instead of 0.40 s for V = 25k, T = 3,600); a consumer that
+          keeps a view makes JAX copy instead of reusing the memory (still correct, only
+          slower).
+        * Native kernel: numpy blocks that one worker thread fills (the kernel runs on every
+          core and releases the GIL) while the consumer handles the previous ones.
+        """
+        if not self.native:
+            yield from self._rotate_blocks(
+                pt, progress, motion_out, self.blocks_in_flight, self._acquire,
+                dispatch=lambda buf, s, n: self._run_block(buf, pt, s, n),
+                settle=lambda h, n: (h[0], np.asarray(h[0])[:n], h[1]),
+                cleanup=lambda bufs, hs: [self._release(b) for b in bufs + [h[0] for h in hs]])
             return
+        from concurrent.futures import ThreadPoolExecutor
+
+        ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxface-apply")
+
+        def cleanup(bufs, handles):
+            # the kernel writes into the blocks: wait for every dispatched write before they
+            # can be freed
+            for _, fut in handles:
+                try:
+                    fut.result()
+                except Exception:  # noqa: BLE001 - already failing; the first error wins
+                    pass
+            ex.shutdown(wait=True)
+
+        yield from self._rotate_blocks(
+            pt, progress, motion_out, self.blocks_in_flight - 1,
+            lambda: np.empty((self.block_frames, self.n_vertices, 3), np.float32),
+            dispatch=lambda blk, s, n: (blk, ex.submit(self._run_host, blk[:n], pt, s)),
+            settle=lambda h, n: (h[0], h[0][:n], h[1].result()), cleanup=cleanup)
+
+    def _rotate_blocks(self, pt: PreparedTake, progress, motion_out, depth, acquire, *,
+                       dispatch, settle, cleanup):
+        """The rotation behind :meth:`_iter_blocks`: ``dispatch(buffer, start, n)`` starts a
+        block and returns a handle, ``settle(handle, n)`` waits for it and returns (buffer,
+        view, marker motion), ``cleanup(buffers, unsettled handles)`` runs at the end."""
         T, B = pt.n_frames, self.block_frames
         bar = _progress(progress, T)
         starts = list(range(0, T, B))
-        depth = max(1, int(self.blocks_in_flight))
         free: list = []  # buffers ready for the next dispatch
-        pending: deque = deque()  # (start, n, (buffer, motion)) dispatched, in order
+        pending: deque = deque()  # (start, n, handle) dispatched, in order
         held = None  # the buffer of the block yielded last (the consumer may still view it)
         nxt = 0
         try:
             while nxt < len(starts) or pending:
-                while nxt < len(starts) and len(pending) < depth:
+                while nxt < len(starts) and len(pending) < max(1, int(depth)):
                     s = starts[nxt]
                     n = min(B, T - s)
-                    buf = free.pop() if free else self._acquire()
-                    pending.append((s, n, self._run_block(buf, pt, s, n)))
+                    pending.append((s, n, dispatch(free.pop() if free else acquire(), s, n)))
                     nxt += 1
-                s, n, (out, D) = pending.popleft()
+                s, n, h = pending.popleft()
+                buf, view, D = settle(h, n)
                 if motion_out is not None:
                     motion_out[s : s + n] = np.asarray(D)[:n]
-                view = np.asarray(out)[:n]
                 yield s, view
                 del view
                 # the consumer has asked for the next item: it is done with the block before
                 if held is not None:
                     free.append(held)
-                held = out
+                held = buf
                 if bar is not None:
                     bar.update(n)
         finally:
-            for b in free + [held] + [r[2][0] for r in pending]:
-                self._release(b)
+            cleanup(free + ([held] if held is not None else []), [p[2] for p in pending])
             if bar is not None:
                 bar.close()
 

@@ -183,3 +183,12 @@ def test_native_cross_map_equals_xla(demo, recs):
     np.testing.assert_allclose(got[:100], ref[:100], atol=1e-6)
     assert (got[7, 4] == 0).all() and (got[0] == 0).all()
     assert (got[100:] == 0).all()
+
+
+def test_bad_thread_count_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("JAXFACE_NATIVE_THREADS", "two")
+    with pytest.raises(ValueError, match=r"JAXFACE_NATIVE_THREADS: expected a thread count, "
+                                         r"got 'two'"):
+        native.threads()
+    monkeypatch.setenv("JAXFACE_NATIVE_THREADS", "3")
+    assert native.threads() == 3

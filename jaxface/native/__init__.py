@@ -73,8 +73,9 @@ def _cpu_signature() -> str:
 
 def _compiler() -> str | None:
     for cand in (os.environ.get("CXX"), "c++", "g++", "clang++"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
+        found = shutil.which(cand) if cand else None
+        if found:
+            return found
     return None
 
 
