@@ -55,22 +55,21 @@ def weights_from(X, shapes, lo=0.0, hi=1.0):
     return np.clip(num / np.maximum(den, 1e-12), lo, hi)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ict", default=str(ROOT.parent / "shared" / "data" / "ict"))
-    ap.add_argument("--layout", default="ict_landmarks66.json")
-    a = ap.parse_args(argv)
-    npz = pathlib.Path(a.ict) / "ict_face.npz"
+def load_case(ict, layout):
+    """The ICT face region, a shipped layout (units cm), the marker sampling matrix B (M, V),
+    the covered face and the single-expression displacements; None (with a message) if the
+    data is missing."""
+    npz = pathlib.Path(ict) / "ict_face.npz"
     if not npz.exists():
-        print(f"surface_jaw: {npz} not found (pass --ict)", file=sys.stderr)
-        return 2
+        print(f"{pathlib.Path(sys.argv[0]).name}: {npz} not found (pass --ict)", file=sys.stderr)
+        return None
     warnings.filterwarnings("ignore")
     model = load_blendshapes(npz)
     mesh = model.mesh
     X = mesh.vertices.astype(np.float64)
-    rig = jaxface.load_rig(ROOT / "docs" / "examples" / a.layout, mesh)
-    rig = jaxface.Rig(rig.marker_names, rig.marker_vertices, rig.marker_weights, units="cm")
+    rig = jaxface.load_rig(ROOT / "docs" / "examples" / layout, mesh)
+    rig = jaxface.Rig(rig.marker_names, rig.marker_vertices, rig.marker_weights, units="cm",
+                      regions=rig.regions)
     names = list(rig.marker_names)
     B = np.zeros((rig.n_markers, mesh.n_vertices))
     for m in range(rig.n_markers):
@@ -79,6 +78,28 @@ def main(argv=None):
     cov = covered_mask(mesh.vertices, B @ X, 15.0, "cm")
     expr = {g: sum(model.deltas[model.index(n)].astype(np.float64) for n in ns)
             for g, ns in PRESET_GROUPS.items()}
+    return model, mesh, X, rig, names, B, cov, expr
+
+
+def mouth_slit(mesh, X, B, names):
+    """The mouth-slit boundary loop (the one nearest the inner lower lip, or the mouth
+    markers) and its two corner vertices (its x extremes)."""
+    il = (B @ X)[names.index("InnerLowerM")] if "InnerLowerM" in names else (B @ X).mean(0)
+    loop = np.asarray(min(mesh.boundary_loops,
+                          key=lambda lp: np.linalg.norm(X[lp] - il, axis=1).min()))
+    return loop, loop[[int(np.argmin(X[loop, 0])), int(np.argmax(X[loop, 0]))]]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ict", default=str(ROOT.parent / "shared" / "data" / "ict"))
+    ap.add_argument("--layout", default="ict_landmarks66.json")
+    a = ap.parse_args(argv)
+    case = load_case(a.ict, a.layout)
+    if case is None:
+        return 2
+    model, mesh, X, rig, names, B, cov, expr = case
     S = jaxface.Reconstructor(mesh, rig, method="surface").W
     L, Mm = laplacian(mesh)
     Minv = sp.diags(1.0 / Mm.diagonal())
@@ -99,9 +120,7 @@ def main(argv=None):
         return x
 
     # mouth slit halves: the boundary loop nearest the inner lower lip, split at its x extremes
-    il = (B @ X)[names.index("InnerLowerM")] if "InnerLowerM" in names else (B @ X).mean(0)
-    loops = mesh.boundary_loops
-    loop = np.asarray(min(loops, key=lambda lp: np.linalg.norm(X[lp] - il, axis=1).min()))
+    loop, _ = mouth_slit(mesh, X, B, names)
     i0, i1 = sorted((int(np.argmin(X[loop, 0])), int(np.argmax(X[loop, 0]))))
     arcs = [loop[i0 : i1 + 1], np.concatenate([loop[i1:], loop[: i0 + 1]])]
     lower, upper = sorted(arcs, key=lambda arc: X[arc, 1].mean())

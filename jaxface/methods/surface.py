@@ -99,6 +99,27 @@ def bdist_operator(ctx: BuildContext, eigenpairs: int = 300) -> np.ndarray:
     return W
 
 
+def constrained_minimiser(Q, A, n_markers: int) -> np.ndarray:
+    """The (n, n_markers) operator taking marker values d to the minimiser u of ``u^T Q u``
+    subject to ``A u = [d, 0]`` (the first ``n_markers`` rows of ``A`` are the markers, the
+    others hold their unknowns at zero): one sparse KKT factorisation, solved for every marker
+    column at once. ``u`` may carry auxiliary unknowns after the vertex values; the caller
+    keeps the rows it needs."""
+    n, nc = Q.shape[0], A.shape[0]
+    q = abs(Q).max()  # scale the energy so the KKT blocks are balanced
+    K = sp.bmat([[Q / q, A.T], [A, None]], format="csc")
+    try:
+        lu = spla.splu(K)
+    except RuntimeError as exc:
+        raise SingularSystemError(f"method 'surface': the KKT system is singular ({exc})") from None
+    rhs = np.zeros((n + nc, n_markers))
+    rhs[n + np.arange(n_markers), np.arange(n_markers)] = 1.0
+    W = lu.solve(rhs)[:n]
+    if not np.all(np.isfinite(W)):
+        raise SingularSystemError("method 'surface': the KKT solve returned non-finite values")
+    return W
+
+
 #: default tension length (mm): the best on the ICT face with 68 landmarks (docs/methods.md)
 TENSION_MM = 10.0
 
@@ -192,21 +213,7 @@ def build(ctx: BuildContext, tension_mm: float | None = TENSION_MM, alpha: float
     P = sp.csr_matrix((np.ones(int(pinned.sum())), (np.arange(int(pinned.sum())),
                                                       np.nonzero(pinned)[0])),
                       shape=(int(pinned.sum()), V))
-    A = sp.vstack([B, P]).tocsr()
-    nc = A.shape[0]
-    # scale the energy so the KKT blocks are balanced
-    q = abs(Q).max()
-    K = sp.bmat([[Q / q, A.T], [A, None]], format="csc")
-    try:
-        lu = spla.splu(K)
-    except RuntimeError as exc:
-        raise SingularSystemError(f"method 'surface': the KKT system is singular ({exc})") from None
-    rhs = np.zeros((V + nc, Mk))
-    rhs[V + np.arange(Mk), np.arange(Mk)] = 1.0
-    sol = lu.solve(rhs)
-    W = sol[:V]
-    if not np.all(np.isfinite(W)):
-        raise SingularSystemError("method 'surface': the KKT solve returned non-finite values")
+    W = constrained_minimiser(Q, sp.vstack([B, P]).tocsr(), Mk)
     info = {**energy, "pinned": int(pinned.sum()), "variant": variant}
     if variant == "blend":
         if not 0.0 <= float(blend) <= 1.0:
