@@ -176,3 +176,24 @@ def test_surface_tension_errors(scene):
         jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", tension_mm=-1)
     with pytest.raises(ValueError, match=r"alpha must be in \[0, 1\], got 2"):
         jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", alpha=2)
+
+
+def test_constrained_minimiser_matches_closed_form_and_diagnoses_singular():
+    import scipy.sparse as sp
+
+    from jaxface.methods.surface import constrained_minimiser
+
+    rng = np.random.default_rng(0)
+    n, k = 12, 3
+    # min u^T u subject to A u = [d, 0]: u = A^T (A A^T)^-1 [d, 0]
+    A = sp.csr_matrix(rng.normal(size=(k + 2, n)))
+    W = constrained_minimiser(sp.identity(n, format="csr"), A, k)
+    Ad = A.toarray()
+    expect = Ad.T @ np.linalg.solve(Ad @ Ad.T, np.eye(k + 2)[:, :k])
+    np.testing.assert_allclose(W, expect, atol=1e-10)
+    np.testing.assert_allclose(Ad @ W, np.eye(k + 2)[:, :k], atol=1e-10)
+    # an energy that leaves unknowns free and unconstrained: a singular KKT system
+    Q = sp.diags(np.r_[np.ones(n - 2), 0.0, 0.0]).tocsr()
+    B = sp.csr_matrix((np.ones(2), ([0, 1], [0, 1])), shape=(2, n))
+    with pytest.raises(jaxface.SingularSystemError, match="KKT system is singular"):
+        constrained_minimiser(Q, B, 2)
