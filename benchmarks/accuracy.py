@@ -12,7 +12,8 @@ error at its peak frame (weight 1) over the covered face (vertices within 15 mm 
 mean / p95 / max in mm, plus the lip metrics over the whole take (upper-lip drag in the
 lower-lip-only frames, lip gap error) and the largest step across region borders other than the
 lips. Prints markdown, writes JSON. Also times each method's apply against plain RBF in the same
-run (a throughput check for regions/onering: their folded operator is one GEMM like RBF).
+run, as the median of 5 paired ratios (a throughput check: every folded operator is one GEMM
+like RBF).
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ import numpy as np
 import jaxface
 from jaxface.blendshapes import load_blendshapes, preset_curves, synthesize
 from jaxface.evaluate import evaluate_arrays
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from throughput import paired  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -108,8 +112,7 @@ def main(argv=None):
                                                        "onering neutral", "surface")}
         for noise in noises:
             st = synthesize(model, rig, W, noise_mm=noise, seed=0, segments=segs)
-            base_time = None
-            rbf_P = None
+            rbf_P = rbf_run = None
             for label, kw in ms.items():
                 if kw["method"] not in avail:
                     continue
@@ -127,8 +130,15 @@ def main(argv=None):
                     rec.reconstruct(st.take, out=P)
                     ts.append(time.perf_counter() - t0)
                 apply_s = float(np.median(ts))
+                vs_rbf = None
                 if label == "rbf linear":
-                    base_time = apply_s
+                    P_rbf = np.empty_like(P)
+                    rbf_run = lambda rec=rec, P_rbf=P_rbf, tk=st.take: rec.reconstruct(  # noqa: E731
+                        tk, out=P_rbf)
+                    vs_rbf = 1.0
+                elif rbf_run is not None:  # paired runs against rbf: the VM's speed drifts
+                    vs_rbf = paired(rbf_run, lambda rec=rec, P=P, tk=st.take: rec.reconstruct(
+                        tk, out=P), n=5, gap=0.1)
                 cp = rec.control_points
                 r_all = evaluate_arrays(P, truth, mesh, cp, "cm")
                 seam = None
@@ -156,7 +166,7 @@ def main(argv=None):
                     "layout": lay, "noise_mm": noise, "method": label, "params": {
                         k: v for k, v in kw.items() if k != "regions"},
                     "build_s": build, "apply_s": apply_s,
-                    "apply_vs_rbf": apply_s / base_time if base_time else None,
+                    "apply_vs_rbf": vs_rbf,
                     "expressions": per,
                     "upper_lip_drag_mm": r_all["upper_lip_drag_mm"],
                     "lower_lip_follow_mm": r_all["lower_lip_follow_mm"],
