@@ -32,7 +32,6 @@ The two extra energies (not options of ``surface``; they lost):
 
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 import sys
@@ -47,7 +46,7 @@ import jaxface
 from jaxface.methods.surface import constrained_minimiser, laplacian
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from surface_jaw import ROOT, load_case, mouth_slit  # noqa: E402
+from surface_jaw import mouth_slit, parse_case  # noqa: E402
 
 
 def interior_rows_energy(L, Minv, border, ell):
@@ -135,13 +134,7 @@ def oracles(results, truth):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ict", default=str(ROOT.parent / "shared" / "data" / "ict"))
-    ap.add_argument("--layout", default="ict_landmarks66.json")
-    ap.add_argument("--json", default="benchmarks/results/surface_bound.json")
-    a = ap.parse_args(argv)
-    case = load_case(a.ict, a.layout)
+    a, case = parse_case(__doc__, argv, "benchmarks/results/surface_bound.json")
     if case is None:
         return 2
     model, mesh, X, rig, names, B, cov, expr = case

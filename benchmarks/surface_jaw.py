@@ -81,6 +81,19 @@ def load_case(ict, layout):
     return model, mesh, X, rig, names, B, cov, expr
 
 
+def parse_case(doc, argv, json_default=None):
+    """The command line shared by the surface experiments (--ict, --layout, [--json]), and the
+    case it names (see load_case)."""
+    ap = argparse.ArgumentParser(description=doc,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ict", default=str(ROOT.parent / "shared" / "data" / "ict"))
+    ap.add_argument("--layout", default="ict_landmarks66.json")
+    if json_default:
+        ap.add_argument("--json", default=json_default)
+    a = ap.parse_args(argv)
+    return a, load_case(a.ict, a.layout)
+
+
 def mouth_slit(mesh, X, B, names):
     """The mouth-slit boundary loop (the one nearest the inner lower lip, or the mouth
     markers) and its two corner vertices (its x extremes)."""
@@ -91,12 +104,7 @@ def mouth_slit(mesh, X, B, names):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--ict", default=str(ROOT.parent / "shared" / "data" / "ict"))
-    ap.add_argument("--layout", default="ict_landmarks66.json")
-    a = ap.parse_args(argv)
-    case = load_case(a.ict, a.layout)
+    a, case = parse_case(__doc__, argv)
     if case is None:
         return 2
     model, mesh, X, rig, names, B, cov, expr = case
