@@ -249,7 +249,3 @@ def host_address(arr: np.ndarray) -> np.ndarray:
     word of its data address and its number of rows (checked by the kernel)."""
     a = int(arr.ctypes.data)
     return np.array([a & 0xFFFFFFFF, a >> 32, arr.shape[0]], np.uint32)
-
-
-if __name__ == "__main__":  # python -m jaxface.native: build now and say what is used
-    print(status())

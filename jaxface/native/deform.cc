@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <cstring>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -309,28 +310,28 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceCrossLinear, CrossLinear,
                                   .Ret<ffi::Buffer<ffi::F32>>()
                                   .Attr<int32_t>("nthreads"));
 
+// The operands DeformBuffer and DeformHost share, in their order: the packed operator, the
+// packed base, the motion D, the frame count n, and the head motion R, tr.
+template <typename Binding>
+auto deform_operands(Binding b) {
+  return std::move(b)
+      .template Arg<ffi::Buffer<ffi::F32>>()        // wp
+      .template Arg<ffi::Buffer<ffi::F32>>()        // bp
+      .template Arg<ffi::Buffer<ffi::F32>>()        // d
+      .template Arg<ffi::Buffer<ffi::S32>>()        // n
+      .template Arg<ffi::Buffer<ffi::F32>>()        // R
+      .template Arg<ffi::Buffer<ffi::F32>>();       // tr
+}
+
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceDeformBuffer, DeformBuffer,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::S32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
+                              deform_operands(ffi::Ffi::Bind().Arg<ffi::Buffer<ffi::F32>>())  // buf
                                   .Ret<ffi::Buffer<ffi::F32>>()
                                   .Attr<int32_t>("head")
                                   .Attr<int32_t>("nthreads"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceDeformHost, DeformHost,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::S32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::F32>>()
-                                  .Arg<ffi::Buffer<ffi::U32>>()
+                              deform_operands(ffi::Ffi::Bind())
+                                  .Arg<ffi::Buffer<ffi::U32>>()  // dst: address and rows
                                   .Ret<ffi::Buffer<ffi::S32>>()
                                   .Attr<int32_t>("head")
                                   .Attr<int32_t>("nthreads")
