@@ -138,12 +138,13 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
     w = np.where(enough[:, None], ok, True).astype(np.float64)
     rows = np.arange(T)
 
-    def fit(w):  # R ref + t ~= P per frame, and the residual of every marker (NaN: unused)
-        R, tr = kabsch_batch(refs, P, w)
-        r = np.linalg.norm(np.einsum("tij,tnj->tni", R, refs) + tr[:, None] - P, axis=2)
+    def fit(sel, w):  # R ref + t ~= P for frames sel, and each marker's residual (NaN: unused)
+        R, tr = kabsch_batch(refs[sel], P[sel], w)
+        r = np.linalg.norm(np.einsum("tij,tnj->tni", R, refs[sel]) + tr[:, None] - P[sel],
+                           axis=2)
         return R, tr, np.where(w > 0, r, np.nan)
 
-    Rs, ts, r = fit(w)
+    Rs, ts, r = fit(rows, w)
     rej = np.full(T, -1)
     # robust to one marker misbehaving: refit without the worst when it stands out
     cand = enough & (ok.sum(1) >= 4)
@@ -154,14 +155,15 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
         others[rows, worst] = np.nan
         med = np.nanmedian(others, axis=1)
         trig = cand & (rw > outlier * np.maximum(med, 1e-12)) & (rw > floor)
-        if trig.any():
-            w2 = w.copy()
-            w2[rows, worst] = 0.0
-            R2, tr2, r2 = fit(np.where(trig[:, None], w2, w))
+        ti = np.nonzero(trig)[0]  # refit only the frames where one marker stands out
+        if ti.size:
+            w2 = w[ti].copy()
+            w2[np.arange(ti.size), worst[ti]] = 0.0
+            R2, tr2, r2 = fit(ti, w2)
             better = np.sqrt(np.nanmean(r2**2, axis=1)) < np.sqrt(
-                np.nanmean(others**2, axis=1)) * 1.5 + 1e-12
-            acc = trig & better
-            Rs[acc], ts[acc], r[acc] = R2[acc], tr2[acc], r2[acc]
+                np.nanmean(others[ti] ** 2, axis=1)) * 1.5 + 1e-12
+            acc = ti[better]
+            Rs[acc], ts[acc], r[acc] = R2[better], tr2[better], r2[better]
             rej[acc] = worst[acc]
     rms = np.sqrt(np.nanmean(r**2, axis=1))
     if not enough.all():
