@@ -77,14 +77,26 @@ def bench(V_target, T):
             "native": recs["rbf"].native}
 
 
+def sizes(text):
+    try:
+        out = [int(v) for v in text.split(",")]
+    except ValueError:
+        out = []
+    if not out or min(out) < 100:
+        raise argparse.ArgumentTypeError(f"expected vertex counts >= 100 like 11000,25000, "
+                                         f"got {text!r}")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", default="11000,25000")
+    ap.add_argument("--sizes", type=sizes, default="11000,25000",
+                    help="comma-separated vertex counts")
     ap.add_argument("--frames", type=int, default=3600)
     ap.add_argument("--json", default="benchmarks/results/surface_cost.json")
     a = ap.parse_args(argv)
-    rows = [bench(int(v), a.frames) for v in a.sizes.split(",")]
+    rows = [bench(v, a.frames) for v in a.sizes]
     print(f"\nsurface vs rbf, M = 60, T = {a.frames} (apply: "
           f"{'native kernel' if rows[0]['native'] else 'XLA'}); build: medians of 3; apply: "
           "median of 7 paired ratios against rbf (1.00 = the same speed)\n")

@@ -67,7 +67,13 @@ def load_case(ict, layout):
     model = load_blendshapes(npz)
     mesh = model.mesh
     X = mesh.vertices.astype(np.float64)
-    rig = jaxface.load_rig(ROOT / "docs" / "examples" / layout, mesh)
+    lay = ROOT / "docs" / "examples" / layout
+    if not lay.exists():
+        shipped = ", ".join(sorted(p.name for p in lay.parent.glob("ict_*.json")))
+        print(f"{pathlib.Path(sys.argv[0]).name}: --layout {layout!r} is not in docs/examples "
+              f"(shipped: {shipped})", file=sys.stderr)
+        return None
+    rig = jaxface.load_rig(lay, mesh)
     rig = jaxface.Rig(rig.marker_names, rig.marker_vertices, rig.marker_weights, units="cm",
                       regions=rig.regions)
     names = list(rig.marker_names)
