@@ -77,6 +77,16 @@ struct Acc {
   v8 x0, x1, y0, y1, z0, z1;
 };
 
+// a += (w0, w1) * e for the x, y, z of one marker motion e (one frame, 16 vertices)
+__attribute__((always_inline)) inline void accumulate(Acc& a, v8 w0, v8 w1, const float* e) {
+  a.x0 += w0 * e[0];
+  a.x1 += w1 * e[0];
+  a.y0 += w0 * e[1];
+  a.y1 += w1 * e[1];
+  a.z0 += w0 * e[2];
+  a.z1 += w1 * e[2];
+}
+
 inline void finish(const Job& j, int64_t t, int64_t p, Acc a) {
   if (j.R != nullptr) {
     const float* r = j.R + 9 * t;
@@ -116,20 +126,8 @@ void run_range(const Job& j, int64_t t0, int64_t t1) {
           Acc c = a;
           for (int64_t m = 0; m < M; ++m) {
             const v8 w0 = load(w + 16 * m), w1 = load(w + 16 * m + 8);
-            const float* e0 = d0 + 3 * m;
-            const float* e1 = d1 + 3 * m;
-            a.x0 += w0 * e0[0];
-            a.x1 += w1 * e0[0];
-            a.y0 += w0 * e0[1];
-            a.y1 += w1 * e0[1];
-            a.z0 += w0 * e0[2];
-            a.z1 += w1 * e0[2];
-            c.x0 += w0 * e1[0];
-            c.x1 += w1 * e1[0];
-            c.y0 += w0 * e1[1];
-            c.y1 += w1 * e1[1];
-            c.z0 += w0 * e1[2];
-            c.z1 += w1 * e1[2];
+            accumulate(a, w0, w1, d0 + 3 * m);
+            accumulate(c, w0, w1, d1 + 3 * m);
           }
           finish(j, t, p, a);
           if (two) finish(j, t + 1, p, c);
