@@ -14,6 +14,10 @@ Manifest (TOML or JSON)::
     neutral_frame = 12
     frames = [0, 900]                   # frame range [start, stop)
 
+Each take also gets an HTML report (``OUTDIR/<stem>.html``, see :mod:`jaxface.report`) and the
+folder an ``index.html``; ``report = false`` at the top (or ``jaxface batch --no-report``)
+leaves them out. A report that fails is noted in the summary; it never fails the take.
+
 Paths are relative to the manifest. The operator is built once and cached on disk (keyed by a
 hash of mesh, rig, method and parameters), so a second run or a second worker loads it. Each take
 is written to ``OUTDIR/<stem>.h5`` under a temporary name and renamed when complete, with the
@@ -37,7 +41,8 @@ from dataclasses import dataclass, field
 
 from .errors import JaxfaceError
 
-KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir"}
+KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir",
+         "report"}
 TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill", "max_gap",
              "filter_hz", "spike_speed", "units"}
 
@@ -60,6 +65,8 @@ class Manifest:
     source: str
     #: sha256 of what every take shares (mesh and rig files, method, parameters)
     shared_sha: str = ""
+    #: write an HTML report per take and an index page
+    report: bool = True
 
 
 def _sha(path: str) -> str:
@@ -140,7 +147,10 @@ def load_manifest(path) -> Manifest:
     params = dict(d.get("params", {}))
     shared = hashlib.sha256(json.dumps([_sha(mesh), _sha(rig), method, params],
                                        sort_keys=True).encode()).hexdigest()
-    return Manifest(mesh, rig, method, params, jobs, cache, path, shared)
+    report = d.get("report", True)
+    if not isinstance(report, bool):
+        raise JaxfaceError(f"{path}: report: expected true or false, got {report!r}")
+    return Manifest(mesh, rig, method, params, jobs, cache, path, shared, report)
 
 
 # ----------------------------------------------------------------------------- one take
@@ -182,6 +192,16 @@ def is_done(out_path: str, checksum: str) -> bool:
         return False
 
 
+def _report(result: str, html_path: str, name: str) -> dict:
+    try:
+        from .report import build_report
+
+        build_report(result, html_path, title=name)
+        return {"report": html_path}
+    except Exception as exc:  # noqa: BLE001 - a report never fails the take
+        return {"report_error": f"{type(exc).__name__}: {exc}"}
+
+
 def process_take(man: Manifest, job: Job, outdir: str) -> dict:
     """Reconstruct one take into OUTDIR/<name>.h5 (skipped when already complete)."""
     t0 = time.perf_counter()
@@ -189,8 +209,14 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
     try:
         checksum = input_checksum(man, job)
         if is_done(out, checksum):
-            return {"take": job.name, "status": "skipped", "output": out, "frames": 0,
-                    "seconds": time.perf_counter() - t0}
+            r = {"take": job.name, "status": "skipped", "output": out, "frames": 0,
+                 "seconds": time.perf_counter() - t0}
+            html_path = os.path.join(outdir, f"{job.name}.html")
+            if man.report and not os.path.exists(html_path):
+                r.update(_report(out, html_path, job.name))
+            elif os.path.exists(html_path):
+                r["report"] = html_path
+            return r
         import warnings
 
         from .preprocess import preprocess
@@ -222,10 +248,14 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
             take, head, notes = preprocess(take, rig=st["rig"], neutral_frame=nf, **steps)
             rec.reconstruct_to_h5(take, out, head=head,
                                   extra_attrs={"input_sha256": checksum,
-                                               "source": os.path.abspath(job.path)})
-        return {"take": job.name, "status": "done", "output": out, "frames": take.n_frames,
-                "seconds": time.perf_counter() - t0, "notes": notes,
-                "warnings": [str(w.message) for w in caught], "operator_cached": rec.cache_hit}
+                                               "source": os.path.abspath(job.path),
+                                               "notes": json.dumps(notes)})
+        r = {"take": job.name, "status": "done", "output": out, "frames": take.n_frames,
+             "seconds": time.perf_counter() - t0, "notes": notes,
+             "warnings": [str(w.message) for w in caught], "operator_cached": rec.cache_hit}
+        if man.report:
+            r.update(_report(out, os.path.join(outdir, f"{job.name}.html"), job.name))
+        return r
     except Exception as exc:  # noqa: BLE001 - one failing take must not stop the batch
         return {"take": job.name, "status": "failed",
                 "error": f"take {job.name!r} ({job.path}): {type(exc).__name__}: {exc}",
@@ -256,9 +286,14 @@ def _prebuild(man: Manifest) -> str:
 
 
 def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = True, cluster=None) -> dict:
-    """Process every take of ``manifest`` into ``outdir``; returns the summary dict."""
+              progress: bool = True, cluster=None, report: bool | None = None) -> dict:
+    """Process every take of ``manifest`` into ``outdir``; returns the summary dict.
+    ``report``: write the HTML reports and index (default: the manifest's ``report``)."""
     man = load_manifest(manifest) if not isinstance(manifest, Manifest) else manifest
+    if report is not None:
+        from dataclasses import replace
+
+        man = replace(man, report=bool(report))
     os.makedirs(outdir, exist_ok=True)
     t0 = time.perf_counter()
     key = _prebuild(man)
@@ -326,6 +361,10 @@ def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | Non
         "skipped": sum(r["status"] == "skipped" for r in results),
         "failed": sum(r["status"] == "failed" for r in results), "takes": results,
     }
+    if man.report:
+        from .report import write_index
+
+        summary["index"] = write_index(outdir, results)
     with open(os.path.join(outdir, "batch_summary.json"), "w") as fh:
         json.dump(summary, fh, indent=1)
     return summary

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -63,7 +64,8 @@ def cmd_reconstruct(a) -> int:
         print(f"  {n}")
     rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
     t1 = time.perf_counter()
-    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head)
+    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head,
+                          extra_attrs={"build_seconds": t1 - t0, "notes": json.dumps(notes)})
     t2 = time.perf_counter()
     print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "
           f"kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct {t2 - t1:.2f} s "
@@ -105,7 +107,6 @@ def cmd_demo(a) -> int:
 
 
 def cmd_regions(a) -> int:
-    import json
 
     from . import load_mesh, load_rig
     from .regions import REGION_NAMES, build_regions, region_labels, regions_to_spec
@@ -125,10 +126,13 @@ def cmd_regions(a) -> int:
         from .viz import render_frame
 
         lab = region_labels(mesh, regs)
+        colours = ["#e41a1c", "#377eb8", "#4daf4a", "#984ea3"][:len(REGION_NAMES)]
+        names = ("red", "blue", "green", "purple")
         render_frame(mesh.vertices, mesh.faces, a.png, scalars=lab.astype(float),
-                     clim=(0, len(REGION_NAMES) - 1), scalar_title="region " +
-                     " ".join(f"{i}={n}" for i, n in enumerate(REGION_NAMES)),
-                     markers=rig.control_points(mesh.vertices), cmap="Set1")
+                     clim=(-0.5, len(REGION_NAMES) - 0.5), scalar_title="region",
+                     markers=rig.control_points(mesh.vertices), cmap=colours,
+                     caption=", ".join(f"{c}: {n.replace('_', ' ')}"
+                                       for c, n in zip(names, REGION_NAMES, strict=False)))
         print(f"  picture: {a.png}")
     print(f"{a.output}: rig with built regions")
     return 0
@@ -172,7 +176,6 @@ def cmd_synth(a) -> int:
 
 
 def cmd_evaluate(a) -> int:
-    import json
 
     from .evaluate import evaluate, format_summary, heatmap, load_region_masks
 
@@ -204,7 +207,6 @@ def cmd_convert(a) -> int:
 
 
 def cmd_rig_fit(a) -> int:
-    import json
 
     from . import load_mesh, load_take
     from .errors import JaxfaceError
@@ -235,26 +237,32 @@ def cmd_rig_fit(a) -> int:
 
         cp = rig.control_points(mesh.vertices)
         fitted = np.asarray(rep["fitted_markers"])
-        render_frame(mesh.vertices, mesh.faces, a.png, markers=cp,
+        render_frame(mesh.vertices, mesh.faces, a.png, markers=fitted, points=cp,
                      labels=list(rig.marker_names), view="three-quarter",
-                     segments=(fitted, cp),
-                     marker_scalars=[rep["distance_mm"][n] for n in rig.marker_names])
+                     marker_scalars=[rep["distance_mm"][n] for n in rig.marker_names],
+                     caption="fitted markers (coloured by distance) and their surface points")
         print(f"  picture: {a.png}")
     return 0
 
 
 def cmd_render(a) -> int:
-    from .errors import JaxfaceError
-    from .viz import render_result
+    from .render import render_result
 
-    try:
-        info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare,
-                             a.truth, progress=not a.no_progress)
-    except ValueError as exc:
-        if isinstance(exc, JaxfaceError):
-            raise
-        raise JaxfaceError(str(exc)) from None
-    print(f"{a.output}: {len(info['frames'])} frame(s) of {a.result}")
+    info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare, a.truth,
+                         progress=not a.no_progress, color=a.color, framing=a.framing,
+                         peaks=a.peaks, labels=a.labels or None)
+    fl = info["frames"]
+    shown = ", ".join(map(str, fl[:12])) + (" ..." if len(fl) > 12 else "")
+    print(f"{a.output}: {len(fl)} frame(s) of {a.result} ({shown})")
+    return 0
+
+
+def cmd_report(a) -> int:
+    from .report import build_report
+
+    names = [n.strip() for n in a.markers.split(",") if n.strip()] if a.markers else None
+    rep = build_report(a.result, a.output, truth=a.truth, markers=names, peaks=a.peaks)
+    print(f"{a.output}: report of {a.result} ({', '.join(rep['sections'])})")
     return 0
 
 
@@ -276,9 +284,11 @@ def cmd_batch(a) -> int:
     from .batch import format_summary, run_batch
 
     s = run_batch(a.manifest, a.output, workers=a.workers, scheduler=a.scheduler,
-                  progress=not a.no_progress)
+                  progress=not a.no_progress, report=False if a.no_report else None)
     print(format_summary(s))
     print(f"summary: {s['outdir']}/batch_summary.json")
+    if "index" in s:
+        print(f"reports: {s['index']}")
     return 1 if s["failed"] else 0
 
 
@@ -382,13 +392,35 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="PyVista off-screen picture or movie of a result")
     p.add_argument("result")
     p.add_argument("-o", "--output", required=True, help="OUT.png | OUT.mp4 | OUT.gif")
-    p.add_argument("--frames", default=None, help="N or A:B:STEP")
+    p.add_argument("--frames", default=None,
+                   help="N, N,M,... or A:B:STEP (default: the take's motion peaks for a PNG, "
+                        "every frame for a movie)")
+    p.add_argument("--peaks", type=int, default=5,
+                   help="how many motion peaks a PNG strip shows without --frames (default 5)")
     p.add_argument("--view", default="front", choices=["front", "three-quarter", "profile"])
-    p.add_argument("--markers", action="store_true", help="draw (and label) the markers")
-    p.add_argument("--compare", default=None, help="a second result, side by side")
+    p.add_argument("--color", default="displacement", choices=["displacement", "skin"],
+                   help="displacement: mm from the neutral frame, one range for the take "
+                        "(default); skin: plain shading")
+    p.add_argument("--framing", default="face", choices=["face", "head"],
+                   help="frame the marker-covered face (default) or the whole head")
+    p.add_argument("--markers", action="store_true",
+                   help="draw the measured markers (blue), the surface points they drive "
+                        "(orange) and the distance between them (red)")
+    p.add_argument("--labels", action="store_true", help="label the markers with their names")
+    p.add_argument("--compare", default=None,
+                   help="a second result, side by side, with a map of the distance between them")
     p.add_argument("--truth", default=None, help="colour by error against this truth (mm)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("report", help="a self-contained HTML page for checking a take")
+    p.add_argument("result")
+    p.add_argument("-o", "--output", required=True, help="OUT.html")
+    p.add_argument("--truth", default=None, help="dense truth: adds error tables and maps")
+    p.add_argument("--markers", default=None, metavar="NAME,NAME,...",
+                   help="markers whose trajectories are plotted (default: the 4 that move most)")
+    p.add_argument("--peaks", type=int, default=5, help="motion peaks pictured (default 5)")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("export", help="export a result: pc2, mdd, obj, obj-mesh, vtk, gltf")
     p.add_argument("result")
@@ -405,6 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    p.add_argument("--no-report", action="store_true",
+                   help="no HTML report per take and no index.html")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_batch)
 

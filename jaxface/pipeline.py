@@ -19,6 +19,7 @@ second take of another length reuses the compiled function.
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import threading
@@ -908,14 +909,22 @@ class Reconstructor:
         (T,3) are stored under /take, and re-applied to the mesh when ``head.keep``."""
         from .io.h5 import ResultWriter
 
+        t_start = time.perf_counter()
         pt = self._with_head(self.prepare(take), head)
-        extra = {}
+        # the rig's anchors: the surface point each marker drives is sum_k w_mk P[v_mk]
+        extra = {"rig/marker_vertices": np.asarray(self.rig.marker_vertices, np.int32),
+                 "rig/marker_weights": np.asarray(self.rig.marker_weights, np.float32)}
         if head is not None:
             from .units import scale_factor
 
             extra["take/head_rotation"] = np.asarray(head.rotation, np.float32)
             extra["take/head_translation"] = (np.asarray(head.translation) * scale_factor(
                 head.units, self.rig.units)).astype(np.float32)
+            extra["take/head_residual"] = (np.asarray(head.rms) * scale_factor(
+                head.units, self.rig.units)).astype(np.float32)
+        if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
+            extra["animation/head_rotation"] = pt.head[0]
+            extra["animation/head_translation"] = pt.head[1]
         attrs = self.attrs()
         attrs.update(extra_attrs or {})
         with ResultWriter(
@@ -937,6 +946,9 @@ class Reconstructor:
             g.create_dataset("marker_motion", data=motion)
             g.create_dataset("base", data=np.asarray(pt.base, np.float32))
             w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
+            if head is not None:
+                w.f["take"].attrs["stabilizers"] = json.dumps(list(head.markers))
+            w.dset.attrs["apply_seconds"] = time.perf_counter() - t_start
         return os.fspath(path)
 
 

@@ -72,3 +72,17 @@ def demo_head(demo):
     tr = np.zeros((T, 3))
     tr[:, 1] = np.linspace(0, 5, T)
     return Stabilization(demo.take, R, tr, (), np.full(T, -1), np.zeros(T), keep=True)
+
+
+def _render_problem():
+    from jaxface.viz import RenderUnavailableError, ensure_offscreen
+
+    try:
+        ensure_offscreen()
+    except RenderUnavailableError as exc:
+        return str(exc)
+    return None
+
+
+RENDER_PROBLEM = _render_problem()
+needs_render = pytest.mark.skipif(RENDER_PROBLEM is not None, reason=str(RENDER_PROBLEM))

@@ -127,32 +127,6 @@ def test_export_errors(result, tmp_path, capsys):
     assert "no /animation/vertices" in capsys.readouterr().err
 
 
-def test_render_demo_png_strip_and_movie(result, tmp_path):
-    import imageio.v2 as imageio
-
-    from jaxface.viz import render_result
-
-    before = (_frames(result)[0]).copy()
-    info = render_result(result, str(tmp_path / "f.png"), "5", markers=True, progress=False)
-    img = imageio.imread(tmp_path / "f.png")
-    assert img.shape[:2] == (720, 640)
-    rgb = img[..., :3].astype(float)
-    face = (np.abs(rgb - 255).sum(-1) > 30).mean()
-    assert 0.05 < face < 0.9 and rgb.std() > 10  # a face, not a blank frame
-    render_result(result, str(tmp_path / "s.png"), "0:40:10", compare=str(result),
-                  progress=False)
-    assert imageio.imread(tmp_path / "s.png").shape[:2] == (720, 640 * 2 * 4)
-    render_result(result, str(tmp_path / "m.mp4"), "0:40:5", progress=False)
-    assert (tmp_path / "m.mp4").stat().st_size > 1000
-    render_result(result, str(tmp_path / "e.png"), "3", truth=str(result), progress=False)
-    np.testing.assert_array_equal(_frames(result)[0], before)  # rendering never writes
-    with pytest.raises(ValueError, match="--frames"):
-        render_result(result, str(tmp_path / "x.png"), "999", progress=False)
-    with pytest.raises(ValueError, match="expected .png, .mp4 or .gif"):
-        render_result(result, str(tmp_path / "x.jpg"), "1", progress=False)
-    del info
-
-
 def _have_consumers():
     node = shutil.which("node")
     val = os.path.join(ROOT, ".ci", "node", "node_modules", "gltf-validator")

@@ -150,7 +150,16 @@ def test_regions_cli_writes_vertex_lists(scene, tmp_path):
     d = json.loads(out.read_text())
     built = build_regions(scene.mesh, scene.rig)
     assert sorted(d["regions"]["lower_lip"]["vertices"]) == built["lower_lip"].vertices.tolist()
-    assert (tmp_path / "r.png").stat().st_size > 1000
+    # the picture colours the face by region (not one colour, whatever the markers layer does)
+    import imageio.v2 as imageio
+
+    img = imageio.imread(tmp_path / "r.png")[..., :3].astype(float)
+    face = img[int(0.08 * img.shape[0]):int(0.8 * img.shape[0])]
+    face = face[np.abs(face - 255).sum(-1) > 60]
+    ch = face / face.sum(-1, keepdims=True)
+    set1 = np.array([[228, 26, 28], [55, 126, 184], [77, 175, 74], [152, 78, 163]], float)
+    seen = [(np.abs(ch - c / c.sum()).max(-1) < 0.04).mean() for c in set1]
+    assert sum(s > 0.01 for s in seen) >= 3, seen
     # a rig with explicit vertex lists reproduces the automatic operator
     rig2 = jaxface.load_rig(out, scene.mesh)
     a = jaxface.Reconstructor(scene.mesh, scene.rig, method="regions").W

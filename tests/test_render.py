@@ -1,0 +1,318 @@
+"""Pictures are tested by their pixels: frames that differ give panels that differ, colour maps
+span their range, markers are drawn where they are, the camera stays put."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface.io.h5 import write_arrays
+from jaxface.takeview import ResultView, pick_peaks
+
+from .conftest import needs_render
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+W, H = 320, 360  # panel size used here (small: fast)
+
+
+@pytest.fixture(scope="module")
+def res(tmp_path_factory, demo, demo_rec):
+    """The 120-frame demo take: jaw open peaks at frame 27, smile at 66."""
+    d = tmp_path_factory.mktemp("render")
+    p = d / "demo.h5"
+    demo_rec.reconstruct_to_h5(demo.take, p)
+    truth = d / "truth.h5"
+    write_arrays(truth, vertices=demo.truth(), rest_vertices=demo.mesh.vertices,
+                 faces=demo.mesh.faces, units="cm", fps=demo.take.fps)
+    smooth = d / "smooth.h5"
+    jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=0.5).reconstruct_to_h5(demo.take, smooth)
+    return {"result": p, "truth": truth, "smooth": smooth, "dir": d}
+
+
+def _read(p):
+    import imageio.v2 as imageio
+
+    return imageio.imread(p)[..., :3].astype(np.float64)
+
+
+def _panels(img, n):
+    return [img[:, i * (img.shape[1] // n):(i + 1) * (img.shape[1] // n)] for i in range(n)]
+
+
+def _face(panel):
+    """The face part of a panel: below the caption, above the colour bar."""
+    h = panel.shape[0]
+    return panel[int(0.08 * h):int(0.82 * h)]
+
+
+def _chroma(img):
+    return img / np.maximum(img.sum(-1, keepdims=True), 1.0)
+
+
+def test_pick_peaks():
+    t = np.arange(300)
+    s = 5 * np.exp(-((t - 50) / 8.0) ** 2) + 2 * np.exp(-((t - 200) / 8.0) ** 2)
+    s += 0.05 * np.exp(-((t - 120) / 3.0) ** 2)  # a ripple under 10 % of the largest
+    assert pick_peaks(s, 5) == [50, 200]
+    assert pick_peaks(s, 1) == [50]
+    assert len(pick_peaks(np.zeros(10), 3)) == 1  # a still take still gives one frame
+    assert pick_peaks(s, 5, min_height=0.0) == [50, 120, 200]
+
+
+def test_result_view_markers_and_motion(res, demo):
+    with jaxface.open_result(res["result"]) as r:
+        v = ResultView(r)
+        assert v.peaks(5) == [27, 66]
+        P = v.frame(27)
+        X, S = v.measured(27), v.driven(P)
+        # the measured markers in mesh space, not the rig's points: they moved with the jaw
+        assert np.nanmax(np.linalg.norm(X - v.cp, axis=1)) > 2.0  # cm
+        # rbf interpolates: each measured marker sits on the surface point it drives
+        np.testing.assert_allclose(X, S, atol=2e-3)
+        np.testing.assert_allclose(v.displacement(v.neutral_frame), 0.0, atol=1e-4)
+        assert v.displacement(27).max() > 20.0  # mm
+
+
+@needs_render
+def test_strip_panels_differ_and_show_peaks(res):
+    from jaxface.render import render_result
+
+    out = res["dir"] / "peaks.png"
+    info = render_result(res["result"], out, size=(W, H), progress=False)
+    assert info["frames"] == [27, 66]  # the motion peaks by default
+    for color in ("displacement", "skin"):
+        out = res["dir"] / f"strip_{color}.png"
+        render_result(res["result"], out, "0,27,66", size=(W, H), progress=False, color=color)
+        img = _read(out)
+        assert img.shape == (H, 3 * W, 3)
+        a, b, c = (_face(p) for p in _panels(img, 3))
+        for x, y in ((a, b), (b, c), (a, c)):
+            assert np.abs(x - y).mean() > 1.0, color  # different shapes, different pixels
+        # the caption (frame number and time) is burned in and differs
+        caps = [p[: int(0.06 * H), : W // 2] for p in _panels(img, 3)]
+        assert np.abs(caps[0] - caps[1]).sum() > 0 and (caps[0] < 100).any()
+
+
+@needs_render
+def test_movie_frames_differ(res):
+    import imageio.v2 as imageio
+
+    from jaxface.render import render_result
+
+    for ext in ("gif", "mp4"):
+        out = res["dir"] / f"m.{ext}"
+        render_result(res["result"], out, "0:40:8", size=(W, H), progress=False)
+        frames = [np.asarray(f)[..., :3].astype(float) for f in imageio.mimread(out)]
+        assert len(frames) == 5
+        diffs = [np.abs(_face(frames[i + 1]) - _face(frames[i])).mean() for i in range(4)]
+        assert min(diffs) > 0.3, (ext, diffs)
+
+
+@needs_render
+def test_colour_range_spans_with_markers(res):
+    from jaxface.render import render_result
+    from jaxface.viz import FrameRenderer
+
+    out = res["dir"] / "disp.png"
+    render_result(res["result"], out, "27", markers=True, size=(W, H), progress=False,
+                  labels=False)
+    face = _face(_read(out))
+    skin = face[(face.sum(-1) < 720) & ~(face[..., 2] > face[..., 0] + 60)]  # not bg/marker
+    ch = _chroma(skin)
+    # YlOrRd: pale yellow where nothing moves, dark red at the jaw: both on the face
+    assert ((ch[:, 1] > 0.33) & (skin.sum(-1) > 400)).mean() > 0.05  # pale (g ~ r)
+    assert (ch[:, 0] > 0.6).mean() > 0.03  # red
+    # the mesh's mapper holds the range asked for, with or without a marker layer
+    with jaxface.open_result(res["result"]) as r:
+        for markers in (False, True):
+            fr = FrameRenderer(r.faces, r.vertices.shape[1], scalars=True, clim=(0, 7),
+                               markers=markers, points=markers, window_size=(W, H))
+            try:
+                fr.render(r.vertices[3], scalars=np.linspace(0, 7, r.vertices.shape[1]),
+                          markers=r.file["rig/control_points"][()] if markers else None)
+                assert tuple(fr.mesh_actor.mapper.scalar_range) == (0.0, 7.0)
+            finally:
+                fr.close()
+
+
+@needs_render
+def test_markers_drawn_where_they_are(res):
+    from jaxface.viz import FrameRenderer
+
+    with jaxface.open_result(res["result"]) as r:
+        v = ResultView(r)
+        P = v.frame(27)
+        X = v.measured(27)
+        fr = FrameRenderer(v.faces, v.V, markers=True, points=True, bounds=v.bounds([27]),
+                           window_size=(W, H))
+        try:
+            img = fr.render(P, markers=X, points=v.driven(P)).astype(float)
+            px = np.round(fr.project(X)).astype(int)
+            front = X[:, 2] > np.percentile(X[:, 2], 30)  # markers facing the camera
+            hit = []
+            for (c, row), f in zip(px, front, strict=True):
+                if f and 0 <= row < H and 0 <= c < W:
+                    b = img[row, c]
+                    hit.append(b[2] > b[0] + 60 and b[2] > b[1] + 30)  # marker blue
+            assert np.mean(hit) > 0.9, np.mean(hit)
+            # where the chin marker was at rest (it moved 4 cm down): no marker now
+            chin = int(np.argmin(v.cp[:, 1]))
+            c, row = np.round(fr.project(v.cp[[chin]])[0]).astype(int)
+            b = img[row, c]
+            assert not (b[2] > b[0] + 60 and b[2] > b[1] + 30)
+        finally:
+            fr.close()
+
+
+@needs_render
+def test_camera_is_fixed(demo):
+    from jaxface.viz import FrameRenderer
+
+    Vx = demo.mesh.vertices
+    fr = FrameRenderer(demo.mesh.faces, len(Vx), window_size=(W, H))
+    try:
+        a = fr.render(Vx).astype(float)
+        cam = fr.pl.camera_position
+        b = fr.render(Vx + np.array([2.0, 0.0, 0.0])).astype(float)  # the head moves 2 cm
+        assert fr.pl.camera_position == cam
+
+        def cx(img):
+            m = np.abs(img - 255).sum(-1) > 30
+            return np.nonzero(m)[1].mean()
+
+        assert cx(b) - cx(a) > 10  # the face moved across the picture: the camera did not
+    finally:
+        fr.close()
+
+
+@needs_render
+def test_compare_has_a_difference_panel(res):
+    from jaxface.render import render_result
+
+    out = res["dir"] / "cmp.png"
+    render_result(res["result"], out, "27", compare=res["smooth"], size=(W, H),
+                  progress=False)
+    img = _read(out)
+    assert img.shape == (H, 3 * W, 3)
+    diff = _face(_panels(img, 3)[2])
+    on = diff[np.abs(diff - 255).sum(-1) > 30]
+    assert on.std(axis=0).max() > 10  # the difference map varies over the face
+    out = res["dir"] / "err.png"
+    render_result(res["result"], out, "27", truth=res["truth"], size=(W, H), progress=False)
+    assert _face(_read(out)).std() > 10
+    with pytest.raises(jaxface.JaxfaceError, match="--frames"):
+        render_result(res["result"], out, "999", progress=False)
+    with pytest.raises(jaxface.JaxfaceError, match="--frames"):
+        render_result(res["result"], out, "5:1:-1:9", progress=False)
+    with pytest.raises(jaxface.JaxfaceError, match="expected .png, .mp4 or .gif"):
+        render_result(res["result"], res["dir"] / "x.jpg", "1", progress=False)
+    with pytest.raises(jaxface.JaxfaceError, match="folder does not exist"):
+        render_result(res["result"], res["dir"] / "nope" / "x.png", "1", progress=False)
+
+
+def test_render_without_egl_fails_cleanly(res, tmp_path):
+    """Where libEGL cannot load, VTK would segfault: the command says what to install."""
+    fake = tmp_path / "lib"
+    fake.mkdir()
+    for n in ("libEGL.so.1", "libEGL.so"):
+        (fake / n).write_bytes(b"not a library")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "JAXFACE_RENDER_PROBE")}
+    env.update(VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow", LD_LIBRARY_PATH=str(fake))
+    for cmd in (["render", str(res["result"]), "-o", str(tmp_path / "x.png")],
+                ["report", str(res["result"]), "-o", str(tmp_path / "x.html")]):
+        p = subprocess.run([sys.executable, "-m", "jaxface.cli", *cmd], capture_output=True,
+                           text=True, env=env, cwd=ROOT, timeout=300)
+        assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
+        assert "apt-get install libegl1 libgl1-mesa-dri" in p.stderr
+        assert "Traceback" not in p.stderr
+    assert not list(tmp_path.glob("*.png")) and not list(tmp_path.glob("*.html"))
+
+
+@needs_render
+def test_report_is_self_contained(res, tmp_path):
+    import base64
+    import re
+
+    from jaxface.report import build_report
+
+    out = tmp_path / "r.html"
+    rep = build_report(res["result"], out, truth=res["truth"], size=(W, H))
+    assert rep["peaks"] == [27, 66]
+    assert {"Run", "Gaps", "Stabilisation", "Rig fit", "Motion", "Peaks",
+            "Error against the truth"} <= set(rep["sections"])
+    page = out.read_text()
+    srcs = re.findall(r'src="([^"]+)"', page)
+    assert len(srcs) >= 5 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert "http://" not in page and "https://" not in page  # opens from disk, no server
+    import imageio.v2 as imageio
+
+    for s in srcs:  # every image decodes to a picture that is not blank
+        img = imageio.imread(base64.b64decode(s.split(",", 1)[1]))
+        assert img.ndim == 3 and img[..., :3].std() > 5
+    assert rep["error_mm"]["covered"]["mean"] > 0
+    with pytest.raises(jaxface.JaxfaceError, match="no marker named"):
+        build_report(res["result"], tmp_path / "x.html", markers=["Nope"])
+    with pytest.raises(jaxface.JaxfaceError, match="expected an .html file"):
+        build_report(res["result"], tmp_path / "x.png")
+    assert not (tmp_path / "x.html").exists()
+
+
+def _browser():
+    import shutil
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver = shutil.which("chromedriver")
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return None
+    return (chromium, driver) if chromium and driver else None
+
+
+@needs_render
+@pytest.mark.skipif(_browser() is None, reason="Debian's chromium + chromium-driver and "
+                    "selenium are needed (.ci/run installs them)")
+def test_report_opens_in_a_real_browser(res, tmp_path):
+    """The report in headless Chromium (Debian's; nothing is downloaded): it loads with no
+    console errors, every image decodes, and a screenshot of it is not blank."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    from jaxface.report import build_report
+
+    (tmp_path / "demo.h5").symlink_to(res["result"])
+    out = tmp_path / "report.html"
+    build_report(tmp_path / "demo.h5", out, size=(W, H))
+    chromium, driver = _browser()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+              "--disable-background-networking", "--disable-component-update",
+              "--disable-sync", "--no-first-run", "--window-size=1200,900",
+              f"--user-data-dir={tmp_path / 'profile'}"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    d = webdriver.Chrome(service=Service(executable_path=driver), options=opts)
+    try:
+        d.get(out.as_uri())
+        assert d.execute_script("return document.readyState") == "complete"
+        imgs = d.execute_script(
+            "return Array.from(document.images).map(i => [i.complete, i.naturalWidth, "
+            "i.naturalHeight, i.alt])")
+        assert len(imgs) >= 4
+        assert all(c and w > 0 and h > 0 for c, w, h, _ in imgs), imgs
+        errors = [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, errors
+        assert "demo.h5" in d.title
+        png = d.get_screenshot_as_png()
+    finally:
+        d.quit()
+    import io
+
+    import imageio.v2 as imageio
+
+    shot = imageio.imread(io.BytesIO(png))[..., :3].astype(float)
+    assert shot.std() > 10 and (shot < 128).mean() > 0.002  # text and pictures, not blank
