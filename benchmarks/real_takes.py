@@ -100,7 +100,13 @@ def main(argv=None):
     ap.add_argument("--out", default="benchmarks/results")
     ap.add_argument("--methods", default="rbf,regions,onering,surface")
     ap.add_argument("--quick", action="store_true", help="JawMoCap only, no gap conditions")
+    ap.add_argument("--pictures", default=None, metavar="DIR",
+                    help="where the JawMoCap pictures go (default: --out)")
+    ap.add_argument("--pictures-only", action="store_true",
+                    help="only the pictures (no leave-one-marker-out runs)")
     a = ap.parse_args(argv)
+    if a.pictures_only:
+        a.quick, a.methods = True, ""
     shared = pathlib.Path(a.shared)
     npz = shared / "ict" / "ict_face.npz"
     if not npz.exists() or not (shared / "animface" / "JawMoCap.trc").exists():
@@ -150,21 +156,7 @@ def main(argv=None):
                       f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
         results[take_name] = res
         if take_name == "JawMoCap":
-            rec = jaxface.Reconstructor(mesh, rig)
-            P = rec.reconstruct(st.take)
-            from jaxface.viz import render_frame
-
-            frames = np.linspace(0, P.shape[0] - 1, 6).astype(int)
-            imgs = [render_frame(P[f], mesh.faces, window_size=(360, 420)) for f in frames]
-            import imageio.v2 as imageio
-
-            imageio.imwrite(os.path.join(a.out, "jawmocap_strip.png"), np.concatenate(imgs, 1))
-            try:
-                with imageio.get_writer(os.path.join(a.out, "jawmocap.mp4"), fps=30) as w:
-                    for f in range(0, P.shape[0], 4):
-                        w.append_data(render_frame(P[f], mesh.faces, window_size=(384, 448)))
-            except Exception as exc:  # noqa: BLE001 - ffmpeg may be missing
-                print(f"  mp4 skipped: {exc}", file=sys.stderr)
+            pictures(mesh, rig, st, a.pictures or a.out)
     with open(os.path.join(a.out, "real_takes.json"), "w") as fh:
         json.dump(results, fh, indent=1)
     print("| take | stabilisers | head motion (mm) | rig fit mean / max (mm) | method | "
@@ -179,6 +171,40 @@ def main(argv=None):
                       f"{r['rig_fit']['max_distance_mm']:.2f} | {mn} | {cn} | "
                       f"{v['mean_mm']:.2f} |")
     return 0
+
+
+def pictures(mesh, rig, st, out):
+    """The README's pictures: the take's motion peaks with displacement maps and markers, a
+    movie, and a screenshot of the take's HTML report (Debian's chromium, where installed)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    from jaxface.render import render_result
+    from jaxface.report import build_report
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = os.path.join(tmp, "JawMoCap.h5")
+        jaxface.Reconstructor(mesh, rig).reconstruct_to_h5(st.take, res, head=st,
+                                                           progress=False)
+        render_result(res, os.path.join(out, "jawmocap_strip.png"), markers=True,
+                      size=(480, 540), progress=False, peaks=4, labels=False)
+        try:
+            render_result(res, os.path.join(out, "jawmocap.mp4"), "0::4", size=(384, 432),
+                          progress=False)
+        except Exception as exc:  # noqa: BLE001 - ffmpeg may be missing
+            print(f"  mp4 skipped: {exc}", file=sys.stderr)
+        page = os.path.join(tmp, "JawMoCap.html")
+        build_report(res, page, title="JawMoCap")
+        chromium = shutil.which("chromium")
+        if chromium:
+            subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu",
+                            "--disable-background-networking", "--disable-component-update",
+                            "--disable-sync", "--no-first-run", "--hide-scrollbars",
+                            f"--user-data-dir={os.path.join(tmp, 'profile')}",
+                            "--window-size=1100,2600",
+                            f"--screenshot={os.path.join(out, 'report.png')}",
+                            "file://" + page], capture_output=True, timeout=120)
 
 
 if __name__ == "__main__":

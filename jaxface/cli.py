@@ -250,7 +250,7 @@ def cmd_render(a) -> int:
 
     info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare, a.truth,
                          progress=not a.no_progress, color=a.color, framing=a.framing,
-                         peaks=a.peaks, labels=a.labels or None)
+                         peaks=a.peaks, labels=a.labels or None, max_mm=a.max_mm)
     fl = info["frames"]
     shown = ", ".join(map(str, fl[:12])) + (" ..." if len(fl) > 12 else "")
     print(f"{a.output}: {len(fl)} frame(s) of {a.result} ({shown})")
@@ -401,6 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--color", default="displacement", choices=["displacement", "skin"],
                    help="displacement: mm from the neutral frame, one range for the take "
                         "(default); skin: plain shading")
+    p.add_argument("--max-mm", type=float, default=None,
+                   help="top of the colour range in mm (default: the take's largest)")
     p.add_argument("--framing", default="face", choices=["face", "head"],
                    help="frame the marker-covered face (default) or the whole head")
     p.add_argument("--markers", action="store_true",

@@ -22,7 +22,7 @@ def _panel_title(view, path) -> str:
 
 def render_result(result, out, frames=None, view="front", markers=False, compare=None,
                   truth=None, size=(640, 720), progress=True, *, color="displacement",
-                  framing="face", peaks=5, labels=None):
+                  framing="face", peaks=5, labels=None, max_mm=None):
     """Render frames of a result file to a PNG (a still, or a strip of several frames) or an
     MP4/GIF movie; returns ``{"frames": [...], "shape": (H, W, 3)}``.
 
@@ -32,7 +32,8 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
     instead. ``markers``: draw the measured markers (blue, in mesh space), the surface points
     they drive (orange) and the segment between them (red). ``compare``: a second result side
     by side, and a third panel with the distance between the two (mm). ``framing``: ``face``
-    (the marker-covered face) or ``head``. Reads the files only."""
+    (the marker-covered face) or ``head``. ``max_mm``: the top of the colour range (default:
+    the take's largest), to see small motion beside a large one. Reads the files only."""
     from .io import atomic_output
     from .io.h5 import open_result
     from .takeview import ResultView, check_same_mesh, parse_frames
@@ -98,6 +99,10 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
         if B is not None and clims[0] is not None:  # the two results on one scale
             top = max(clims[0][1], clims[1][1])
             clims[0] = clims[1] = (0.0, top)
+        if max_mm is not None:
+            if not max_mm > 0:
+                raise JaxfaceError(f"max_mm: expected a number > 0, got {max_mm!r}")
+            clims = [None if c is None else (0.0, float(max_mm)) for c in clims]
 
         def panel(i, t):
             from .viz import FrameRenderer

@@ -37,7 +37,7 @@ def parse_frames(spec: str | None, T: int) -> list[int]:
 def pick_peaks(signal, k: int, min_separation: int | None = None,
                min_height: float = 0.1) -> list[int]:
     """Up to ``k`` frames where ``signal`` (T,) peaks, at least ``min_separation`` frames apart
-    (default T / (2k)), the most prominent first chosen, returned in time order. Peaks lower
+    (default T / (2k)), the highest first chosen, returned in time order. Peaks lower
     than ``min_height`` times the largest are left out (noise, not expressions), so a take
     with fewer expressions gives fewer frames; there is always at least the largest."""
     from scipy.signal import find_peaks
@@ -47,10 +47,9 @@ def pick_peaks(signal, k: int, min_separation: int | None = None,
     if T == 0 or k <= 0:
         return []
     sep = max(1, int(min_separation if min_separation is not None else T // (2 * k)))
-    idx, prop = find_peaks(np.concatenate([[-np.inf], s, [-np.inf]]), distance=sep,
-                           prominence=0.0)
+    idx, _ = find_peaks(np.concatenate([[-np.inf], s, [-np.inf]]), distance=sep)
     idx = idx - 1
-    order = idx[np.argsort(-prop["prominences"], kind="stable")]
+    order = idx[np.argsort(-s[idx], kind="stable")]  # the highest first
     chosen: list[int] = []
     floor = min_height * float(s.max()) if s.max() > 0 else np.inf
     for i in list(order) + [int(np.argmax(s))]:

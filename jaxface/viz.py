@@ -141,7 +141,7 @@ class FrameRenderer:
         pl.set_background("white")
         bar = {"title": scalar_title, "color": "black", "vertical": False,
                "position_x": 0.15, "position_y": 0.02, "width": 0.7, "height": 0.11,
-               "title_font_size": 15, "label_font_size": 13, "n_labels": 4, "fmt": "%.3g"}
+               "title_font_size": 15, "label_font_size": 13, "n_labels": 2, "fmt": "%.3g"}
         self._clim = None if clim is None else (float(clim[0]), float(clim[1]))
         if scalars:
             self.poly["scalars"] = np.zeros(n_vertices)

@@ -316,3 +316,28 @@ def test_report_opens_in_a_real_browser(res, tmp_path):
 
     shot = imageio.imread(io.BytesIO(png))[..., :3].astype(float)
     assert shot.std() > 10 and (shot < 128).mean() > 0.002  # text and pictures, not blank
+
+
+def test_layout_equations_with_plain_h5py(tmp_path, demo, demo_rec, demo_head):
+    """docs/hdf5-layout.md: the head motion re-applied and the markers' anchors, read back with
+    h5py alone."""
+    import h5py
+
+    p = tmp_path / "head.h5"
+    demo_rec.reconstruct_to_h5(demo.take, p, head=demo_head)
+    with h5py.File(p, "r") as f:
+        P = f["animation/vertices"][()].astype(np.float64)
+        W, D = f["animation/operator"][()], f["animation/marker_motion"][()]
+        base = f["animation/base"][()]
+        R, t = f["animation/head_rotation"][()], f["animation/head_translation"][()]
+        U = base[None] + np.einsum("vm,tmk->tvk", W, D)
+        np.testing.assert_allclose(np.einsum("tvk,tjk->tvj", U, R) + t[:, None], P, atol=2e-4)
+        idx, w = f["rig/marker_vertices"][()], f["rig/marker_weights"][()]
+        rest = f["mesh/vertices"][()]
+        np.testing.assert_allclose(np.einsum("mk,mkd->md", w, rest[idx]),
+                                   f["rig/control_points"][()], atol=1e-6)
+        assert f["take/head_residual"].shape == (demo.take.n_frames,)
+    with jaxface.open_result(p) as r:  # measured markers follow the head that was kept
+        v = ResultView(r)
+        X, S = v.measured(60), v.driven(v.frame(60))
+        np.testing.assert_allclose(X, S, atol=5e-3)
