@@ -201,8 +201,12 @@ def test_compare_has_a_difference_panel(res):
     on = diff[np.abs(diff - 255).sum(-1) > 30]
     assert on.std(axis=0).max() > 10  # the difference map varies over the face
     out = res["dir"] / "err.png"
-    render_result(res["result"], out, "27", truth=res["truth"], size=(W, H), progress=False)
-    assert _face(_read(out)).std() > 10
+    render_result(res["result"], out, "27", truth=res["truth"], markers=True, size=(W, H),
+                  progress=False, labels=False)
+    face = _face(_read(out))
+    skin = face[(face.sum(-1) < 720) & ~(face[..., 2] > face[..., 0] + 60)]
+    assert (_chroma(skin)[:, 0] > 0.6).mean() > 0.005  # error colours with markers drawn
+    assert ((_chroma(skin)[:, 1] > 0.33) & (skin.sum(-1) > 400)).mean() > 0.05
     with pytest.raises(jaxface.JaxfaceError, match="--frames"):
         render_result(res["result"], out, "999", progress=False)
     with pytest.raises(jaxface.JaxfaceError, match="--frames"):
