@@ -12,7 +12,8 @@ Manifest (TOML or JSON)::
     stabilize = "auto"
     [overrides."t7"]                    # per take (by file stem)
     neutral_frame = 12
-    frames = [0, 900]                   # frame range [start, stop)
+    frames = [0, 900]                   # frame range [start, stop) (or "0:900")
+    fps = 120                           # and units = "mm": override what the file says
 
 Each take also gets an HTML report (``OUTDIR/<stem>.html``, see :mod:`jaxface.report`) and the
 folder an ``index.html``; ``report = false`` at the top (or ``jaxface batch --no-report``)
@@ -44,7 +45,7 @@ from .errors import JaxfaceError
 KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir",
          "report"}
 TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill", "max_gap",
-             "filter_hz", "spike_speed", "units"}
+             "filter_hz", "spike_speed", "units", "fps", "stabilize_smooth_hz"}
 
 
 @dataclass
@@ -139,6 +140,10 @@ def load_manifest(path) -> Manifest:
             bad = set(o) - TAKE_KEYS
             if bad:
                 raise JaxfaceError(f"manifest: take {name!r}: unknown option(s) {sorted(bad)}")
+            if "frames" in o:
+                from .preprocess import parse_frame_range
+
+                parse_frame_range(o["frames"], what=f"manifest: take {name!r}: frames")
             jobs.append(Job(name, p, o))
     extra = set(overrides) - set(seen)
     if extra:
@@ -230,22 +235,28 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                 pass
         st = _reconstructor(man)
         o = dict(job.options)
-        take = load_take(job.path, **({"units": o["units"]} if "units" in o else {}))
-        if "frames" in o:
-            a, b = o["frames"]
-            take = take.frames(int(a), int(b))
-        nf = int(o.get("neutral_frame", 0))
+        kw = {k: o[k] for k in ("units", "fps") if k in o}
+        if "fps" in kw and not str(job.path).lower().endswith((".csv", ".tsv")):
+            kw.pop("fps")
+        take = load_take(job.path, **kw)
+        if "fps" in o or "units" in o:  # the manifest overrides what the file says
+            from .take import Take
+
+            take = Take(take.markers, take.names, float(o.get("fps", take.fps)),
+                        o.get("units", take.units), dict(take.meta))
+        nf = o.get("neutral_frame", 0)
         if st["rec"] is None:
             from . import Reconstructor
 
             st["rec"] = Reconstructor(st["mesh"], st["rig"], method=man.method,
                                       cache_dir=man.cache_dir, **man.params)
-        rec = st["rec"].with_neutral_frame(nf)
         steps = {k: o.get(k) for k in ("spike_speed", "fill", "max_gap", "filter_hz",
-                                       "stabilize", "keep_head_motion")}
+                                       "stabilize", "keep_head_motion", "frames",
+                                       "stabilize_smooth_hz")}
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            take, head, notes = preprocess(take, rig=st["rig"], neutral_frame=nf, **steps)
+            take, head, notes, nf = preprocess(take, rig=st["rig"], neutral_frame=nf, **steps)
+            rec = st["rec"].with_neutral_frame(nf)
             rec.reconstruct_to_h5(take, out, head=head,
                                   extra_attrs={"input_sha256": checksum,
                                                "source": os.path.abspath(job.path),

@@ -20,7 +20,9 @@ def _add_rbf_args(p):
     p.add_argument("--epsilon", type=float, default=None,
                    help="shape parameter of gaussian/multiquadric/... kernels (1/mesh units)")
     p.add_argument("--smoothing", type=float, default=0.0, help="RBF smoothing >= 0")
-    p.add_argument("--neutral-frame", type=int, default=0, help="neutral frame index (default 0)")
+    p.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
+                   help="neutral frame (default 0; auto: the most complete frame closest to "
+                        "the take's rest shape, reported)")
     p.add_argument("--no-cross-map", action="store_true",
                    help="markers are already in mesh space: skip the cross-mapping RBF")
     p.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
@@ -31,6 +33,27 @@ def _add_rbf_args(p):
     p.add_argument("--blend-width", type=float, default=None,
                    help="regions: seam blend band width in mesh units (default 0: hard borders)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _neutral_arg(v: str):
+    if v == "auto":
+        return v
+    try:
+        n = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a frame number or 'auto', got {v!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a frame number >= 0, got {n}")
+    return n
+
+
+def _take_args(p, what="take"):
+    p.add_argument("--units", default=None,
+                   help=f"the {what}'s units (mm, cm, m): needed where the file has none, and "
+                        "overrides what it says")
+    p.add_argument("--fps", type=float, default=None,
+                   help=f"the {what}'s frame rate: needed where the file has none (a CSV "
+                        "without a Time column), and overrides what it says")
 
 
 def _method_options(a) -> dict:
@@ -48,20 +71,56 @@ def _rec_kwargs(a):
                 **_method_options(a))
 
 
+def read_take_args(path, a):
+    """Read a take with the CLI's ``--units`` and ``--fps`` (which override what the file
+    says, with a note when they differ)."""
+    from .take import Take, load_take
+    from .units import normalize_unit
+
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    kw = {}
+    units = getattr(a, "units", None)
+    fps = getattr(a, "fps", None)
+    if units:
+        units = normalize_unit(units, "--units")
+        if ext not in (".h5", ".hdf5"):
+            kw["units"] = units
+    if fps is not None:
+        if not fps > 0:
+            from .errors import JaxfaceError
+
+            raise JaxfaceError(f"--fps: expected a frame rate > 0, got {fps:g}")
+        if ext in (".csv", ".tsv"):
+            kw["fps"] = fps
+    take = load_take(path, **kw)
+    if (units and take.units != units) or (fps is not None and take.fps != fps):
+        what = []
+        if units and take.units != units:
+            what.append(f"units {take.units} -> {units}")
+        if fps is not None and take.fps != fps:
+            what.append(f"{take.fps:g} -> {fps:g} fps")
+        print(f"  {path}: {', '.join(what)} (--units/--fps override the file)")
+        take = Take(take.markers, take.names, fps or take.fps, units or take.units,
+                    dict(take.meta))
+    return take
+
+
 def cmd_reconstruct(a) -> int:
-    from . import Reconstructor, load_mesh, load_rig, load_take
+    from . import Reconstructor, load_mesh, load_rig
     from .preprocess import preprocess
 
     t0 = time.perf_counter()
     mesh = load_mesh(a.mesh)
     rig = load_rig(a.rig, mesh)
-    take = load_take(a.take, **({"units": a.units} if a.units else {}))
-    take, head, notes = preprocess(
+    take = read_take_args(a.take, a)
+    take, head, notes, nf = preprocess(
         take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
         filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
-        neutral_frame=a.neutral_frame)
+        neutral_frame=a.neutral_frame, frames=a.frames,
+        stabilize_smooth_hz=a.stabilize_smooth)
     for n in notes:
         print(f"  {n}")
+    a.neutral_frame = nf
     rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
     t1 = time.perf_counter()
     rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head,
@@ -195,9 +254,18 @@ def cmd_evaluate(a) -> int:
 
 
 def cmd_convert(a) -> int:
-    from .take import load_take, save_take
+    from .preprocess import parse_frame_range, trim_empty
+    from .take import save_take
 
-    take = load_take(a.input, **({"units": a.units} if a.units else {}))
+    take = read_take_args(a.input, a)
+    if a.frames:
+        s0, s1 = parse_frame_range(a.frames, take.n_frames, "--frames")
+        take = take.frames(s0, s1)
+    if not a.no_trim:
+        take, first, lead, tail = trim_empty(take)
+        if lead or tail:
+            print(f"  trimmed {lead} leading and {tail} trailing frame(s) where every marker "
+                  f"is missing (--no-trim keeps them)")
     if a.to_units:
         take = take.to_units(a.to_units)
     save_take(a.output, take)
@@ -208,12 +276,12 @@ def cmd_convert(a) -> int:
 
 def cmd_rig_fit(a) -> int:
 
-    from . import load_mesh, load_take
+    from . import load_mesh
     from .errors import JaxfaceError
     from .rigfit import fit_rig
 
     mesh = load_mesh(a.mesh)
-    take = load_take(a.take, **({"units": a.units} if a.units else {}))
+    take = read_take_args(a.take, a)
     try:
         with open(a.landmarks) as fh:
             lm = json.load(fh)
@@ -299,6 +367,17 @@ def cmd_info(a) -> int:
     return 0
 
 
+def _cli_words(exc) -> str:
+    """An error in the CLI's terms: keyword arguments named as the flags that set them."""
+    from .errors import MissingInfoError
+
+    msg = str(exc)
+    if isinstance(exc, MissingInfoError):
+        msg = (msg.replace("pass units='mm' (or cm, m)", "use --units mm (or cm, m)")
+               .replace("pass units=", "use --units").replace("pass fps=", "use --fps"))
+    return msg
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -311,10 +390,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh", required=True, help="mesh file (.obj, .ply, .vtk, .vtp, .stl)")
     p.add_argument("--rig", required=True, help="rig JSON file")
     p.add_argument("-o", "--output", required=True, help="output .h5")
-    p.add_argument("--units", default=None, help="take units when the file has none")
-    p.add_argument("--stabilize", default=None, metavar="auto|rig|NAME,NAME,...",
+    _take_args(p)
+    p.add_argument("--frames", default=None, metavar="START:END",
+                   help="reconstruct frames [START, END) of the file (leading and trailing "
+                        "frames with every marker missing are trimmed in any case)")
+    p.add_argument("--stabilize", default=None, metavar="auto|auto:all|rig|NAME,NAME,...",
                    help="remove rigid head motion fitted to these markers (auto: the most rigid "
-                        "subset; rig: the rig's 'stabilize' list)")
+                        "subset, jaw, chin, lip and cheek markers left out; auto:all: any "
+                        "marker; rig: the rig's 'stabilize' list)")
+    p.add_argument("--stabilize-smooth", type=float, default=None, metavar="HZ",
+                   help="low-pass the fitted head motion at this cutoff (zero-phase)")
     p.add_argument("--keep-head-motion", action="store_true",
                    help="re-apply the removed head motion to the output mesh")
     p.add_argument("--fill", choices=["linear", "cubic", "rigid"], default=None,
@@ -371,7 +456,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("convert", help="convert a take between TRC, C3D, CSV and HDF5")
     p.add_argument("input")
     p.add_argument("output")
-    p.add_argument("--units", default=None, help="input units when the file has none")
+    _take_args(p, "input")
+    p.add_argument("--frames", default=None, metavar="START:END",
+                   help="keep frames [START, END) of the input")
+    p.add_argument("--no-trim", action="store_true",
+                   help="keep leading and trailing frames where every marker is missing")
     p.add_argument("--to-units", default=None, help="convert the coordinates to these units")
     p.set_defaults(func=cmd_convert)
 
@@ -384,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("-o", "--output", required=True)
     q.add_argument("--png", default=None)
     q.add_argument("--mesh-units", default="cm")
-    q.add_argument("--units", default=None, help="take units when the file has none")
+    _take_args(q)
     q.add_argument("--neutral-frame", type=int, default=0)
     q.add_argument("--suspect-mm", type=float, default=5.0)
     q.set_defaults(func=cmd_rig_fit)
@@ -482,7 +571,7 @@ def main(argv=None) -> int:
     try:
         return int(a.func(a) or 0)
     except JaxfaceError as exc:
-        print(f"jaxface {a.cmd}: error: {exc}", file=sys.stderr)
+        print(f"jaxface {a.cmd}: error: {_cli_words(exc)}", file=sys.stderr)
         return 2
     except (OSError, np.linalg.LinAlgError) as exc:
         print(f"jaxface {a.cmd}: error: {exc}", file=sys.stderr)

@@ -15,3 +15,12 @@ class SingularSystemError(JaxfaceError):
 
 class RigError(JaxfaceError):
     """A rig does not fit the mesh or the take."""
+
+
+class MissingInfoError(FileFormatError):
+    """A file lacks something the caller can supply: ``what`` is the keyword (``fps``,
+    ``units``); the CLI names its flag (``--fps``, ``--units``) instead."""
+
+    def __init__(self, message: str, what: str):
+        super().__init__(message)
+        self.what = what

@@ -140,3 +140,18 @@ def despike(take: Take, max_speed: float) -> tuple[Take, dict]:
     A[spike] = np.nan
     out = Take(A.astype(np.float32), take.names, take.fps, take.units, dict(take.meta))
     return out, {"spikes": int(spike.sum()), "max_speed": max_speed}
+
+
+def neutral_reference(markers: np.ndarray, frame: int, nearest: int = 5) -> np.ndarray:
+    """(M,3) neutral marker positions: frame ``frame`` where a marker is present, else the
+    median of its ``nearest`` samples closest in time (the take should be stabilised, so that
+    these lie in the neutral frame's head pose)."""
+    A = np.asarray(markers, np.float64)
+    ref = A[frame].copy()
+    for m in np.nonzero(np.isnan(ref).any(axis=1))[0]:
+        have = np.nonzero(~np.isnan(A[:, m]).any(axis=1))[0]
+        if have.size == 0:
+            raise JaxfaceError(f"take: marker {m} is missing in every frame; drop it from the rig")
+        near = have[np.argsort(np.abs(have - frame), kind="stable")[:nearest]]
+        ref[m] = np.median(A[near, m], axis=0)
+    return ref

@@ -106,7 +106,31 @@ def _fill_missing(fp: FillParams, D, present):
     full = jnp.einsum("mi,tid->tmd", fp.K, coef[:, :M]) + jnp.einsum(
         "mp,tpd->tmd", fp.P, coef[:, M:]
     )
+    # guard: a filled marker moves at most FILL_CLIP times the most any present one moves
+    n_full = jnp.sqrt(jnp.sum(full * full, axis=-1))
+    top = jnp.max(jnp.where(present, jnp.sqrt(jnp.sum(D * D, axis=-1)), 0.0), axis=1)
+    cap = FILL_CLIP * top[:, None] + jnp.asarray(1e-6, D.dtype)
+    full = full * jnp.minimum(1.0, cap / jnp.maximum(n_full, cap))[:, :, None]
     return jnp.where(present[:, :, None], D, full)
+
+
+#: a gap-filled marker's motion is capped at this multiple of the largest present motion
+FILL_CLIP = 2.0
+
+
+#: the least out-of-plane spread of the present control points a per-frame gap fill accepts,
+#: as a fraction of their largest extent (third / first singular value of the centred points)
+MIN_SPREAD = 0.03
+
+
+def well_spread(points: np.ndarray, min_spread: float = MIN_SPREAD) -> bool:
+    """Whether ``points`` (N,3) span 3-D enough for an affine fit: the third singular value of
+    the centred points at least ``min_spread`` times the first."""
+    X = np.asarray(points, np.float64)
+    if len(X) < 4:
+        return False
+    sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+    return bool(sv[0] > 0 and sv[2] >= min_spread * sv[0])
 
 
 def _by_blocks(fn, n, S, out, *arrays):
@@ -271,6 +295,7 @@ class PreparedTake:
     take: Take  # converted, matched
     cross: tuple | None = None  # (RBFSystem, coefficients) of the float64 cross map
     head: tuple | None = None  # mesh-space head motion (R (T,3,3), t (T,3)) to re-apply
+    neutral: np.ndarray | None = None  # (M,3) neutral markers (gaps: from the nearest frames)
 
 
 class Reconstructor:
@@ -504,11 +529,17 @@ class Reconstructor:
                 f"neutral_frame: frame {nf} requested but the take has only {T} frames"
             )
         present = ~take.missing
+        if not present.any(axis=0).all():
+            lacking = [n for n, p in zip(self.rig.marker_names, present.any(axis=0), strict=True)
+                       if not p]
+            raise JaxfaceError(f"take: marker(s) missing in every frame: {', '.join(lacking)}; "
+                               "drop them from the rig")
         if not present[nf].all():
             lacking = [n for n, p in zip(self.rig.marker_names, present[nf], strict=True) if not p]
-            raise JaxfaceError(
-                f"neutral_frame: markers missing in neutral frame {nf}: {', '.join(lacking)}"
-            )
+            warnings.warn(
+                f"neutral_frame: {len(lacking)} marker(s) missing in neutral frame {nf} "
+                f"({', '.join(lacking[:8])}{' ...' if len(lacking) > 8 else ''}); their neutral "
+                "positions come from the nearest frames where they are present", stacklevel=3)
         empty = np.nonzero(~present.any(axis=1))[0]
         if empty.size:
             raise JaxfaceError(
@@ -525,7 +556,9 @@ class Reconstructor:
                 "interpolated from the neighbouring frames", stacklevel=3)
             take, _ = repair_sparse_frames(take, frames=bad)
             present = ~take.missing
-        A0 = take.markers[nf].astype(np.float64)
+        from .gaps import neutral_reference
+
+        A0 = neutral_reference(take.markers, nf)
         C = self.control_points
         if self.cross_map:
             cm_sys = build_rbf(
@@ -558,7 +591,7 @@ class Reconstructor:
             base = jnp.asarray(self.mesh.vertices + self._Wc @ (g0 - C), jnp.float32)
         return PreparedTake(
             take.markers, present, cm, base, T, take.fps, take,
-            (cm_sys, coef) if self.cross_map else None,
+            (cm_sys, coef) if self.cross_map else None, neutral=A0.astype(np.float32),
         )
 
     def head_transforms(self, pt: PreparedTake, rotation, translation, units: str):
@@ -575,7 +608,7 @@ class Reconstructor:
                 f"head motion: expected rotation ({pt.n_frames}, 3, 3) and translation "
                 f"({pt.n_frames}, 3), got {R.shape} and {tr.shape}"
             )
-        A0 = pt.take.markers[self.neutral_frame].astype(np.float64)
+        A0 = pt.neutral.astype(np.float64)
         if pt.cross is None:
             return R, tr
         sys_, coef = pt.cross
@@ -586,7 +619,8 @@ class Reconstructor:
         return kabsch_batch(np.broadcast_to(C0, Ct.shape), Ct)
 
     def _sparse_frames(self, present: np.ndarray) -> list[int]:
-        """Frames whose present markers cannot carry the RBF (too few, or coplanar)."""
+        """Frames whose present markers cannot carry the RBF: too few, coplanar, or so nearly
+        coplanar (:func:`well_spread`) that the affine term would extrapolate wildly."""
         need = max(n_poly(self.rbf.degree), 1)
         partial_rows = ~present.all(axis=1)
         if not partial_rows.any():
@@ -598,6 +632,9 @@ class Reconstructor:
             frames = rows[np.ravel(inverse) == u]
             if int(mask.sum()) < need:
                 bad += frames.tolist()
+                continue
+            if self.rbf.degree >= 1 and not well_spread(self.control_points[mask]):
+                bad += frames.tolist()  # nearly coplanar: the affine part would explode
                 continue
             try:
                 build_rbf(self.control_points[mask], self.kernel, epsilon=self.rbf.epsilon,
@@ -638,7 +675,7 @@ class Reconstructor:
                 p = pres[s : s + S]
                 n = a.shape[0]
                 if n < S:  # pad with the neutral frame
-                    a = np.concatenate([a, np.repeat(A[self.neutral_frame][None], S - n, 0)])
+                    a = np.concatenate([a, np.repeat(pt.neutral[None], S - n, 0)])
                     p = np.concatenate([p, np.ones((S - n, a.shape[1]), bool)])
                 D = marker_motion(pt.cm, self._fill, a, p, kernel=self.cross_kernel,
                                   cross=self.cross_map, masked=not p.all())
@@ -755,7 +792,7 @@ class Reconstructor:
         (with the neutral frame and the identity)."""
         A, pres = pt.markers[start : start + n], pt.present[start : start + n]
         if Tb > n:  # pad with the neutral frame
-            A = np.concatenate([A, np.repeat(pt.markers[self.neutral_frame][None], Tb - n, 0)])
+            A = np.concatenate([A, np.repeat(pt.neutral[None], Tb - n, 0)])
             pres = np.concatenate([pres, np.ones((Tb - n, pres.shape[1]), bool)])
         R = tr = None
         if pt.head is not None:

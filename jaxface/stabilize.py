@@ -2,14 +2,16 @@
 
 ``kabsch(P, Q)`` gives the rotation and translation with ``R @ p + t ~= q`` (least squares).
 :func:`stabilize` fits, for every frame, the stabilising markers of that frame onto their
-neutral-frame positions, robust to one marker misbehaving (if one residual stands out, the fit is
-redone without it), removes that rigid motion from all markers, and returns the per-frame head
-motion (``A_t ~= R_t A_0 + t_t``). ``auto_stabilizers`` picks the subset that stays most rigid
-over the take (smallest variance of pairwise distances).
+neutral-frame positions with smooth robust weights (a drifting marker is down-weighted
+gradually, never switched off), removes that rigid motion from all markers, and returns the
+per-frame head motion (``A_t ~= R_t A_0 + t_t``). ``auto_stabilizers`` picks the subset that
+stays most rigid over the take (smallest spread of pairwise distances), leaving out markers
+that move with expressions (jaw, chin, lips, cheeks).
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -69,9 +71,11 @@ class Stabilization:
     rotation: np.ndarray  # (T,3,3): A_t ~= R_t A_0 + t_t on the stabilisers
     translation: np.ndarray  # (T,3), take units
     markers: tuple[str, ...]  # the stabilising markers
-    rejected: np.ndarray  # (T,) index into markers of the marker left out, -1 for none
-    rms: np.ndarray  # (T,) rigid-fit residual RMS, take units
+    rejected: np.ndarray  # (T,) index into markers of the most down-weighted (w < 0.5), or -1
+    rms: np.ndarray  # (T,) rigid-fit residual RMS, take units (NaN: transform interpolated)
     keep: bool = False  # re-apply the head motion to the output mesh
+    weights: np.ndarray | None = None  # (T, N) robust weights of the stabilisers (0: missing)
+    interpolated: np.ndarray | None = None  # (T,) frames whose transform was interpolated
 
     @property
     def units(self) -> str:
@@ -83,36 +87,117 @@ class Stabilization:
         return replace(self, keep=keep)
 
 
+#: words in marker names that move with expressions: never picked by ``auto`` unless asked
+MOVING = ("jaw", "chin", "lip", "mouth", "cheek")
+
+
+def is_moving(name: str) -> bool:
+    n = name.lower()
+    return any(w in n for w in MOVING)
+
+
 def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
-                     neutral_frame: int = 0) -> tuple[str, ...]:
-    """The markers whose pairwise distances vary least over the take (at least 4)."""
+                     neutral_frame: int = 0, include_moving: bool = False
+                     ) -> tuple[str, ...]:
+    """The markers that stay most rigid to each other over the whole take: the greedy set
+    (from the most rigid pair) with the smallest spread of pairwise distances (the 90th
+    percentile of each distance's deviation from its median, robust to gaps and spikes).
+    Markers named like jaw, chin, lip, mouth or cheek markers (:data:`MOVING`) are left out
+    unless ``include_moving``."""
     names = list(candidates) if candidates is not None else list(take.names)
+    if not include_moving:
+        still = [n for n in names if not is_moving(n)]
+        names = still if len(still) >= 3 else names
     t = take.select(names)
     A = t.markers.astype(np.float64)
     M = len(names)
     if M < 3:
         raise JaxfaceError(f"stabilize: need at least 3 candidate markers, got {M}")
     d = np.linalg.norm(A[:, :, None] - A[:, None, :], axis=-1)  # (T,M,M)
-    var = np.nanstd(d, axis=0)
-    np.fill_diagonal(var, 0.0)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        spread = np.nanpercentile(np.abs(d - np.nanmedian(d, axis=0)), 90, axis=0)
+    spread = np.where(np.isfinite(spread), spread, np.inf)
+    np.fill_diagonal(spread, 0.0)
     k = k or min(6, M)
-    # greedy: start from the most rigid pair, add the marker that keeps the set most rigid
-    i, j = np.unravel_index(np.argmin(var + np.eye(M) * 1e30), var.shape)
+    i, j = np.unravel_index(np.argmin(spread + np.eye(M) * 1e30), spread.shape)
     chosen = [int(i), int(j)]
     while len(chosen) < k:
         rest = [m for m in range(M) if m not in chosen]
-        cost = [var[m, chosen].mean() for m in rest]
+        cost = [spread[m, chosen].mean() for m in rest]
         chosen.append(rest[int(np.argmin(cost))])
     del neutral_frame
     return tuple(names[c] for c in sorted(chosen))
 
 
+def _usable(S, ok, min_spread):
+    """Frames whose present stabilisers carry a rigid fit: >= 3 and not collinear (the second
+    singular value of the centred points above ``min_spread``)."""
+    n = ok.sum(1)
+    X = np.where(ok[..., None], S, 0.0)
+    c = X.sum(1, keepdims=True) / np.maximum(n, 1)[:, None, None]
+    Xc = np.where(ok[..., None], X - c, 0.0)
+    sv = np.linalg.svd(Xc, compute_uv=False)  # (T, 3)
+    return (n >= 3) & (sv[:, 1] > min_spread)
+
+
+def _fit(ref, S, w):
+    R, t = kabsch_batch(np.broadcast_to(ref, S.shape), S, w)
+    r = np.linalg.norm(np.einsum("tij,nj->tni", R, ref) + t[:, None] - S, axis=2)
+    return R, t, np.where(w > 0, r, np.nan)
+
+
+def _interpolate(R, t, good):
+    """Transforms of frames not ``good`` from the good ones: slerp / linear between the nearest
+    good frames, held before the first and after the last."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    T = len(good)
+    gi = np.nonzero(good)[0]
+    rows = np.clip(np.arange(T), gi[0], gi[-1])
+    if gi.size == 1:
+        return np.repeat(R[gi], T, 0), np.repeat(t[gi], T, 0)
+    Ri = Slerp(gi, Rotation.from_matrix(R[gi]))(rows).as_matrix()
+    ti = np.stack([np.interp(rows, gi, t[gi, k]) for k in range(3)], 1)
+    return np.where(good[:, None, None], R, Ri), np.where(good[:, None], t, ti)
+
+
+def smooth_transforms(R, t, fps: float, cutoff_hz: float, order: int = 2):
+    """Zero-phase Butterworth low-pass of a head motion: translation per axis, rotation as
+    sign-continuous unit quaternions (renormalised)."""
+    from scipy.signal import butter, filtfilt
+    from scipy.spatial.transform import Rotation
+
+    if not 0 < cutoff_hz < fps / 2:
+        raise JaxfaceError(f"stabilize smoothing: cutoff {cutoff_hz} Hz must lie in "
+                           f"(0, {fps / 2:g}) (Nyquist)")
+    b, a = butter(order, cutoff_hz / (fps / 2))
+    if len(t) <= 3 * max(len(a), len(b)):
+        return R, t
+    q = Rotation.from_matrix(R).as_quat()
+    flip = np.cumprod(np.where(np.sum(q[1:] * q[:-1], axis=1) < 0, -1.0, 1.0))
+    q[1:] *= flip[:, None]
+    q = filtfilt(b, a, q, axis=0)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return Rotation.from_quat(q).as_matrix(), filtfilt(b, a, t, axis=0)
+
+
 def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
-              outlier_mm: float = 1.0) -> Stabilization:
+              outlier_mm: float = 1.0, smooth_hz: float | None = None,
+              iterations: int = 6) -> Stabilization:
     """Remove the rigid head motion of ``markers`` (names) from every marker of ``take``.
 
-    A marker is left out of a frame's fit when its residual exceeds both ``outlier`` times the
-    median of the others and ``outlier_mm`` millimetres (robust to one marker misbehaving)."""
+    Each frame is a weighted rigid fit (Kabsch) of the stabilisers present in it (>= 3, not
+    collinear) onto their neutral positions. The weights are robust and smooth: Geman-McClure
+    weights ``1 / (1 + (r / c)^2)^2`` of each marker's residual ``r``, with one scale ``c`` for
+    the whole take (``outlier`` times the median residual, at least ``outlier_mm`` mm), refined over
+    ``iterations`` reweighted fits. A marker that drifts is down-weighted gradually, so the
+    transform never jumps when it starts or stops drifting.
+
+    A stabiliser missing in the neutral frame gets its neutral position from the frames nearest
+    to it where it is present (in the stabilised frame). Frames with too few stabilisers get a
+    transform interpolated from their neighbours (slerp), with a warning. ``smooth_hz``: low-pass
+    the head motion (zero-phase) before removing it."""
     from .units import scale_factor
 
     floor = outlier_mm * scale_factor("mm", take.units)
@@ -122,59 +207,66 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
     lacking = [m for m in markers if m not in take.names]
     if lacking:
         raise JaxfaceError(f"stabilize: the take lacks marker(s) {', '.join(lacking)}")
+    T = take.n_frames
+    if not 0 <= neutral_frame < T:
+        raise JaxfaceError(f"neutral_frame: expected a frame in 0..{T - 1}, got {neutral_frame}")
     idx = [take.names.index(m) for m in markers]
     A = take.markers.astype(np.float64)
-    ref = A[neutral_frame, idx]
-    if np.isnan(ref).any():
-        raise JaxfaceError(f"stabilize: a stabilising marker is missing in neutral frame "
-                           f"{neutral_frame}")
-    T = A.shape[0]
-    ok = ~np.isnan(A[:, idx]).any(2)  # (T, N) stabilisers seen
-    enough = ok.sum(1) >= 3
-    # frames with fewer than 3 stabilisers seen: a placeholder fit, replaced below by the
-    # previous frame's head pose
-    refs = np.broadcast_to(ref, ok.shape + (3,))
-    P = np.where(enough[:, None, None], A[:, idx], refs)
-    w = np.where(enough[:, None], ok, True).astype(np.float64)
-    rows = np.arange(T)
+    S = A[:, idx]
+    ok = np.isfinite(S).all(2)
+    usable = _usable(S, ok, 0.1 * floor)
+    if not usable.any():
+        raise JaxfaceError(f"stabilize: no frame has 3 non-collinear stabilisers of "
+                           f"{', '.join(markers)} present")
+    # the reference pose: the usable frame nearest the neutral frame with the most stabilisers
+    count = np.where(usable, ok.sum(1), -1)
+    best = np.nonzero(count == count.max())[0]
+    r0 = int(best[np.argmin(np.abs(best - neutral_frame))])
+    ref = np.where(ok[r0][:, None], S[r0], 0.0)
 
-    def fit(sel, w):  # R ref + t ~= P for frames sel, and each marker's residual (NaN: unused)
-        R, tr = kabsch_batch(refs[sel], P[sel], w)
-        r = np.linalg.norm(np.einsum("tij,tnj->tni", R, refs[sel]) + tr[:, None] - P[sel],
-                           axis=2)
-        return R, tr, np.where(w > 0, r, np.nan)
+    def inputs(use, w):  # frames not used: a dummy fit of the reference onto itself
+        return (np.where(use[:, None, None], np.nan_to_num(S), ref),
+                np.where(use[:, None], w, 1.0))
 
-    Rs, ts, r = fit(rows, w)
-    rej = np.full(T, -1)
-    # robust to one marker misbehaving: refit without the worst when it stands out
-    cand = enough & (ok.sum(1) >= 4)
-    if cand.any():
-        worst = np.nanargmax(r, axis=1)
-        rw = r[rows, worst]
-        others = r.copy()
-        others[rows, worst] = np.nan
-        med = np.nanmedian(others, axis=1)
-        trig = cand & (rw > outlier * np.maximum(med, 1e-12)) & (rw > floor)
-        ti = np.nonzero(trig)[0]  # refit only the frames where one marker stands out
-        if ti.size:
-            w2 = w[ti].copy()
-            w2[np.arange(ti.size), worst[ti]] = 0.0
-            R2, tr2, r2 = fit(ti, w2)
-            better = np.sqrt(np.nanmean(r2**2, axis=1)) < np.sqrt(
-                np.nanmean(others[ti] ** 2, axis=1)) * 1.5 + 1e-12
-            acc = ti[better]
-            Rs[acc], ts[acc], r[acc] = R2[better], tr2[better], r2[better]
-            rej[acc] = worst[acc]
-    rms = np.sqrt(np.nanmean(r**2, axis=1))
-    if not enough.all():
-        last = np.maximum.accumulate(np.where(enough, rows, -1))
-        ident = last < 0
-        Rs = np.where(ident[:, None, None], np.eye(3), Rs[np.maximum(last, 0)])
-        ts = np.where(ident[:, None], 0.0, ts[np.maximum(last, 0)])
-        rms[~enough] = np.nan
+    if not ok[r0].all():  # stabilisers missing at the reference: from the nearest frames
+        w1 = (ok & ok[r0][None]).astype(np.float64)
+        use1 = usable & (w1.sum(1) >= 3)
+        Rs, ts, _ = _fit(ref, *inputs(use1, w1))
+        St = np.einsum("tnj,tji->tni", S - ts[:, None], Rs)  # R^T (s - t)
+        for n in np.nonzero(~ok[r0])[0]:
+            have = np.nonzero(ok[:, n] & use1)[0]
+            if have.size == 0:
+                raise JaxfaceError(f"stabilize: marker {markers[n]!r} is never seen in a frame "
+                                   "with a rigid fit")
+            near = have[np.argsort(np.abs(have - r0), kind="stable")[:5]]
+            ref[n] = np.median(St[near, n], axis=0)
+    w0 = (ok & usable[:, None]).astype(np.float64)
+    S0, wfit = inputs(usable, w0)
+    Rs, ts, r = _fit(ref, S0, wfit)
+    wt = w0
+    for _ in range(max(0, iterations)):
+        c = max(outlier * float(np.nanmedian(r[w0 > 0])), floor)
+        wt = w0 / (1.0 + (np.nan_to_num(r) / c) ** 2) ** 2  # Geman-McClure
+        Rs, ts, r = _fit(ref, *inputs(usable, wt))
+    r = np.where(w0 > 0, r, np.nan)
+    rms = np.full(T, np.nan)
+    rms[usable] = np.sqrt(np.nanmean(r[usable] ** 2, axis=1))
+    if not usable.all():
+        warnings.warn(f"stabilize: {int((~usable).sum())} frame(s) have fewer than 3 "
+                      "non-collinear stabilisers; their head motion was interpolated from "
+                      "the neighbouring frames", stacklevel=2)
+        Rs, ts = _interpolate(Rs, ts, usable)
+    if smooth_hz:
+        Rs, ts = smooth_transforms(Rs, ts, take.fps, smooth_hz)
+    # express everything in the neutral frame's head pose: R_neutral = I
+    Rn, tn = Rs[neutral_frame], ts[neutral_frame]
+    Rs = np.einsum("tij,kj->tik", Rs, Rn)  # R_t Rn^T
+    ts = ts - np.einsum("tij,j->ti", Rs, tn)
     out = np.einsum("tmj,tji->tmi", A - ts[:, None], Rs)  # R^T (a - t)
     st = Take(out.astype(np.float32), take.names, take.fps, take.units, dict(take.meta))
-    return Stabilization(st, Rs, ts, markers, rej, rms)
+    low = np.where(w0 > 0, wt / np.maximum(w0, 1e-300), np.inf)
+    rej = np.where(low.min(1) < 0.5, np.argmin(low, axis=1), -1)
+    return Stabilization(st, Rs, ts, markers, rej, rms, weights=wt, interpolated=~usable)
 
 
 def rigid_residual(take: Take, markers) -> float:

@@ -148,12 +148,53 @@ def test_stabilize_removes_head_motion_and_is_robust():
     take, R, t = _rigid_take(outlier=True)
     st = stabilize(take, ["M0", "M1", "M2", "M3", "M4", "M5"])
     A0 = take.markers[0].astype(np.float64)
-    np.testing.assert_allclose(st.take.markers[:, :2], A0[None, :2].repeat(40, 0), atol=1e-3)
-    np.testing.assert_allclose(st.rotation, R, atol=1e-6)
+    # smooth robust weights: the misbehaving marker keeps a tiny weight (no on/off switch)
+    np.testing.assert_allclose(st.take.markers[:, :2], A0[None, :2].repeat(40, 0), atol=5e-3)
+    np.testing.assert_allclose(st.rotation, R, atol=1e-4)
+    assert (st.weights[10:20, 2] < 0.01).all() and (st.weights[:10, 2] > 0.9).all()
     assert set(np.nonzero(st.rejected >= 0)[0]) == set(range(10, 20))
     assert (st.rejected[10:20] == 2).all()
     picked = auto_stabilizers(take, k=4)
     assert "M6" not in picked and "M7" not in picked
+
+
+def test_stabilize_has_no_jumps_when_a_marker_drifts():
+    """A stabiliser that drifts away gradually is down-weighted gradually: the head transform
+    changes smoothly (the old one-marker-left-out refit jumped when it switched on)."""
+    take, R, t = _rigid_take(T=60)
+    A = take.markers.astype(np.float64)
+    A[:, 2] += np.clip((np.arange(60) - 10) * 0.4, 0, None)[:, None] * np.array([1.0, 0, 0])
+    st = stabilize(jaxface.Take(A.astype(np.float32), take.names, 60.0, "mm"),
+                   ["M0", "M1", "M2", "M3", "M4", "M5"])
+    clean = st.take.markers[:, [0, 1, 3, 4, 5]].astype(np.float64)
+    jump = np.linalg.norm(np.diff(clean, axis=0), axis=-1).max()
+    assert jump < 0.12, jump  # mm (the old switching refit: 0.27); the drift is 0.4 mm a frame
+    assert st.weights[-1, 2] < 0.05 and st.weights[5, 2] > 0.9
+
+
+def test_stabilize_with_gaps_in_the_neutral_frame():
+    take, R, t = _rigid_take(T=60)
+    A = take.markers.astype(np.float64)
+    A[0, [0, 3]] = np.nan  # two stabilisers missing in the neutral frame
+    A[20:25, :5] = np.nan  # too few stabilisers: the transform is interpolated, with a warning
+    with pytest.warns(UserWarning, match="interpolated"):
+        st = stabilize(jaxface.Take(A.astype(np.float32), take.names, 60.0, "mm"),
+                       ["M0", "M1", "M2", "M3", "M4", "M5"])
+    A0 = take.markers[0].astype(np.float64)
+    ok = np.r_[0:20, 25:60]
+    np.testing.assert_allclose(st.take.markers[ok][:, [1, 2, 4, 5]],
+                               A0[None, [1, 2, 4, 5]].repeat(ok.size, 0), atol=1e-3)
+    np.testing.assert_allclose(st.rotation[ok], R[ok], atol=1e-5)
+    assert st.interpolated[20:25].all() and not st.interpolated[ok].any()
+
+
+def test_auto_stabilizers_leave_moving_markers_out():
+    take, _, _ = _rigid_take()
+    named = jaxface.Take(take.markers, ("ForeHead_M", "ForeHead_L", "ForeHead_R", "NoseTop",
+                                        "Lcheek_Up", "Chin", "Mouth_Up", "Jaw_L"), 60.0, "mm")
+    picked = auto_stabilizers(named)
+    assert not {"Lcheek_Up", "Chin", "Mouth_Up", "Jaw_L"} & set(picked)
+    assert "Lcheek_Up" in auto_stabilizers(named, include_moving=True)
 
 
 def test_stabilize_errors():

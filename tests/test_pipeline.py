@@ -252,8 +252,15 @@ def test_missing_markers_equal_fresh_fit_on_present(demo):
 def test_gap_errors(demo, demo_rec):
     m = demo.take.markers.copy()
     m[0, 4] = np.nan
-    with pytest.raises(ValueError, match="markers missing in neutral frame 0: EyeIn_L"
-                       if demo.take.names[4] == "EyeIn_L" else "missing in neutral frame 0"):
+    # a gap in the neutral frame: that marker's neutral position from the nearest frames
+    with pytest.warns(UserWarning, match=rf"1 marker\(s\) missing in neutral frame 0 "
+                      rf"\({demo.take.names[4]}\).*nearest frames"):
+        P = demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
+    assert np.isfinite(P).all()
+    assert np.abs(P - demo_rec.reconstruct(demo.take)).max() < 0.05  # cm
+    m = demo.take.markers.copy()
+    m[:, 4] = np.nan
+    with pytest.raises(ValueError, match="missing in every frame"):
         demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, "mm"))
     m = demo.take.markers.copy()
     m[7, 3:] = np.nan

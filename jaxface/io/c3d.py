@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from ..errors import FileFormatError
+from ..errors import FileFormatError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
 
@@ -49,7 +49,7 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
         )
     unit = units or (pt.get("UNITS", {}).get("value", [""]) or [""])[0]
     if not unit:
-        raise FileFormatError(f"{path}: no POINT:UNITS; pass units='mm' (or cm, m)")
+        raise MissingInfoError(f"{path}: no POINT:UNITS; pass units='mm' (or cm, m)", "units")
     unit = normalize_unit(str(unit).strip(), f"{path}: POINT:UNITS")
     rate = pt.get("RATE", {}).get("value", [0])
     fps = float(rate[0]) if len(rate) else 0.0

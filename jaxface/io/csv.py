@@ -3,7 +3,10 @@
 Layouts read (detected from the header):
 
 * **jaxface / generic wide**: a header row ``Frame,Time,NAME_X,NAME_Y,NAME_Z,...`` (also
-  ``NAME.X``, ``NAME:X``, ``NAME X``; ``Frame`` and/or ``Time`` optional). Empty cells are missing.
+  ``NAME.X``, ``NAME:X``, ``NAME X``, lower-case axes; ``Frame`` and/or ``Time`` optional).
+  Separated by ``,``, ``;`` or tabs (detected). Empty cells and ``NA``/``NaN``/``null`` are
+  missing. Other columns (a text ``Stimulustype``, ...) are ignored with a warning. Without a
+  ``Time`` column the frame rate comes from ``fps=``.
 * **OptiTrack Motive** export: metadata rows (``Format Version``, ``Export Frame Rate``,
   ``Length Units``), then rows ``Type`` (Marker/Rigid Body...), ``Name``, ``ID``, a row of
   ``Position``/``Rotation`` and the axis row ``Frame,Time (Seconds),X,Y,Z,...``. Only ``Marker``
@@ -23,18 +26,21 @@ import re
 
 import numpy as np
 
-from ..errors import FileFormatError, JaxfaceError
+from ..errors import FileFormatError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
 
 _AXIS = re.compile(r"^(.*?)[ _.:\-]?([XYZxyz])$")
 
 
+MISSING_TOKENS = {"", "na", "n/a", "nan", "null", "none", "-"}
+
+
 def _floats(cells, path, lineno):
     out = np.empty(len(cells))
     for i, c in enumerate(cells):
         c = c.strip()
-        if not c:
+        if c.lower() in MISSING_TOKENS:
             out[i] = np.nan
             continue
         try:
@@ -54,8 +60,8 @@ def read_csv(path: str | os.PathLike, units: str | None = None, fps: float | Non
         raise FileFormatError(f"{path}: cannot read ({exc})") from None
     if not text.strip():
         raise FileFormatError(f"{path}: empty file")
-    first = text.splitlines()[0]
-    delim = "\t" if first.count("\t") > first.count(",") else ","
+    first = next((ln for ln in text.splitlines() if ln.strip()), "")
+    delim = max(("\t", ";", ","), key=first.count) if any(d in first for d in "\t;,") else ","
     rows = list(csv.reader(io.StringIO(text), delimiter=delim))
     if rows and rows[0] and rows[0][0].strip() == "Format Version":
         return _read_motive(path, rows, units)
@@ -69,14 +75,14 @@ def _read_wide(path, rows, units, fps):
     frame_col = next((i for i, h in enumerate(header) if h.lower() in ("frame", "frame#")), None)
     time_col = next((i for i, h in enumerate(header)
                      if h.lower() in ("time", "time (seconds)", "time_s", "t")), None)
-    names, cols = [], []
+    names, cols, ignored = [], [], []
     for i, h in enumerate(header):
         if i in (frame_col, time_col):
             continue
         m = _AXIS.match(h)
-        if not m:
-            raise FileFormatError(
-                f"{path}:1: column {h!r} is not NAME_X/NAME_Y/NAME_Z (nor Frame/Time)")
+        if not m or not m.group(1):
+            ignored.append(h)
+            continue
         name, ax = m.group(1), m.group(2).upper()
         if ax == "X":
             names.append(name)
@@ -87,6 +93,12 @@ def _read_wide(path, rows, units, fps):
             cols[-1]["XYZ".index(ax)] = i
     if not names:
         raise FileFormatError(f"{path}:1: no NAME_X, NAME_Y, NAME_Z columns")
+    if ignored:
+        import warnings
+
+        warnings.warn(f"{path}: {len(ignored)} column(s) that are not marker coordinates were "
+                      f"ignored: {', '.join(map(repr, ignored[:6]))}"
+                      + (" ..." if len(ignored) > 6 else ""), stacklevel=3)
     if any(c is None for trip in cols for c in trip):
         bad = next(n for n, trip in zip(names, cols, strict=True) if None in trip)
         raise FileFormatError(f"{path}:1: marker {bad!r} lacks a Y or Z column")
@@ -108,9 +120,10 @@ def _read_wide(path, rows, units, fps):
         if len(times) >= 2 and np.all(np.isfinite(times)) and times[1] > times[0]:
             fps = float(np.round(1.0 / np.median(np.diff(times)), 3))
         else:
-            raise JaxfaceError(f"{path}: no Time column to take the frame rate from; pass fps=")
+            raise MissingInfoError(f"{path}: no Time column to take the frame rate from; "
+                                   "pass fps=", "fps")
     if units is None:
-        raise JaxfaceError(f"{path}: CSV has no units; pass units='mm' (or cm, m)")
+        raise MissingInfoError(f"{path}: CSV has no units; pass units='mm' (or cm, m)", "units")
     return Take(out, tuple(names), fps, normalize_unit(units, "units"),
                 {"source": path, "format": "csv"})
 
@@ -123,7 +136,8 @@ def _read_motive(path, rows, units):
         raise FileFormatError(f"{path}:1: Motive header lacks 'Export Frame Rate'")
     u = kv.get("Length Units") or units
     if not u:
-        raise JaxfaceError(f"{path}: Motive export has no 'Length Units'; pass units=")
+        raise MissingInfoError(f"{path}: Motive export has no 'Length Units'; pass units=",
+                               "units")
     u = {"Millimeters": "mm", "Centimeters": "cm", "Meters": "m"}.get(u, u)
     hdr = next((k for k, r in enumerate(rows) if r and r[0].strip() == "Frame"), None)
     if hdr is None or hdr < 3:
@@ -177,7 +191,7 @@ def _read_qualisys(path, rows, units, fps):
         raise FileFormatError(f"{path}: Qualisys export lacks MARKER_NAMES")
     fps = fps or freq
     if not fps:
-        raise FileFormatError(f"{path}: Qualisys export lacks FREQUENCY; pass fps=")
+        raise MissingInfoError(f"{path}: Qualisys export lacks FREQUENCY; pass fps=", "fps")
     if units is None:
         units = "mm"  # QTM exports millimetres
     data = [r for r in rows[start:] if any(c.strip() for c in r)] if start is not None else []

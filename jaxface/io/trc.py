@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from ..errors import FileFormatError
+from ..errors import FileFormatError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
 
@@ -38,7 +38,8 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
         ) from None
     unit = units or header.get("Units", "")
     if not unit:
-        raise FileFormatError(f"{path}: header has no Units; pass units='mm' (or cm, m)")
+        raise MissingInfoError(f"{path}: header has no Units; pass units='mm' (or cm, m)",
+                               "units")
     unit = normalize_unit(unit, f"{path}: Units")
     cells = lines[3].split("\t")
     if len(cells) < 2 or cells[0].strip() != "Frame#":
