@@ -101,19 +101,28 @@ def lower_side(mesh: Mesh, frame: MouthFrame, graph=None) -> np.ndarray:
 
 
 def find_mouth_slit(mesh: Mesh, lip_points: np.ndarray) -> np.ndarray | None:
-    """The boundary loop between the lips: the loop (not the longest) nearest the lip points."""
+    """The boundary loop between the lips, chosen by where the lip markers are (not by loop
+    length: on a full head the mouth slit can be the longest loop): the loop that passes
+    closest to the lip points (the median over them of the distance to the loop), and whose
+    size is that of a mouth (at most three times the lip points' span: not the face's outer
+    border). None when no loop is near."""
     loops = mesh.boundary_loops
-    if len(loops) < 2:
+    if not loops:
         return None
+    from scipy.spatial import cKDTree
+
     X = mesh.vertices
-    c = lip_points.mean(axis=0)
+    lip_points = np.asarray(lip_points, np.float64)
     span = np.ptp(lip_points, axis=0).max() + 1e-12
     best, best_d = None, np.inf
-    for lp in loops[1:]:
-        d = np.linalg.norm(X[lp].mean(axis=0) - c)
+    for lp in loops:
+        size = np.ptp(X[lp], axis=0).max()
+        if size > 3.0 * span or len(lp) < 3:
+            continue
+        d = float(np.median(cKDTree(X[lp]).query(lip_points)[0]))
         if d < best_d:
             best, best_d = lp, d
-    if best is None or best_d > 2.0 * span:
+    if best is None or best_d > span:
         return None
     return best
 
@@ -262,6 +271,8 @@ def build_regions(mesh: Mesh, rig, spec: dict | None = None) -> dict[str, Region
                 f"({int(np.sum(taken[vid] == clash[0]))} shared vertices)"
             )
         taken[vid] = name
+        if not explicit:
+            _check_size(name, vid, anchor, markers, rig)
         out[name] = Region(name, markers, vid, s)
     up = dict(spec.get("upper_face", {"markers": "all"}))
     if "vertices" in up:
@@ -270,6 +281,20 @@ def build_regions(mesh: Mesh, rig, spec: dict | None = None) -> dict[str, Region
     markers = _marker_list(up.get("markers", "all"), rig, "upper_face")
     out["upper_face"] = Region("upper_face", markers, np.nonzero(taken == "")[0], up)
     return out
+
+
+def _check_size(name, vid, anchor, markers, rig) -> None:
+    """Warn when a built region is implausibly small for the markers it is built around."""
+    import warnings
+
+    own = [rig.marker_names.index(m) for m in markers] if len(markers) < rig.n_markers else []
+    held = np.isin(anchor[own], vid).sum() if own else None
+    if vid.size < max(8, 2 * len(own)) or (own and held < len(own) / 2):
+        warnings.warn(
+            f"region {name!r}: only {vid.size} vertices were built"
+            + (f", holding {held} of its {len(own)} markers" if own else "")
+            + "; the mesh may not match the rig (check the mouth slit / eye holes, or give "
+            "'vertices' in the rig)", stacklevel=3)
 
 
 def _auto_lower_lip(mesh, rig, s, cp, anchor, ai, graph, spec):

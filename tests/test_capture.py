@@ -381,3 +381,92 @@ def test_real_animface_take_end_to_end():
     i = rig.index("Mouth_Down")
     pos = np.einsum("k,tkd->td", rig.marker_weights[i], P[:, rig.marker_vertices[i]])
     assert np.ptp(pos[:, 1]) > 1.0
+
+
+def _blenderface_csv(path, take, lead=5, tail=3):
+    """The glue-dot CSV layout of another lab: ';' separated, NA for missing, NAME_x/_y/_z,
+    a Frame column but no time and no units, a trailing text column, empty leading and trailing
+    frames."""
+    T, M = take.n_frames, take.n_markers
+    head = ["Frame"] + [f"{n}_{a}" for n in take.names for a in "xyz"] + ["Stimulustype"]
+    rows = [";".join(head)]
+    for t in range(lead + T + tail):
+        k = t - lead
+        if 0 <= k < T:
+            vals = ["NA" if np.isnan(v) else f"{v:.6f}" for v in take.markers[k].ravel()]
+        else:
+            vals = ["NA"] * (3 * M)
+        rows.append(";".join([str(t)] + vals + ["smile" if t % 2 else "neutral"]))
+    path.write_text("\n".join(rows) + "\n")
+
+
+def test_other_labs_csv_trimmed_with_flags(tmp_path, demo, capsys):
+    take = demo.take.frames(0, 30)
+    m = take.markers.copy()
+    m[3, 2] = np.nan
+    take = jaxface.Take(m, take.names, 60.0, take.units)
+    _blenderface_csv(tmp_path / "g.csv", take)
+    with pytest.warns(UserWarning, match="'Stimulustype'"):
+        t = read_csv(tmp_path / "g.csv", units="mm", fps=60.0)
+    assert t.n_frames == 38 and np.isnan(t.markers[8, 2]).all()
+    # the CLI names its flags, not keyword arguments
+    assert main(["convert", str(tmp_path / "g.csv"), str(tmp_path / "g.trc")]) == 2
+    err = capsys.readouterr().err
+    assert "use --fps" in err and "fps=" not in err
+    assert main(["convert", str(tmp_path / "g.csv"), str(tmp_path / "g.trc"), "--fps", "60"]) == 2
+    assert "use --units mm" in capsys.readouterr().err
+    assert main(["convert", str(tmp_path / "g.csv"), str(tmp_path / "g.trc"), "--fps", "60",
+                 "--units", "mm"]) == 0
+    assert "trimmed 5 leading and 3 trailing" in capsys.readouterr().out
+    back = jaxface.load_take(tmp_path / "g.trc")
+    assert back.n_frames == 30 and back.fps == 60.0
+    np.testing.assert_allclose(back.markers, take.markers, atol=1e-5)
+    # --frames START:END, --units overriding a header, bad values named
+    assert main(["convert", str(tmp_path / "g.trc"), str(tmp_path / "h.h5"), "--frames",
+                 "10:20", "--units", "cm", "--fps", "120"]) == 0
+    h = jaxface.load_take(tmp_path / "h.h5")
+    assert (h.n_frames, h.units, h.fps) == (10, "cm", 120.0)
+    np.testing.assert_array_equal(h.markers, back.markers[10:20])
+    for bad, msg in ((["--frames", "abc"], "--frames: expected START:END"),
+                     (["--frames", "20:10"], "0 <= START < END"),
+                     (["--fps", "0"], "--fps: expected a frame rate > 0"),
+                     (["--units", "furlong"], "--units")):
+        assert main(["convert", str(tmp_path / "g.trc"), str(tmp_path / "x.h5"), *bad]) == 2
+        assert msg in capsys.readouterr().err
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_gappy_neutral_frame_end_to_end(tmp_path, demo, capsys):
+    """30 % of the samples missing, the neutral frame included, with head motion:
+    stabilisation, fill and the cross map all work; --neutral-frame auto is reported."""
+    from jaxface.io.trc import write_trc
+    from jaxface.mesh import save_obj
+
+    T = demo.take.n_frames
+    R = Rotation.from_euler("y", np.linspace(0, 6, T)[:, None], degrees=True).as_matrix()
+    A = demo.take.markers.astype(np.float64)
+    c = A[0].mean(0)
+    A = np.einsum("tij,tmj->tmi", R, A - c) + c
+    rng = np.random.default_rng(0)
+    A[rng.random(A.shape[:2]) < 0.3] = np.nan
+    A[0, :10] = np.nan
+    write_trc(tmp_path / "g.trc", jaxface.Take(A.astype(np.float32), demo.take.names, 60.0,
+                                              demo.take.units))
+    save_obj(tmp_path / "f.obj", demo.mesh.vertices, demo.mesh.faces)
+    (tmp_path / "rig.json").write_text(json.dumps(demo.rig.to_dict()))
+    base = ["reconstruct", str(tmp_path / "g.trc"), "--mesh", str(tmp_path / "f.obj"), "--rig",
+            str(tmp_path / "rig.json"), "--no-progress", "--stabilize", "auto"]
+    ref = demo.truth()
+    for extra in ([], ["--fill", "cubic"], ["--neutral-frame", "5"],
+                  ["--neutral-frame", "auto", "--fill", "linear"]):
+        out = tmp_path / "o.h5"
+        assert main(base + ["-o", str(out)] + extra) == 0, extra
+        text = capsys.readouterr().out
+        with jaxface.open_result(out) as r:
+            P = r.vertices[()]
+        assert np.isfinite(P).all()
+        if extra[:2] == ["--neutral-frame", "auto"]:
+            assert "neutral frame auto: frame" in text
+        else:  # the expression is recovered, head motion removed (cm; truth at rest pose)
+            err = np.linalg.norm(P - ref, axis=-1).mean()
+            assert err < 0.15, (extra, err)  # complete take 0.05-0.10; here 0.06-0.12

@@ -406,3 +406,27 @@ def test_gap_fill_solves_only_frames_with_gaps_and_matches_the_full_solve(demo_r
         complete = present.all(axis=1)
         np.testing.assert_array_equal(ours[complete], D0[complete])
         assert not np.allclose(ours[~complete], D0[~complete]) or n_gap == 0
+
+
+def test_nearly_coplanar_frames_are_repaired_not_exploded(demo, demo_rec):
+    """Frames whose present markers are nearly coplanar (not exactly: the solve succeeds) would
+    let the affine term extrapolate wildly; they are detected by conditioning and repaired."""
+    import itertools
+
+    C = demo_rec.control_points
+    pick = None
+    for c in itertools.combinations(range(20), 4):
+        X = C[list(c)]
+        sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+        if 0.002 < sv[2] / sv[0] < 0.01:
+            pick = list(c)
+            break
+    assert pick is not None
+    m = demo.take.markers.copy()
+    drop = np.ones(demo.rig.n_markers, bool)
+    drop[pick] = False
+    m[50:53, drop] = np.nan
+    with pytest.warns(UserWarning, match=r"3 frame\(s\) have too few \(or coplanar\)"):
+        P = demo_rec.reconstruct(jaxface.Take(m, demo.take.names, 60.0, demo.take.units))
+    full = demo_rec.reconstruct(demo.take)
+    assert np.abs(P[50:53] - full[50:53]).max() < 0.1  # cm: rebuilt from the neighbours

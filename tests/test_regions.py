@@ -214,3 +214,29 @@ def test_connected_lips_fall_back_to_cut_surface():
     assert X[ll, 1].max() < MOUTH_Y + 0.2
     for m in LOWER_LIP_MARKERS:
         assert rig.marker_vertices[rig.index(m), 0] in set(ll.tolist())
+
+
+@needs_ict
+def test_mouth_slit_found_by_the_lip_markers_on_the_full_head():
+    """On the full ICT OBJ the mouth slit is the longest boundary loop (74 edges; the neck cut
+    has 54): the slit is chosen by where the lip markers are, so the lower lip is the same as
+    on the face region alone."""
+    from .conftest import ICT, ROOT
+
+    layout = ROOT / "docs" / "examples" / "ict_landmarks68.json"
+    full = jaxface.load_mesh(ICT / "ict_face_neutral.obj")
+    assert len(full.boundary_loops[0]) == 74  # the longest loop is the slit
+    d = np.load(ICT / "ict_face.npz")
+    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
+    face = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
+    a = build_regions(full, jaxface.load_rig(layout, full))
+    b = build_regions(face, jaxface.load_rig(layout, face))
+    assert a["lower_lip"].vertices.size > 300
+    np.testing.assert_array_equal(a["lower_lip"].vertices, b["lower_lip"].vertices)
+
+
+def test_implausibly_small_region_warns(scene):
+    spec = copy.deepcopy(scene.rig.regions)
+    spec["lower_lip"] = {**spec["lower_lip"], "radius": 1e-4}
+    with pytest.warns(UserWarning, match="region 'lower_lip': only .* vertices were built"):
+        build_regions(scene.mesh, scene.rig, spec)
