@@ -272,7 +272,7 @@ def build_regions(mesh: Mesh, rig, spec: dict | None = None) -> dict[str, Region
             )
         taken[vid] = name
         if not explicit:
-            _check_size(name, vid, anchor, markers, rig)
+            _check_size(name, vid, anchor, around, rig)
         out[name] = Region(name, markers, vid, s)
     up = dict(spec.get("upper_face", {"markers": "all"}))
     if "vertices" in up:
@@ -283,16 +283,16 @@ def build_regions(mesh: Mesh, rig, spec: dict | None = None) -> dict[str, Region
     return out
 
 
-def _check_size(name, vid, anchor, markers, rig) -> None:
+def _check_size(name, vid, anchor, around, rig) -> None:
     """Warn when a built region is implausibly small for the markers it is built around."""
     import warnings
 
-    own = [rig.marker_names.index(m) for m in markers] if len(markers) < rig.n_markers else []
-    held = np.isin(anchor[own], vid).sum() if own else None
-    if vid.size < max(8, 2 * len(own)) or (own and held < len(own) / 2):
+    own = [rig.marker_names.index(m) for m in around]
+    held = int(np.isin(anchor[own], vid).sum())
+    if vid.size < max(8, 2 * len(own)) or held < len(own) / 2:
         warnings.warn(
-            f"region {name!r}: only {vid.size} vertices were built"
-            + (f", holding {held} of its {len(own)} markers" if own else "")
+            f"region {name!r}: only {vid.size} vertices were built, holding {held} of the "
+            f"{len(own)} markers it is built around"
             + "; the mesh may not match the rig (check the mouth slit / eye holes, or give "
             "'vertices' in the rig)", stacklevel=3)
 
