@@ -14,6 +14,7 @@ __version__ = "0.2.0"
 from . import synth
 from .errors import FileFormatError, JaxfaceError, RigError, SingularSystemError
 from .io.h5 import open_result
+from .io.takes import load_take
 from .kernels import KERNELS, get_kernel
 from .mesh import Mesh, load_mesh, one_ring_adjacency
 from .methods import available as available_methods
@@ -22,7 +23,7 @@ from .muscle import LinearMuscle
 from .pipeline import Reconstructor
 from .rbf import build_rbf, rbf_operator
 from .rig import Rig, load_rig
-from .take import Take, load_take
+from .take import Take
 
 __all__ = [
     "FileFormatError", "JaxfaceError", "KERNELS", "LinearMuscle", "Mesh", "Reconstructor", "Rig",

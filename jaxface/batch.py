@@ -224,8 +224,8 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
             return r
         import warnings
 
+        from .io import load_take
         from .preprocess import preprocess
-        from .take import load_take
 
         # a killed run leaves its temporary file (allocated at full size): clear it
         for stale in glob.glob(os.path.join(outdir, f".{job.name}.h5.partial-*")):

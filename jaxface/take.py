@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -121,52 +120,3 @@ def match_rig(take: Take, rig_names, *, warn: bool = True) -> Take:
             stacklevel=3,
         )
     return take.select(rig_names)
-
-
-def load_take(path: str | os.PathLike, **kwargs) -> Take:
-    """Read a take, choosing the reader by extension (.trc, .h5/.hdf5)."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise JaxfaceError(f"take: file not found: {path}")
-    ext = os.path.splitext(path)[1].lower()
-    if ext == ".trc":
-        from .io.trc import read_trc
-
-        return read_trc(path, **kwargs)
-    if ext in (".h5", ".hdf5"):
-        from .io.h5 import read_take
-
-        return read_take(path)
-    if ext == ".c3d":
-        from .io.c3d import read_c3d
-
-        return read_c3d(path, **kwargs)
-    if ext in (".csv", ".tsv"):
-        from .io.csv import read_csv
-
-        return read_csv(path, **kwargs)
-    raise JaxfaceError(f"take: unsupported extension {ext!r}; expected .trc, .c3d, .csv, .h5")
-
-
-def save_take(path: str | os.PathLike, take: Take) -> None:
-    """Write a take, choosing the writer by extension (.trc, .c3d, .csv, .h5)."""
-    path = os.fspath(path)
-    ext = os.path.splitext(path)[1].lower()
-    if ext == ".trc":
-        from .io.trc import write_trc as w
-    elif ext == ".c3d":
-        from .io.c3d import write_c3d as w
-    elif ext == ".csv":
-        from .io.csv import write_csv as w
-    elif ext in (".h5", ".hdf5"):
-        from .io.h5 import write_take as w
-    else:
-        raise JaxfaceError(f"output: unsupported extension {ext!r}; expected .trc, .c3d, .csv, "
-                           ".h5")
-    from .io import atomic_output
-
-    with atomic_output(path) as tmp:
-        if ext == ".trc":
-            w(tmp, take, name=os.path.basename(path))
-        else:
-            w(tmp, take)

@@ -9,8 +9,8 @@ import pytest
 
 import jaxface
 from jaxface.batch import load_manifest, run_batch
+from jaxface.io import save_take
 from jaxface.mesh import save_obj
-from jaxface.take import save_take
 
 
 @pytest.fixture(scope="module")

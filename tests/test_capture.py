@@ -9,10 +9,10 @@ from scipy.spatial.transform import Rotation
 import jaxface
 from jaxface.cli import main
 from jaxface.gaps import despike, fill_gaps, lowpass, repair_sparse_frames
+from jaxface.io import save_take
 from jaxface.io.csv import read_csv
 from jaxface.rigfit import closest_point_triangles, fit_rig
 from jaxface.stabilize import auto_stabilizers, kabsch, stabilize, umeyama
-from jaxface.take import save_take
 
 from .conftest import needs_animface, needs_ict
 

@@ -158,7 +158,7 @@ def test_inspection_scripts(tmp_path):
                         tuple("ABCDE"), 60.0, "mm")
     m = take.markers.copy()
     m[5:9, 1] = np.nan
-    jaxface.take.save_take(tmp_path / "t.trc", jaxface.Take(m, take.names, 60.0, "mm"))
+    jaxface.io.save_take(tmp_path / "t.trc", jaxface.Take(m, take.names, 60.0, "mm"))
     for args in (["plot_trajectories.py", str(tmp_path / "t.trc"), "-o", str(tmp_path / "p.png")],
                  ["compare_methods.py", "-o", str(tmp_path / "c.png"), "--methods",
                   "rbf,surface"]):
@@ -192,6 +192,6 @@ def test_failed_export_or_convert_leaves_no_file(result, tmp_path, monkeypatch):
     monkeypatch.setattr(trc, "write_trc", broken_trc)
     take = jaxface.Take(np.zeros((2, 1, 3), np.float32), ("A",), 60.0, "mm")
     with pytest.raises(OSError, match="disk full"):
-        jaxface.take.save_take(tmp_path / "t.trc", take)
+        jaxface.io.save_take(tmp_path / "t.trc", take)
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "seq" or any(p.iterdir())]
     assert leftovers == [], leftovers

@@ -52,3 +52,8 @@ def atomic_output(path, folder: bool = False):
         elif os.path.exists(tmp):
             os.remove(tmp)
         raise
+
+
+from .takes import FORMATS, load_take, save_take  # noqa: E402 - after the helpers they use
+
+__all__ = ["FORMATS", "atomic_output", "load_take", "partial_path", "save_take"]

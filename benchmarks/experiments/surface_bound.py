@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """How close can a mask-free interpolant get to the jawOpen goal of ``method="surface"``?
 
-    python benchmarks/surface_bound.py [--ict ../shared/data/ict] [--layout ict_landmarks66.json]
+    python benchmarks/experiments/surface_bound.py [--ict ../shared/data/ict] [--layout ict_landmarks66.json]
                                        [--json benchmarks/results/surface_bound.json]
 
 Builds a pool of mask-free operators (Euclidean RBF, the surface energies from harmonic to pure

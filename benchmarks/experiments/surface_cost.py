@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """What ``method="surface"`` costs against plain RBF: operator build and apply, in one run.
 
-    python benchmarks/surface_cost.py [--sizes 11000,25000] [--frames 3600]
+    python benchmarks/experiments/surface_cost.py [--sizes 11000,25000] [--frames 3600]
                                       [--json benchmarks/results/surface_cost.json]
 
 For each size (procedural face, M = 60 markers, the same scene as benchmarks/throughput.py):
@@ -27,7 +27,7 @@ import numpy as np
 
 import jaxface
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # benchmarks/
 from throughput import paired, scene  # noqa: E402
 
 METHODS = {"rbf": dict(method="rbf"), "surface": dict(method="surface"),

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The jaw-skinned null-space experiment for ``method="surface"`` (docs/methods.md).
 
-    python benchmarks/surface_jaw.py [--ict ../shared/data/ict] [--layout ict_landmarks66.json]
+    python benchmarks/experiments/surface_jaw.py [--ict ../shared/data/ict] [--layout ict_landmarks66.json]
 
 The surface operator S (V, M) interpolates the marker motion d with the thin plate in tension.
 Here it gets a null space of jaw-skinned affine fields: u = Phi a + S (d - Phi_m a), with
@@ -28,7 +28,7 @@ from jaxface.blendshapes import PRESET_GROUPS, load_blendshapes
 from jaxface.evaluate import covered_mask
 from jaxface.methods.surface import laplacian
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 LOWER = ["LowerLipL2", "LowerLipL1", "LowerLipM", "LowerLipR1", "LowerLipR2", "InnerLowerL",
          "InnerLowerM", "InnerLowerR"]
 CHIN = ["Jaw06", "Jaw07", "Jaw08", "Jaw09", "Jaw10"]

@@ -1,0 +1,367 @@
+"""The ``jaxface`` subcommands: one function per command, taking the parsed arguments
+(:mod:`jaxface.cli` builds the parser and runs them)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+
+def _add_rbf_args(p):
+    from .kernels import KERNELS
+
+    p.add_argument("--method", default="rbf", help="reconstruction method (default: rbf)")
+    p.add_argument("--kernel", default="linear", help=f"RBF kernel: {', '.join(KERNELS)}")
+    p.add_argument("--epsilon", type=float, default=None,
+                   help="shape parameter of gaussian/multiquadric/... kernels (1/mesh units)")
+    p.add_argument("--smoothing", type=float, default=0.0, help="RBF smoothing >= 0")
+    p.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
+                   help="neutral frame (default 0; auto: the most complete frame closest to "
+                        "the take's rest shape, reported)")
+    p.add_argument("--no-cross-map", action="store_true",
+                   help="markers are already in mesh space: skip the cross-mapping RBF")
+    p.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
+                   help="onering: which motion V_j Eq. 5 subtracts (default neutral)")
+    p.add_argument("--iterations", type=int, default=None, help="onering smooth: iterations k")
+    p.add_argument("--apply", choices=["auto", "folded", "sparse"], default=None,
+                   help="onering: folded dense operator or sparse ring average per frame")
+    p.add_argument("--blend-width", type=float, default=None,
+                   help="regions: seam blend band width in mesh units (default 0: hard borders)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _neutral_arg(v: str):
+    if v == "auto":
+        return v
+    try:
+        n = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a frame number or 'auto', got {v!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a frame number >= 0, got {n}")
+    return n
+
+
+def _take_args(p, what="take"):
+    p.add_argument("--units", default=None,
+                   help=f"the {what}'s units (mm, cm, m): needed where the file has none, and "
+                        "overrides what it says")
+    p.add_argument("--fps", type=float, default=None,
+                   help=f"the {what}'s frame rate: needed where the file has none (a CSV "
+                        "without a Time column), and overrides what it says")
+
+
+def _method_options(a) -> dict:
+    opts = {}
+    for key in ("reading", "iterations", "apply", "blend_width"):
+        val = getattr(a, key, None)
+        if val is not None:
+            opts[key] = val
+    return opts
+
+
+def _rec_kwargs(a):
+    return dict(method=a.method, kernel=a.kernel, epsilon=a.epsilon, smoothing=a.smoothing,
+                neutral_frame=a.neutral_frame, cross_map=not a.no_cross_map,
+                **_method_options(a))
+
+
+def read_take_args(path, a):
+    """Read a take with the CLI's ``--units`` and ``--fps`` (which override what the file
+    says, with a note when they differ)."""
+    from .io import load_take
+    from .take import Take
+    from .units import normalize_unit
+
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    kw = {}
+    units = getattr(a, "units", None)
+    fps = getattr(a, "fps", None)
+    if units:
+        units = normalize_unit(units, "--units")
+        if ext not in (".h5", ".hdf5"):
+            kw["units"] = units
+    if fps is not None:
+        if not fps > 0:
+            from .errors import JaxfaceError
+
+            raise JaxfaceError(f"--fps: expected a frame rate > 0, got {fps:g}")
+        if ext in (".csv", ".tsv"):
+            kw["fps"] = fps
+    take = load_take(path, **kw)
+    if (units and take.units != units) or (fps is not None and take.fps != fps):
+        what = []
+        if units and take.units != units:
+            what.append(f"units {take.units} -> {units}")
+        if fps is not None and take.fps != fps:
+            what.append(f"{take.fps:g} -> {fps:g} fps")
+        print(f"  {path}: {', '.join(what)} (--units/--fps override the file)")
+        take = Take(take.markers, take.names, fps or take.fps, units or take.units,
+                    dict(take.meta))
+    return take
+
+
+def cmd_reconstruct(a) -> int:
+    from . import Reconstructor, load_mesh, load_rig
+    from .preprocess import preprocess
+
+    t0 = time.perf_counter()
+    mesh = load_mesh(a.mesh)
+    rig = load_rig(a.rig, mesh)
+    take = read_take_args(a.take, a)
+    take, head, notes, nf = preprocess(
+        take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
+        filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
+        neutral_frame=a.neutral_frame, frames=a.frames,
+        stabilize_smooth_hz=a.stabilize_smooth)
+    for n in notes:
+        print(f"  {n}")
+    a.neutral_frame = nf
+    rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
+    t1 = time.perf_counter()
+    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head,
+                          extra_attrs={"build_seconds": t1 - t0, "notes": json.dumps(notes)})
+    t2 = time.perf_counter()
+    print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "
+          f"kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct {t2 - t1:.2f} s "
+          f"({take.n_frames / max(t2 - t1, 1e-9):.0f} frames/s, {_apply(rec)} apply)")
+    return 0
+
+
+def _apply(rec) -> str:
+    """'native' or 'XLA': which apply kernel ran (jaxface.native)."""
+    return "native" if getattr(rec, "native", False) else "XLA"
+
+
+def cmd_demo(a) -> int:
+    from . import Reconstructor, synth
+    from .metrics import covered_mask, summarize, vertex_errors
+
+    t0 = time.perf_counter()
+    sc = synth.demo_scene(n_frames=a.frames, noise_mm=a.noise_mm, seed=a.seed)
+    rec = Reconstructor(sc.mesh, sc.rig, method=a.method, kernel=a.kernel, epsilon=a.epsilon,
+                        smoothing=a.smoothing, **_method_options(a))
+    t1 = time.perf_counter()
+    rec.reconstruct_to_h5(sc.take, a.output, progress=not a.no_progress)
+    t2 = time.perf_counter()
+    from .io.h5 import open_result
+
+    with open_result(a.output) as r:
+        P = r.vertices[()]
+    err = vertex_errors(P, sc.truth(), "cm")
+    cov = covered_mask(sc.mesh.vertices, rec.control_points, 15.0, "cm")
+    s_all, s_cov = summarize(err), summarize(err, cov)
+    print(f"jaxface demo: {sc.take.n_frames} frames, {sc.mesh.n_vertices} vertices, "
+          f"{sc.rig.n_markers} markers -> {a.output}")
+    print(f"  method {a.method}, kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct+write "
+          f"{t2 - t1:.2f} s ({_apply(rec)} apply)")
+    print(f"  error vs ground truth: mean {s_all['mean']:.2f} mm, p95 {s_all['p95']:.2f} mm, "
+          f"max {s_all['max']:.2f} mm (all vertices); covered face ({int(cov.sum())} vertices) "
+          f"mean {s_cov['mean']:.2f} mm, p95 {s_cov['p95']:.2f} mm")
+    return 0
+
+
+def cmd_regions(a) -> int:
+
+    from . import load_mesh, load_rig
+    from .regions import REGION_NAMES, build_regions, region_labels, regions_to_spec
+
+    mesh = load_mesh(a.mesh)
+    rig = load_rig(a.rig, mesh)
+    regs = build_regions(mesh, rig)
+    d = rig.to_dict()
+    d["regions"] = regions_to_spec(regs, rig)
+    from .io import atomic_output
+
+    with atomic_output(a.output) as tmp, open(tmp, "w") as fh:
+        json.dump(d, fh, indent=1)
+    for name, r in regs.items():
+        print(f"  {name:11s} {r.vertices.size:6d} vertices, driven by {len(r.markers)} markers")
+    if a.png:
+        from .viz import render_frame
+
+        lab = region_labels(mesh, regs)
+        colours = ["#e41a1c", "#377eb8", "#4daf4a", "#984ea3"][:len(REGION_NAMES)]
+        names = ("red", "blue", "green", "purple")
+        render_frame(mesh.vertices, mesh.faces, a.png, scalars=lab.astype(float),
+                     clim=(-0.5, len(REGION_NAMES) - 0.5), scalar_title="region",
+                     markers=rig.control_points(mesh.vertices), cmap=colours,
+                     caption=", ".join(f"{c}: {n.replace('_', ' ')}"
+                                       for c, n in zip(names, REGION_NAMES, strict=False)))
+        print(f"  picture: {a.png}")
+    print(f"{a.output}: rig with built regions")
+    return 0
+
+
+def cmd_synth(a) -> int:
+    from . import load_rig
+    from .blendshapes import load_blendshapes, load_curves_arg, synthesize, write_truth
+    from .errors import JaxfaceError
+    from .io.h5 import write_take
+    from .io.trc import write_trc
+
+    model = load_blendshapes(a.blendshapes, full_mesh=a.full_mesh)
+    if a.layout == "demo":
+        from .synth import procedural_rig
+
+        if a.blendshapes != "demo":
+            raise JaxfaceError("layout: 'demo' only fits --blendshapes demo")
+        rig = procedural_rig(model.mesh)
+    else:
+        rig = load_rig(a.layout, model.mesh)
+    W, segs, fps = load_curves_arg(model, a.curves, a.fps)
+    deg, mm = 0.0, 0.0
+    if a.head_motion:
+        try:
+            deg, mm = (float(x) for x in a.head_motion.split(","))
+        except ValueError:
+            raise JaxfaceError(f"--head-motion: expected DEG,MM, got {a.head_motion!r}") from None
+    st = synthesize(model, rig, W, fps=fps, noise_mm=a.noise_mm, head_deg=deg, head_mm=mm,
+                    drop=a.drop, seed=a.seed, segments=segs)
+    write_truth(a.output, model, st, rig)
+    if a.take_out:
+        if a.take_out.lower().endswith(".trc"):
+            write_trc(a.take_out, st.take)
+        else:
+            write_take(a.take_out, st.take)
+    print(f"{a.output}: {W.shape[0]} frames of dense truth, {model.mesh.n_vertices} vertices; "
+          f"take {a.take_out or '(inside truth file)'}: {rig.n_markers} markers, noise "
+          f"{a.noise_mm} mm, head motion {deg} deg / {mm} mm, drop {a.drop:.0%}")
+    return 0
+
+
+def cmd_evaluate(a) -> int:
+
+    from .evaluate import evaluate, format_summary, heatmap, load_region_masks
+
+    masks = load_region_masks(a.region_mask) if a.region_mask else None
+    r = evaluate(a.result, a.truth, masks, covered_mm=a.covered_mm)
+    print(format_summary(r))
+    if a.json:
+        from .io import atomic_output
+
+        with atomic_output(a.json) as tmp, open(tmp, "w") as fh:
+            json.dump(r, fh, indent=1)
+        print(f"wrote {a.json}")
+    if a.png:
+        heatmap(a.result, a.truth, r["worst_frame"], a.png)
+        print(f"heat map of frame {r['worst_frame']}: {a.png}")
+    return 0
+
+
+def cmd_convert(a) -> int:
+    from .io import save_take
+    from .preprocess import parse_frame_range, trim_empty
+
+    take = read_take_args(a.input, a)
+    if a.frames:
+        s0, s1 = parse_frame_range(a.frames, take.n_frames, "--frames")
+        take = take.frames(s0, s1)
+    if not a.no_trim:
+        take, first, lead, tail = trim_empty(take)
+        if lead or tail:
+            print(f"  trimmed {lead} leading and {tail} trailing frame(s) where every marker "
+                  f"is missing (--no-trim keeps them)")
+    if a.to_units:
+        take = take.to_units(a.to_units)
+    save_take(a.output, take)
+    print(f"{a.input} -> {a.output}: {take.n_frames} frames, {take.n_markers} markers, "
+          f"{take.fps:g} fps, {take.units}, {int(take.missing.sum())} missing samples")
+    return 0
+
+
+def cmd_rig_fit(a) -> int:
+
+    from . import load_mesh
+    from .errors import JaxfaceError
+    from .rigfit import fit_rig
+
+    mesh = load_mesh(a.mesh)
+    take = read_take_args(a.take, a)
+    try:
+        with open(a.landmarks) as fh:
+            lm = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise JaxfaceError(f"landmarks: cannot read {a.landmarks} ({exc})") from None
+    lm = lm.get("markers", lm) if isinstance(lm, dict) else lm
+    rig, rep = fit_rig(mesh, take, lm, mesh_units=a.mesh_units, neutral_frame=a.neutral_frame,
+                       suspect_mm=a.suspect_mm)
+    rig.save(a.output)
+    print(f"{a.output}: {rig.n_markers} markers fitted (similarity scale {rep['scale']:.4g}, "
+          f"{rep['iterations']} iterations); distance to the surface mean "
+          f"{rep['mean_distance_mm']:.2f} mm, max {rep['max_distance_mm']:.2f} mm")
+    for n, d in sorted(rep["distance_mm"].items(), key=lambda kv: -kv[1])[:10]:
+        flag = "  SUSPECT" if n in rep["suspects"] else ""
+        print(f"  {n:20s} {d:7.2f} mm{flag}")
+    if rep["suspects"]:
+        print(f"  {len(rep['suspects'])} suspect marker(s) farther than {a.suspect_mm:g} mm: "
+              + ", ".join(rep["suspects"]))
+    if a.png:
+        from .viz import render_frame
+
+        cp = rig.control_points(mesh.vertices)
+        fitted = np.asarray(rep["fitted_markers"])
+        render_frame(mesh.vertices, mesh.faces, a.png, markers=fitted, points=cp,
+                     labels=list(rig.marker_names), view="three-quarter",
+                     marker_scalars=[rep["distance_mm"][n] for n in rig.marker_names],
+                     caption="fitted markers (coloured by distance) and their surface points")
+        print(f"  picture: {a.png}")
+    return 0
+
+
+def cmd_render(a) -> int:
+    from .render import render_result
+
+    info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare, a.truth,
+                         progress=not a.no_progress, color=a.color, framing=a.framing,
+                         peaks=a.peaks, labels=a.labels or None, max_mm=a.max_mm)
+    fl = info["frames"]
+    shown = ", ".join(map(str, fl[:12])) + (" ..." if len(fl) > 12 else "")
+    print(f"{a.output}: {len(fl)} frame(s) of {a.result} ({shown})")
+    return 0
+
+
+def cmd_report(a) -> int:
+    from .report import build_report
+
+    names = [n.strip() for n in a.markers.split(",") if n.strip()] if a.markers else None
+    rep = build_report(a.result, a.output, truth=a.truth, markers=names, peaks=a.peaks)
+    print(f"{a.output}: report of {a.result} ({', '.join(rep['sections'])})")
+    return 0
+
+
+def cmd_export(a) -> int:
+    from .export import export
+
+    info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame)
+    extra = ""
+    if a.format == "gltf":
+        extra = (f"; {info['targets']} morph targets ({info['basis']} basis), "
+                 f"{info['bytes'] / 1e6:.1f} MB vs {info['pc2_bytes'] / 1e6:.1f} MB as PC2, "
+                 f"max error {info['max_abs_error']:.2e} mesh units")
+    print(f"{a.output}: {a.format}, {info['frames']} frames x {info['vertices']} vertices "
+          f"({info['dropped_unused_vertices']} unused vertices left out), up {a.up}{extra}")
+    return 0
+
+
+def cmd_batch(a) -> int:
+    from .batch import format_summary, run_batch
+
+    s = run_batch(a.manifest, a.output, workers=a.workers, scheduler=a.scheduler,
+                  progress=not a.no_progress, report=False if a.no_report else None)
+    print(format_summary(s))
+    print(f"summary: {s['outdir']}/batch_summary.json")
+    if "index" in s:
+        print(f"reports: {s['index']}")
+    return 1 if s["failed"] else 0
+
+
+def cmd_info(a) -> int:
+    from .io.h5 import info
+
+    print(info(a.file))
+    return 0

@@ -1,0 +1,93 @@
+"""Streams: moving an engine's blocks into a caller's array or a jaxface HDF5 file."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+import time
+
+import numpy as np
+
+
+def write_overlapped(writer, chunks, depth: int = 4) -> None:
+    """Write chunks from a bounded queue in a second thread, so that HDF5 I/O (which releases
+    the GIL) overlaps with dispatching and copying the next chunks. Errors in either thread
+    propagate; memory stays bounded by ``depth`` chunks."""
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    failure: list[BaseException] = []
+
+    def work():
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            if failure:
+                continue  # drain after an error
+            try:
+                writer.write(*item)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                failure.append(exc)
+
+    th = threading.Thread(target=work, name="jaxface-h5-writer", daemon=True)
+    th.start()
+    try:
+        for item in chunks:
+            if failure:
+                break
+            q.put(item)
+    finally:
+        q.put(None)
+        th.join()
+    if failure:
+        raise failure[0]
+
+
+def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=None,
+                 overlapped: bool = False, started: float | None = None) -> str:
+    """Write a prepared take's result into a jaxface HDF5 file (layout v1).
+
+    ``blocks(motion_out)`` returns the engine's ``(start, view)`` iterator, filling the marker
+    motion into ``motion_out``; ``overlapped``: write in a second thread. With ``head`` (a
+    stabilisation) the head motion, its residual and the stabilisers are stored under /take,
+    and the mesh-space motion re-applied (``pt.head``) under /animation."""
+    from ..units import scale_factor
+    from .h5 import ResultWriter
+
+    started = time.perf_counter() if started is None else started
+    rig = op.rig
+    # the rig's anchors: the surface point each marker drives is sum_k w_mk P[v_mk]
+    extra = {"rig/marker_vertices": np.asarray(rig.marker_vertices, np.int32),
+             "rig/marker_weights": np.asarray(rig.marker_weights, np.float32)}
+    if head is not None:
+        f = scale_factor(head.units, rig.units)
+        extra["take/head_rotation"] = np.asarray(head.rotation, np.float32)
+        extra["take/head_translation"] = (np.asarray(head.translation) * f).astype(np.float32)
+        extra["take/head_residual"] = (np.asarray(head.rms) * f).astype(np.float32)
+    if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
+        extra["animation/head_rotation"] = pt.head[0]
+        extra["animation/head_translation"] = pt.head[1]
+    with ResultWriter(
+        path, rest_vertices=op.mesh.vertices, faces=op.mesh.faces, n_frames=pt.n_frames,
+        units=rig.units, fps=pt.fps, take=pt.take, control_points=op.control_points,
+        attrs=attrs, chunk_frames=chunk_frames, extra=extra,
+    ) as w:
+        motion = np.zeros((pt.n_frames, rig.n_markers, 3), np.float32)
+        it = blocks(motion)
+        if overlapped:
+            write_overlapped(w, it)
+        else:  # the next block computes (XLA threads) while this one is written
+            for s, block in it:
+                w.write(s, block)
+        # the linear structure of the result, for exact subspace exports (glTF morphs):
+        # vertices = base + operator @ marker_motion (before any re-applied head motion)
+        g = w.f["animation"]
+        g.create_dataset("operator", data=op.W.astype(np.float32))
+        g.create_dataset("marker_motion", data=motion)
+        g.create_dataset("base", data=np.asarray(pt.base, np.float32))
+        w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
+        if head is not None:
+            w.f["take"].attrs["stabilizers"] = json.dumps(list(head.markers))
+        w.dset.attrs["apply_seconds"] = time.perf_counter() - started
+    return os.fspath(path)

@@ -1,0 +1,59 @@
+"""Reading and writing takes by file extension, from one registry of formats."""
+
+from __future__ import annotations
+
+import importlib
+import os
+
+from ..errors import JaxfaceError
+from ..take import Take
+
+#: extension -> (module, reader, writer, description); the readers take ``units=`` (and CSV
+#: ``fps=``) for what a file lacks
+FORMATS = {
+    ".trc": ("trc", "read_trc", "write_trc", "TRC (OpenSim / Motion Analysis)"),
+    ".c3d": ("c3d", "read_c3d", "write_c3d", "C3D (ezc3d)"),
+    ".csv": ("csv", "read_csv", "write_csv",
+             "CSV (generic wide, OptiTrack Motive, Qualisys; , ; or tab separated)"),
+    ".tsv": ("csv", "read_csv", None, "TSV (as CSV)"),
+    ".h5": ("h5", "read_take", "write_take", "jaxface HDF5"),
+    ".hdf5": ("h5", "read_take", "write_take", "jaxface HDF5"),
+}
+
+
+def _fn(ext: str, which: int):
+    mod, *names, _ = FORMATS[ext]
+    name = names[which]
+    return None if name is None else getattr(importlib.import_module(f".{mod}", __package__),
+                                             name)
+
+
+def load_take(path: str | os.PathLike, **kwargs) -> Take:
+    """Read a take, choosing the reader by extension (see :data:`FORMATS`)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise JaxfaceError(f"take: file not found: {path}")
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in FORMATS:
+        raise JaxfaceError(f"take: unsupported extension {ext!r}; expected "
+                           f"{', '.join(e for e in FORMATS if e != '.hdf5')}")
+    if FORMATS[ext][0] == "h5":
+        kwargs = {}  # the file says its units and rate
+    return _fn(ext, 0)(path, **kwargs)
+
+
+def save_take(path: str | os.PathLike, take: Take) -> None:
+    """Write a take, choosing the writer by extension (.trc, .c3d, .csv, .h5), atomically."""
+    from . import atomic_output
+
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    w = _fn(ext, 1) if ext in FORMATS else None
+    if w is None:
+        raise JaxfaceError(f"output: unsupported extension {ext!r}; expected .trc, .c3d, .csv, "
+                           ".h5")
+    with atomic_output(path) as tmp:
+        if ext == ".trc":
+            w(tmp, take, name=os.path.basename(path))
+        else:
+            w(tmp, take)
