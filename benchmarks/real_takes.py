@@ -293,6 +293,7 @@ def pictures(mesh, rig, st, out):
     from jaxface.render import render_result
     from jaxface.report import build_report
 
+    os.makedirs(out, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         res = os.path.join(tmp, "JawMoCap.h5")
         jaxface.Reconstructor(mesh, rig).reconstruct_to_h5(st.take, res, head=st,
