@@ -295,7 +295,7 @@ class FrameRenderer:
 
 def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim=None,
                  scalar_title="error (mm)", view="front", window_size=(800, 800),
-                 labels=None, color="#e8c4a8", cmap="inferno", segments=None,
+                 labels=None, color="#e8c4a8", cmap="YlOrRd", segments=None,
                  marker_scalars=None, points=None, caption=None):
     """Render one frame; returns the image (H, W, 3) uint8 and writes ``path`` when given.
 

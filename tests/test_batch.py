@@ -12,6 +12,8 @@ from jaxface.batch import load_manifest, run_batch
 from jaxface.io import save_take
 from jaxface.mesh import save_obj
 
+from .conftest import RENDER_PROBLEM
+
 
 @pytest.fixture(scope="module")
 def day(tmp_path_factory, demo):
@@ -57,11 +59,14 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
     with jaxface.open_result(out / "t0.h5") as r:
         ref = jaxface.Reconstructor(demo.mesh, demo.rig).reconstruct(demo.take.frames(0, 40))
         np.testing.assert_allclose(r.vertices[()], ref, atol=1e-5)
-    # one HTML report per take and an index linking them
+    # one HTML report per take and an index linking them (a report needs off-screen GL)
     index = (out / "index.html").read_text()
-    for t in ("t0", "t1", "t2"):
-        assert f'href="{t}.html"' in index
-        assert "data:image/png;base64," in (out / f"{t}.html").read_text()
+    for r in s["takes"]:
+        if RENDER_PROBLEM:
+            assert "off-screen rendering is not available" in r["report_error"]
+            continue
+        assert f'href="{r["take"]}.html"' in index
+        assert "data:image/png;base64," in (out / f"{r['take']}.html").read_text()
     # second run: everything skipped, the operator came from the cache
     s2 = run_batch(day / "m.toml", out, workers=1, progress=False)
     assert s2["skipped"] == 3 and s2["done"] == 0

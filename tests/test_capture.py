@@ -14,7 +14,7 @@ from jaxface.io.csv import read_csv
 from jaxface.rigfit import closest_point_triangles, fit_rig
 from jaxface.stabilize import auto_stabilizers, kabsch, stabilize, umeyama
 
-from .conftest import needs_animface, needs_ict
+from .conftest import RENDER_PROBLEM, needs_animface, needs_ict
 
 
 def _take(T=50, M=6, seed=0, gaps=True):
@@ -309,16 +309,18 @@ def test_rig_fit_recovers_a_known_rig(demo, tmp_path):
 
     write_trc(tmp_path / "t.trc", take)
     save_obj(tmp_path / "f.obj", demo.mesh.vertices, demo.mesh.faces)
+    png = [] if RENDER_PROBLEM else ["--png", str(tmp_path / "fit.png")]  # no EGL: no picture
     assert main(["rig", "fit", "--mesh", str(tmp_path / "f.obj"), "--take",
                  str(tmp_path / "t.trc"), "--landmarks", str(tmp_path / "lm.json"), "-o",
-                 str(tmp_path / "rig.json"), "--png", str(tmp_path / "fit.png")]) == 0
-    import imageio.v2 as imageio
+                 str(tmp_path / "rig.json"), *png]) == 0
+    if png:
+        import imageio.v2 as imageio
 
-    img = imageio.imread(tmp_path / "fit.png")[..., :3].astype(float)
-    r_, g_, b_ = img[..., 0], img[..., 1], img[..., 2]
-    # markers coloured by their residual over the whole range: blue (small) and red (large)
-    assert ((b_ > r_ + 60) & (b_ > 120)).sum() > 50
-    assert ((r_ > b_ + 90) & (r_ > g_ + 60)).sum() > 20
+        img = imageio.imread(tmp_path / "fit.png")[..., :3].astype(float)
+        r_, g_, b_ = img[..., 0], img[..., 1], img[..., 2]
+        # markers coloured by their residual over the whole range: blue (small), red (large)
+        assert ((b_ > r_ + 60) & (b_ > 120)).sum() > 50
+        assert ((r_ > b_ + 90) & (r_ > g_ + 60)).sum() > 20
     r2 = jaxface.load_rig(tmp_path / "rig.json", demo.mesh)
     assert np.linalg.norm(r2.control_points(demo.mesh.vertices) - cp, axis=1).max() < 0.05
 

@@ -12,6 +12,8 @@ from jaxface.cli import main
 from jaxface.export import export, read_glb, read_mdd, read_pc2
 from jaxface.io.h5 import write_arrays
 
+from .conftest import RENDER_PROBLEM
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -159,13 +161,18 @@ def test_inspection_scripts(tmp_path):
     m = take.markers.copy()
     m[5:9, 1] = np.nan
     jaxface.io.save_take(tmp_path / "t.trc", jaxface.Take(m, take.names, 60.0, "mm"))
-    for args in (["plot_trajectories.py", str(tmp_path / "t.trc"), "-o", str(tmp_path / "p.png")],
-                 ["compare_methods.py", "-o", str(tmp_path / "c.png"), "--methods",
-                  "rbf,surface"]):
+    runs = [["plot_trajectories.py", str(tmp_path / "t.trc"), "-o", str(tmp_path / "p.png")]]
+    if RENDER_PROBLEM is None:  # compare_methods renders with PyVista
+        runs.append(["compare_methods.py", "-o", str(tmp_path / "c.png"), "--methods",
+                     "rbf,surface"])
+    for args in runs:
         p = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", args[0]), *args[1:]],
                            capture_output=True, text=True)
         assert p.returncode == 0, p.stderr[-2000:]
-    assert (tmp_path / "p.png").stat().st_size > 1000 and (tmp_path / "c.png").stat().st_size > 1000
+    import imageio.v2 as imageio
+
+    for r in runs:  # pictures, not blank canvases
+        assert imageio.imread(r[r.index("-o") + 1])[..., :3].std() > 10
 
 
 def test_failed_export_or_convert_leaves_no_file(result, tmp_path, monkeypatch):

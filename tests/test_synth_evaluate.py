@@ -17,6 +17,8 @@ from jaxface.evaluate import evaluate
 from jaxface.io.h5 import write_arrays
 from jaxface.synth import procedural_rig
 
+from .conftest import RENDER_PROBLEM
+
 
 @pytest.fixture(scope="module")
 def model():
@@ -131,14 +133,22 @@ def test_synth_reconstruct_evaluate_cli_on_demo(tmp_path, capsys):
     rec = jaxface.Reconstructor(model.mesh, rig)
     rec.reconstruct_to_h5(jaxface.load_take(take), res)
     out = tmp_path / "ev.json"
-    assert main(["evaluate", str(res), "--truth", str(truth), "--json", str(out), "--png",
-                 str(tmp_path / "heat.png")]) == 0
+    png = [] if RENDER_PROBLEM else ["--png", str(tmp_path / "heat.png")]  # no EGL: no picture
+    assert main(["evaluate", str(res), "--truth", str(truth), "--json", str(out), *png]) == 0
     r = json.loads(out.read_text())
     cov = r["summary_mm"]["covered"]
     assert 0.05 < cov["mean"] < 2.0
     assert r["upper_lip_drag_mm"] is not None and r["lip_gap_error_mm"]["mean"] >= 0
     assert r["mask_sizes"]["lips"] > 50 and r["mask_sizes"]["eyes"] > 50
-    assert (tmp_path / "heat.png").stat().st_size > 1000
+    if png:  # the heat map spans its colour range on the face (pale to dark red)
+        import imageio.v2 as imageio
+
+        img = imageio.imread(tmp_path / "heat.png")[..., :3].astype(float)
+        face = img[int(0.08 * img.shape[0]):int(0.8 * img.shape[0])]
+        face = face[np.abs(face - 255).sum(-1) > 30]
+        ch = face / face.sum(-1, keepdims=True)
+        assert (ch[:, 0] > 0.6).mean() > 0.001
+        assert ((ch[:, 1] > 0.33) & (face.sum(-1) > 400)).mean() > 0.05
     assert "upper-lip drag" in capsys.readouterr().out
 
 
