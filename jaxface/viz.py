@@ -78,6 +78,9 @@ def ensure_offscreen() -> None:
 
 
 def _why(rc: int, text: str) -> str:
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", text)  # VTK colours its log lines
     for line in text.splitlines():
         if "Failed to load" in line or "not found" in line or "Error" in line:
             return line.split("|")[-1].strip().rstrip(".")
