@@ -89,6 +89,9 @@ class Stabilization:
 
 #: words in marker names that move with expressions: never picked by ``auto`` unless asked
 MOVING = ("jaw", "chin", "lip", "mouth", "cheek")
+#: words of markers that move with some expressions (brow raises, blinks): ``auto`` takes them
+#: only where the other markers cannot carry a well-spread rigid fit
+EXPRESSIVE = ("brow", "eye", "lid")
 
 
 def is_moving(name: str) -> bool:
@@ -96,14 +99,32 @@ def is_moving(name: str) -> bool:
     return any(w in n for w in MOVING)
 
 
+def _tier(name: str) -> int:
+    n = name.lower()
+    return 2 if any(w in n for w in MOVING) else 1 if any(w in n for w in EXPRESSIVE) else 0
+
+
+def _spread(P) -> float:
+    """Second over first singular value of centred points: 0 for a line, ~1 for a blob."""
+    X = np.asarray(P, np.float64)
+    sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+    return float(sv[1] / sv[0]) if sv[0] > 0 else 0.0
+
+
 def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
-                     neutral_frame: int = 0, include_moving: bool = False
-                     ) -> tuple[str, ...]:
-    """The markers that stay most rigid to each other over the whole take: the greedy set
-    (from the most rigid pair) with the smallest spread of pairwise distances (the 90th
-    percentile of each distance's deviation from its median, robust to gaps and spikes).
-    Markers named like jaw, chin, lip, mouth or cheek markers (:data:`MOVING`) are left out
-    unless ``include_moving``."""
+                     neutral_frame: int = 0, include_moving: bool = False,
+                     min_spread: float = 0.25) -> tuple[str, ...]:
+    """The markers that stay most rigid to each other over the whole take, spread enough to
+    fix a rotation.
+
+    Rigidity is the spread of each pairwise distance (the 90th percentile of its deviation from
+    its median, robust to gaps and spikes); the set grows greedily from the most rigid pair.
+    Markers are taken by tiers of their names: first those of no expressive feature (forehead,
+    temples, nose, head markers), then brow and eye markers (:data:`EXPRESSIVE`: a group of
+    them moves rigidly with a brow raise, which pairwise distances cannot tell from the head)
+    only while the set has fewer than ``k`` markers or is nearly collinear (second singular
+    value under ``min_spread`` times the first); jaw, chin, lip, mouth and cheek markers
+    (:data:`MOVING`) only with ``include_moving``."""
     names = list(candidates) if candidates is not None else list(take.names)
     if not include_moving:
         still = [n for n in names if not is_moving(n)]
@@ -117,15 +138,41 @@ def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         spread = np.nanpercentile(np.abs(d - np.nanmedian(d, axis=0)), 90, axis=0)
+        ref = np.nanmedian(A, axis=0)  # each marker's typical position
     spread = np.where(np.isfinite(spread), spread, np.inf)
     np.fill_diagonal(spread, 0.0)
     k = k or min(6, M)
-    i, j = np.unravel_index(np.argmin(spread + np.eye(M) * 1e30), spread.shape)
-    chosen = [int(i), int(j)]
-    while len(chosen) < k:
+    tier = np.array([_tier(n) if not include_moving else min(_tier(n), 1) for n in names])
+    chosen: list[int] = []
+    for level in sorted(set(tier.tolist())):
+        pool = [m for m in range(M) if tier[m] <= level and m not in chosen]
+        if not chosen and len(pool) >= 2:
+            sub = spread[np.ix_(pool, pool)] + np.eye(len(pool)) * 1e30
+            i, j = np.unravel_index(np.argmin(sub), sub.shape)
+            chosen = [pool[i], pool[j]]
+        while len(chosen) < k:
+            rest = [m for m in pool if m not in chosen]
+            if not rest or not chosen:
+                break
+            cost = [spread[m, chosen].mean() for m in rest]
+            chosen.append(rest[int(np.argmin(cost))])
+        ok = np.isfinite(ref[chosen]).all()
+        if len(chosen) >= k and ok and _spread(ref[chosen]) >= min_spread:
+            break
+        if len(chosen) >= 3 and ok and _spread(ref[chosen]) < min_spread:
+            # nearly collinear: add the rigid marker that spreads the set most
+            rest = [m for m in pool if m not in chosen]
+            gain = [_spread(ref[chosen + [m]]) - 0.1 * spread[m, chosen].mean()
+                    for m in rest]
+            if rest:
+                chosen.append(rest[int(np.argmax(gain))])
+                if _spread(ref[chosen]) >= min_spread:
+                    break
+    if len(chosen) < 3:  # fewer than three in every tier: any markers, by rigidity
         rest = [m for m in range(M) if m not in chosen]
-        cost = [spread[m, chosen].mean() for m in rest]
-        chosen.append(rest[int(np.argmin(cost))])
+        while len(chosen) < min(3, M):
+            cost = [spread[m, chosen].mean() if chosen else 0.0 for m in rest]
+            chosen.append(rest.pop(int(np.argmin(cost))))
     del neutral_frame
     return tuple(names[c] for c in sorted(chosen))
 

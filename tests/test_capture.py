@@ -195,6 +195,23 @@ def test_auto_stabilizers_leave_moving_markers_out():
     picked = auto_stabilizers(named)
     assert not {"Lcheek_Up", "Chin", "Mouth_Up", "Jaw_L"} & set(picked)
     assert "Lcheek_Up" in auto_stabilizers(named, include_moving=True)
+    # a row of brow markers that rises together is rigid to itself (and a line): the head
+    # markers are preferred, and a collinear pick is spread
+    rng = np.random.default_rng(4)
+    T = 80
+    head = rng.normal(size=(4, 3)) * 40
+    brows = np.stack([np.linspace(-40, 40, 6), np.full(6, 30.0), np.full(6, 20.0)], 1)
+    raise_ = np.sin(np.arange(T) / 6.0)[:, None, None] * np.array([0, 6.0, 0])
+    A = np.concatenate([np.repeat(head[None], T, 0), brows[None] + raise_], axis=1)
+    names = ("ForeHead_M", "NoseTop", "Temple_L", "Temple_R") + tuple(f"Brow{i}" for i in
+                                                                      range(6))
+    pick = auto_stabilizers(jaxface.Take(A.astype(np.float32), names, 60.0, "mm"), k=4)
+    assert set(pick) == {"ForeHead_M", "NoseTop", "Temple_L", "Temple_R"}
+    line = np.stack([np.linspace(-40, 40, 5), np.zeros(5), np.zeros(5)], 1)
+    B = np.concatenate([line, [[0.0, 30.0, 10.0]]])  # five on a line, one off it
+    pick = auto_stabilizers(jaxface.Take(np.repeat(B[None], 10, 0).astype(np.float32),
+                                         tuple("ABCDEF"), 60.0, "mm"), k=3)
+    assert "F" in pick  # not three collinear markers
 
 
 def test_stabilize_errors():

@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """How close can a mask-free interpolant get to the jawOpen goal of ``method="surface"``?
 
-    python benchmarks/experiments/surface_bound.py [--ict ../shared/data/ict] [--layout ict_landmarks66.json]
-                                       [--json benchmarks/results/surface_bound.json]
+    python benchmarks/experiments/surface_bound.py [--ict ../shared/data/ict]
+        [--layout ict_landmarks66.json] [--json benchmarks/results/surface_bound.json]
 
 Builds a pool of mask-free operators (Euclidean RBF, the surface energies from harmonic to pure
 biharmonic, two energies with other boundary behaviour, RBF on biharmonic distance, a blend, and

@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """The jaw-skinned null-space experiment for ``method="surface"`` (docs/methods.md).
 
-    python benchmarks/experiments/surface_jaw.py [--ict ../shared/data/ict] [--layout ict_landmarks66.json]
+    python benchmarks/experiments/surface_jaw.py [--ict ../shared/data/ict]
+        [--layout ict_landmarks66.json]
 
 The surface operator S (V, M) interpolates the marker motion d with the thin plate in tension.
 Here it gets a null space of jaw-skinned affine fields: u = Phi a + S (d - Phi_m a), with
