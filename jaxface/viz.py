@@ -78,6 +78,9 @@ def ensure_offscreen() -> None:
 
 
 def _why(rc: int, text: str) -> str:
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", text)  # VTK colours its log lines
     for line in text.splitlines():
         if "Failed to load" in line or "not found" in line or "Error" in line:
             return line.split("|")[-1].strip().rstrip(".")
@@ -295,7 +298,7 @@ class FrameRenderer:
 
 def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim=None,
                  scalar_title="error (mm)", view="front", window_size=(800, 800),
-                 labels=None, color="#e8c4a8", cmap="inferno", segments=None,
+                 labels=None, color="#e8c4a8", cmap="YlOrRd", segments=None,
                  marker_scalars=None, points=None, caption=None):
     """Render one frame; returns the image (H, W, 3) uint8 and writes ``path`` when given.
 

@@ -9,12 +9,12 @@ from scipy.spatial.transform import Rotation
 import jaxface
 from jaxface.cli import main
 from jaxface.gaps import despike, fill_gaps, lowpass, repair_sparse_frames
+from jaxface.io import save_take
 from jaxface.io.csv import read_csv
 from jaxface.rigfit import closest_point_triangles, fit_rig
 from jaxface.stabilize import auto_stabilizers, kabsch, stabilize, umeyama
-from jaxface.take import save_take
 
-from .conftest import needs_animface, needs_ict
+from .conftest import RENDER_PROBLEM, needs_animface, needs_ict
 
 
 def _take(T=50, M=6, seed=0, gaps=True):
@@ -195,6 +195,23 @@ def test_auto_stabilizers_leave_moving_markers_out():
     picked = auto_stabilizers(named)
     assert not {"Lcheek_Up", "Chin", "Mouth_Up", "Jaw_L"} & set(picked)
     assert "Lcheek_Up" in auto_stabilizers(named, include_moving=True)
+    # a row of brow markers that rises together is rigid to itself (and a line): the head
+    # markers are preferred, and a collinear pick is spread
+    rng = np.random.default_rng(4)
+    T = 80
+    head = rng.normal(size=(4, 3)) * 40
+    brows = np.stack([np.linspace(-40, 40, 6), np.full(6, 30.0), np.full(6, 20.0)], 1)
+    raise_ = np.sin(np.arange(T) / 6.0)[:, None, None] * np.array([0, 6.0, 0])
+    A = np.concatenate([np.repeat(head[None], T, 0), brows[None] + raise_], axis=1)
+    names = ("ForeHead_M", "NoseTop", "Temple_L", "Temple_R") + tuple(f"Brow{i}" for i in
+                                                                      range(6))
+    pick = auto_stabilizers(jaxface.Take(A.astype(np.float32), names, 60.0, "mm"), k=4)
+    assert set(pick) == {"ForeHead_M", "NoseTop", "Temple_L", "Temple_R"}
+    line = np.stack([np.linspace(-40, 40, 5), np.zeros(5), np.zeros(5)], 1)
+    B = np.concatenate([line, [[0.0, 30.0, 10.0]]])  # five on a line, one off it
+    pick = auto_stabilizers(jaxface.Take(np.repeat(B[None], 10, 0).astype(np.float32),
+                                         tuple("ABCDEF"), 60.0, "mm"), k=3)
+    assert "F" in pick  # not three collinear markers
 
 
 def test_stabilize_errors():
@@ -309,16 +326,18 @@ def test_rig_fit_recovers_a_known_rig(demo, tmp_path):
 
     write_trc(tmp_path / "t.trc", take)
     save_obj(tmp_path / "f.obj", demo.mesh.vertices, demo.mesh.faces)
+    png = [] if RENDER_PROBLEM else ["--png", str(tmp_path / "fit.png")]  # no EGL: no picture
     assert main(["rig", "fit", "--mesh", str(tmp_path / "f.obj"), "--take",
                  str(tmp_path / "t.trc"), "--landmarks", str(tmp_path / "lm.json"), "-o",
-                 str(tmp_path / "rig.json"), "--png", str(tmp_path / "fit.png")]) == 0
-    import imageio.v2 as imageio
+                 str(tmp_path / "rig.json"), *png]) == 0
+    if png:
+        import imageio.v2 as imageio
 
-    img = imageio.imread(tmp_path / "fit.png")[..., :3].astype(float)
-    r_, g_, b_ = img[..., 0], img[..., 1], img[..., 2]
-    # markers coloured by their residual over the whole range: blue (small) and red (large)
-    assert ((b_ > r_ + 60) & (b_ > 120)).sum() > 50
-    assert ((r_ > b_ + 90) & (r_ > g_ + 60)).sum() > 20
+        img = imageio.imread(tmp_path / "fit.png")[..., :3].astype(float)
+        r_, g_, b_ = img[..., 0], img[..., 1], img[..., 2]
+        # markers coloured by their residual over the whole range: blue (small), red (large)
+        assert ((b_ > r_ + 60) & (b_ > 120)).sum() > 50
+        assert ((r_ > b_ + 90) & (r_ > g_ + 60)).sum() > 20
     r2 = jaxface.load_rig(tmp_path / "rig.json", demo.mesh)
     assert np.linalg.norm(r2.control_points(demo.mesh.vertices) - cp, axis=1).max() < 0.05
 
