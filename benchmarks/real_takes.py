@@ -135,14 +135,15 @@ def jumps(R, t, A0, P=None, lower=None):
 
 
 def synthetic_head_check(shared, seed=1):
-    """Synthetic takes with head motion (ICT blendshapes, 68 landmarks, noise 0.2 mm): the
-    rigid motion left after stabilisation, against the same take without head motion."""
+    """Synthetic takes with head motion (ICT blendshapes, the studio layout of 60 markers with
+    forehead, temple and nose-bridge markers, noise 0.2 mm): the rigid motion left after
+    stabilisation, against the same take without head motion."""
     from jaxface.blendshapes import load_blendshapes, load_curves_arg, synthesize
     from jaxface.preprocess import preprocess
     from jaxface.stabilize import kabsch_batch
 
     model = load_blendshapes(str(shared / "ict" / "ict_face.npz"))
-    rig = jaxface.load_rig(ROOT / "docs" / "examples" / "ict_landmarks68.json", model.mesh)
+    rig = jaxface.load_rig(ROOT / "docs" / "examples" / "ict_studio60.json", model.mesh)
     W, segs, fps = load_curves_arg(model, "preset:performance", 60.0)
     out = {}
     for drop_frac in (0.0, 0.3):

@@ -89,19 +89,10 @@ class Stabilization:
 
 #: words in marker names that move with expressions: never picked by ``auto`` unless asked
 MOVING = ("jaw", "chin", "lip", "mouth", "cheek")
-#: words of markers that move with some expressions (brow raises, blinks): ``auto`` takes them
-#: only where the other markers cannot carry a well-spread rigid fit
-EXPRESSIVE = ("brow", "eye", "lid")
-
 
 def is_moving(name: str) -> bool:
     n = name.lower()
     return any(w in n for w in MOVING)
-
-
-def _tier(name: str) -> int:
-    n = name.lower()
-    return 2 if any(w in n for w in MOVING) else 1 if any(w in n for w in EXPRESSIVE) else 0
 
 
 def _spread(P) -> float:
@@ -111,6 +102,38 @@ def _spread(P) -> float:
     return float(sv[1] / sv[0]) if sv[0] > 0 else 0.0
 
 
+#: words of markers placed on the skull (no expression moves them much): ``auto`` starts from
+#: these where there are at least three
+HEAD = ("forehead", "temple", "bridge", "ear", "crown", "scalp", "skull", "stab", "headband")
+
+
+def is_head(name: str) -> bool:
+    n = name.lower()
+    return any(w in n for w in HEAD)
+
+
+def _greedy(spread, pool, k, start=()):
+    """From every pair of ``pool`` as a seed (or from ``start``), add the marker of ``pool``
+    most rigid to the set until it has ``k``; the set whose pairwise distances vary least."""
+    pool = list(pool)
+    k = min(k, len(pool) + len(start))
+    seeds = [list(start)] if len(start) >= 2 else [
+        list(start) + [a, b] for x, a in enumerate(pool) for b in pool[x + 1:]
+        if a not in start and b not in start]
+    best, best_total = None, np.inf
+    for cand in seeds:
+        total = spread[np.ix_(cand, cand)].sum() / 2
+        while len(cand) < k:
+            rest = [m for m in pool if m not in cand]
+            cost = spread[np.ix_(rest, cand)].sum(1)
+            m = int(np.argmin(cost))
+            total += cost[m]
+            cand = cand + [rest[m]]
+        if total < best_total:
+            best, best_total = cand, total
+    return best
+
+
 def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
                      neutral_frame: int = 0, include_moving: bool = False,
                      min_spread: float = 0.25) -> tuple[str, ...]:
@@ -118,13 +141,15 @@ def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
     fix a rotation.
 
     Rigidity is the spread of each pairwise distance (the 90th percentile of its deviation from
-    its median, robust to gaps and spikes); the set grows greedily from the most rigid pair.
-    Markers are taken by tiers of their names: first those of no expressive feature (forehead,
-    temples, nose, head markers), then brow and eye markers (:data:`EXPRESSIVE`: a group of
-    them moves rigidly with a brow raise, which pairwise distances cannot tell from the head)
-    only while the set has fewer than ``k`` markers or is nearly collinear (second singular
-    value under ``min_spread`` times the first); jaw, chin, lip, mouth and cheek markers
-    (:data:`MOVING`) only with ``include_moving``."""
+    its median, robust to gaps and spikes). Markers named as skull markers (:data:`HEAD`:
+    forehead, temples, nose bridge, ears...) are taken first when there are at least three:
+    all of them (the ``k`` most rigid when more), then the markers most rigid to them up to
+    ``k`` (default 6). Otherwise a set grows greedily from every pair and the most rigid set
+    wins. A group that moves together with an expression (a row of brow markers rising) is
+    rigid to itself, which pairwise distances cannot tell from the head: hence the names. A
+    nearly collinear set (second singular value under ``min_spread`` times the first) gets the
+    marker that spreads it most. Jaw, chin, lip, mouth and cheek markers (:data:`MOVING`) are
+    left out unless ``include_moving``."""
     names = list(candidates) if candidates is not None else list(take.names)
     if not include_moving:
         still = [n for n in names if not is_moving(n)]
@@ -139,53 +164,41 @@ def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
         warnings.simplefilter("ignore", RuntimeWarning)
         spread = np.nanpercentile(np.abs(d - np.nanmedian(d, axis=0)), 90, axis=0)
         ref = np.nanmedian(A, axis=0)  # each marker's typical position
-    spread = np.where(np.isfinite(spread), spread, np.inf)
+    spread = np.where(np.isfinite(spread), spread, 1e30)
     np.fill_diagonal(spread, 0.0)
     k = k or min(6, M)
-    tier = np.array([_tier(n) if not include_moving else min(_tier(n), 1) for n in names])
-    chosen: list[int] = []
-    for level in sorted(set(tier.tolist())):
-        pool = [m for m in range(M) if tier[m] <= level and m not in chosen]
-        if not chosen and len(pool) >= 2:
-            sub = spread[np.ix_(pool, pool)] + np.eye(len(pool)) * 1e30
-            i, j = np.unravel_index(np.argmin(sub), sub.shape)
-            chosen = [pool[i], pool[j]]
-        while len(chosen) < k:
-            rest = [m for m in pool if m not in chosen]
-            if not rest or not chosen:
-                break
-            cost = [spread[m, chosen].mean() for m in rest]
-            chosen.append(rest[int(np.argmin(cost))])
-        ok = np.isfinite(ref[chosen]).all()
-        if len(chosen) >= k and ok and _spread(ref[chosen]) >= min_spread:
-            break
-        if len(chosen) >= 3 and ok and _spread(ref[chosen]) < min_spread:
-            # nearly collinear: add the rigid marker that spreads the set most
-            rest = [m for m in pool if m not in chosen]
-            gain = [_spread(ref[chosen + [m]]) - 0.1 * spread[m, chosen].mean()
-                    for m in rest]
-            if rest:
-                chosen.append(rest[int(np.argmax(gain))])
-                if _spread(ref[chosen]) >= min_spread:
-                    break
-    if len(chosen) < 3:  # fewer than three in every tier: any markers, by rigidity
-        rest = [m for m in range(M) if m not in chosen]
-        while len(chosen) < min(3, M):
-            cost = [spread[m, chosen].mean() if chosen else 0.0 for m in rest]
-            chosen.append(rest.pop(int(np.argmin(cost))))
+    head = [m for m in range(M) if is_head(names[m])]
+    if len(head) >= 3:
+        chosen = head if len(head) <= k else _greedy(spread, head, k)
+        chosen = _greedy(spread, [m for m in range(M) if m not in chosen], k, start=chosen) \
+            if len(chosen) < k else chosen
+    else:
+        chosen = _greedy(spread, range(M), k)
+    rest = [m for m in range(M) if m not in chosen]
+    if rest and np.isfinite(ref[chosen]).all() and _spread(ref[chosen]) < min_spread:
+        # nearly collinear: add the marker that spreads the set most
+        gain = [_spread(ref[chosen + [m]]) if np.isfinite(ref[m]).all() else -1.0
+                for m in rest]
+        chosen = chosen + [rest[int(np.argmax(gain))]]
     del neutral_frame
     return tuple(names[c] for c in sorted(chosen))
 
 
+#: a frame's present stabilisers carry a rigid fit when their second singular value is at
+#: least this fraction of the first (three nearly in a row fix no rotation about that row)
+MIN_FIT_SPREAD = 0.2
+
+
 def _usable(S, ok, min_spread):
-    """Frames whose present stabilisers carry a rigid fit: >= 3 and not collinear (the second
-    singular value of the centred points above ``min_spread``)."""
+    """Frames whose present stabilisers carry a rigid fit: >= 3, not nearly collinear (the
+    second singular value of the centred points above ``min_spread`` and above
+    :data:`MIN_FIT_SPREAD` times the first)."""
     n = ok.sum(1)
     X = np.where(ok[..., None], S, 0.0)
     c = X.sum(1, keepdims=True) / np.maximum(n, 1)[:, None, None]
     Xc = np.where(ok[..., None], X - c, 0.0)
     sv = np.linalg.svd(Xc, compute_uv=False)  # (T, 3)
-    return (n >= 3) & (sv[:, 1] > min_spread)
+    return (n >= 3) & (sv[:, 1] > min_spread) & (sv[:, 1] >= MIN_FIT_SPREAD * sv[:, 0])
 
 
 def _fit(ref, S, w):

@@ -195,8 +195,8 @@ def test_auto_stabilizers_leave_moving_markers_out():
     picked = auto_stabilizers(named)
     assert not {"Lcheek_Up", "Chin", "Mouth_Up", "Jaw_L"} & set(picked)
     assert "Lcheek_Up" in auto_stabilizers(named, include_moving=True)
-    # a row of brow markers that rises together is rigid to itself (and a line): the head
-    # markers are preferred, and a collinear pick is spread
+    # a row of brow markers that rises together is rigid to itself, but not to the head
+    # markers, which stay rigid to each other; and a collinear pick is spread
     rng = np.random.default_rng(4)
     T = 80
     head = rng.normal(size=(4, 3)) * 40
