@@ -224,7 +224,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
             return r
         import warnings
 
-        from .io import load_take
+        from .io.takes import read_take
         from .preprocess import preprocess
 
         # a killed run leaves its temporary file (allocated at full size): clear it
@@ -235,15 +235,8 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                 pass
         st = _reconstructor(man)
         o = dict(job.options)
-        kw = {k: o[k] for k in ("units", "fps") if k in o}
-        if "fps" in kw and not str(job.path).lower().endswith((".csv", ".tsv")):
-            kw.pop("fps")
-        take = load_take(job.path, **kw)
-        if "fps" in o or "units" in o:  # the manifest overrides what the file says
-            from .take import Take
-
-            take = Take(take.markers, take.names, float(o.get("fps", take.fps)),
-                        o.get("units", take.units), dict(take.meta))
+        # the manifest's units and fps give what the file lacks and override what it says
+        take, _ = read_take(job.path, units=o.get("units"), fps=o.get("fps"))
         nf = o.get("neutral_frame", 0)
         if st["rec"] is None:
             from . import Reconstructor

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 import numpy as np
@@ -73,35 +72,20 @@ def _rec_kwargs(a):
 def read_take_args(path, a):
     """Read a take with the CLI's ``--units`` and ``--fps`` (which override what the file
     says, with a note when they differ)."""
-    from .io import load_take
-    from .take import Take
-    from .units import normalize_unit
+    from .errors import JaxfaceError
+    from .io.takes import read_take
 
-    ext = os.path.splitext(os.fspath(path))[1].lower()
-    kw = {}
-    units = getattr(a, "units", None)
-    fps = getattr(a, "fps", None)
-    if units:
-        units = normalize_unit(units, "--units")
-        if ext not in (".h5", ".hdf5"):
-            kw["units"] = units
-    if fps is not None:
-        if not fps > 0:
-            from .errors import JaxfaceError
-
-            raise JaxfaceError(f"--fps: expected a frame rate > 0, got {fps:g}")
-        if ext in (".csv", ".tsv"):
-            kw["fps"] = fps
-    take = load_take(path, **kw)
-    if (units and take.units != units) or (fps is not None and take.fps != fps):
-        what = []
-        if units and take.units != units:
-            what.append(f"units {take.units} -> {units}")
-        if fps is not None and take.fps != fps:
-            what.append(f"{take.fps:g} -> {fps:g} fps")
-        print(f"  {path}: {', '.join(what)} (--units/--fps override the file)")
-        take = Take(take.markers, take.names, fps or take.fps, units or take.units,
-                    dict(take.meta))
+    units, fps = getattr(a, "units", None), getattr(a, "fps", None)
+    try:
+        take, note = read_take(path, units=units, fps=fps)
+    except JaxfaceError as exc:  # the CLI names its flags
+        msg = str(exc)
+        for kw, flag in (("units:", "--units:"), ("fps:", "--fps:")):
+            if msg.startswith(kw):
+                raise JaxfaceError(flag + msg[len(kw):]) from None
+        raise
+    if note:
+        print(f"  {note} (--units/--fps)")
     return take
 
 
@@ -262,7 +246,7 @@ def cmd_convert(a) -> int:
         s0, s1 = parse_frame_range(a.frames, take.n_frames, "--frames")
         take = take.frames(s0, s1)
     if not a.no_trim:
-        take, first, lead, tail = trim_empty(take)
+        take, lead, tail = trim_empty(take)
         if lead or tail:
             print(f"  trimmed {lead} leading and {tail} trailing frame(s) where every marker "
                   f"is missing (--no-trim keeps them)")

@@ -36,14 +36,14 @@ class Preprocessed(NamedTuple):
 
 def trim_empty(take):
     """Drop the leading and trailing frames where every marker is missing; returns
-    (take, first kept frame, frames dropped at the start, at the end)."""
+    (take, frames dropped at the start (= the first kept input frame), at the end)."""
     seen = ~take.missing.all(axis=1)
     if not seen.any():
         raise JaxfaceError("take: every marker is missing in every frame")
     first, last = int(np.argmax(seen)), int(len(seen) - np.argmax(seen[::-1]))
     if first == 0 and last == take.n_frames:
-        return take, 0, 0, 0
-    return take.frames(first, last), first, first, take.n_frames - last
+        return take, 0, 0
+    return take.frames(first, last), first, take.n_frames - last
 
 
 def parse_frame_range(spec, n_frames: int | None = None, what: str = "frames"):
@@ -91,10 +91,13 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
         take = take.frames(a, b)
         notes.append(f"frames {a}:{b if b is not None else take.n_frames + a} of the file kept")
     if trim:
-        take, first, lead, tail = trim_empty(take)
+        take, lead, tail = trim_empty(take)
         if lead or tail:
             notes.append(f"trimmed {lead} leading and {tail} trailing frame(s) where every "
-                         f"marker is missing: output frame 0 is input frame {first}")
+                         f"marker is missing: output frame 0 is input frame {lead}")
+    if stabilize_smooth_hz and not stabilize:
+        raise JaxfaceError("stabilize_smooth_hz: smooths a stabilisation; give stabilize too "
+                           "(--stabilize-smooth needs --stabilize)")
     auto_nf = neutral_frame == "auto"
     if not auto_nf:
         if not isinstance(neutral_frame, int | np.integer) or neutral_frame < 0:

@@ -95,7 +95,7 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
             lo, hi = np.minimum(lo, lo2), np.maximum(hi, hi2)
         clims = []
         for v, (fn, _), _ in panels:
-            clims.append(None if fn is None else A.ranges(fl, fn) if v is A else v.ranges(fl, fn))
+            clims.append(None if fn is None else v.ranges(fl, fn))
         if B is not None and clims[0] is not None:  # the two results on one scale
             top = max(clims[0][1], clims[1][1])
             clims[0] = clims[1] = (0.0, top)

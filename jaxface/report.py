@@ -91,6 +91,8 @@ def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 4
     from .render import render_result
     from .takeview import ResultView
 
+    if not isinstance(peaks, int | np.integer) or peaks < 1:
+        raise JaxfaceError(f"peaks: expected an int >= 1, got {peaks!r}")
     if not os.fspath(out).lower().endswith((".html", ".htm")):
         raise JaxfaceError(f"output: expected an .html file, got {os.fspath(out)!r}")
     folder = os.path.dirname(os.path.abspath(os.fspath(out)))

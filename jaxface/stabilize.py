@@ -90,6 +90,7 @@ class Stabilization:
 #: words in marker names that move with expressions: never picked by ``auto`` unless asked
 MOVING = ("jaw", "chin", "lip", "mouth", "cheek")
 
+
 def is_moving(name: str) -> bool:
     n = name.lower()
     return any(w in n for w in MOVING)
@@ -110,6 +111,10 @@ HEAD = ("forehead", "temple", "bridge", "ear", "crown", "scalp", "skull", "stab"
 def is_head(name: str) -> bool:
     n = name.lower()
     return any(w in n for w in HEAD)
+
+
+#: frames (evenly spread) that auto_stabilizers measures rigidity on
+RIGIDITY_FRAMES = 3000
 
 
 def _greedy(spread, pool, k, start=()):
@@ -155,7 +160,11 @@ def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
         still = [n for n in names if not is_moving(n)]
         names = still if len(still) >= 3 else names
     t = take.select(names)
-    A = t.markers.astype(np.float64)
+    # rigidity from at most RIGIDITY_FRAMES frames spread over the take: (T, M, M) distances
+    # of a 10-minute take would take gigabytes
+    rows = np.unique(np.linspace(0, t.n_frames - 1, min(t.n_frames, RIGIDITY_FRAMES))
+                     .round().astype(int))
+    A = t.markers[rows].astype(np.float64)
     M = len(names)
     if M < 3:
         raise JaxfaceError(f"stabilize: need at least 3 candidate markers, got {M}")
@@ -292,14 +301,16 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
         w1 = (ok & ok[r0][None]).astype(np.float64)
         use1 = usable & (w1.sum(1) >= 3)
         Rs, ts, _ = _fit(ref, *inputs(use1, w1))
+        from .gaps import neutral_reference
+
+        seen = ok & use1[:, None]
+        lost = [markers[n] for n in np.nonzero(~seen.any(axis=0))[0]]
+        if lost:
+            raise JaxfaceError(f"stabilize: marker {lost[0]!r} is never seen in a frame "
+                               "with a rigid fit")
         St = np.einsum("tnj,tji->tni", S - ts[:, None], Rs)  # R^T (s - t)
-        for n in np.nonzero(~ok[r0])[0]:
-            have = np.nonzero(ok[:, n] & use1)[0]
-            if have.size == 0:
-                raise JaxfaceError(f"stabilize: marker {markers[n]!r} is never seen in a frame "
-                                   "with a rigid fit")
-            near = have[np.argsort(np.abs(have - r0), kind="stable")[:5]]
-            ref[n] = np.median(St[near, n], axis=0)
+        missing = ~ok[r0]
+        ref[missing] = neutral_reference(np.where(seen[..., None], St, np.nan), r0)[missing]
     w0 = (ok & usable[:, None]).astype(np.float64)
     S0, wfit = inputs(usable, w0)
     Rs, ts, r = _fit(ref, S0, wfit)
@@ -324,7 +335,7 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
     ts = ts - np.einsum("tij,j->ti", Rs, tn)
     out = np.einsum("tmj,tji->tmi", A - ts[:, None], Rs)  # R^T (a - t)
     st = Take(out.astype(np.float32), take.names, take.fps, take.units, dict(take.meta))
-    low = np.where(w0 > 0, wt / np.maximum(w0, 1e-300), np.inf)
+    low = np.where(w0 > 0, wt, np.inf)  # the robust weight of each stabiliser present
     rej = np.where(low.min(1) < 0.5, np.argmin(low, axis=1), -1)
     return Stabilization(st, Rs, ts, markers, rej, rms, weights=wt, interpolated=~usable)
 

@@ -6,6 +6,8 @@ ones drawn (a long take's vertices are never loaded whole)."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .errors import JaxfaceError
@@ -110,6 +112,7 @@ class ResultView:
             if m.sum() >= 3:
                 self.mask = m
         self._neutral = None
+        self._sample = None
 
     # -- markers -------------------------------------------------------------------------------
     def measured(self, t: int):
@@ -147,8 +150,9 @@ class ResultView:
         d = np.linalg.norm(D, axis=-1)
         if self.present is not None and self.present.shape == d.shape:
             d = np.where(self.present, d, np.nan)
-        with np.errstate(invalid="ignore"):
-            s = np.nanmean(np.where(np.isfinite(d), d, np.nan), axis=1) * self.mm
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a frame with no marker: 0
+            s = np.nanmean(d, axis=1) * self.mm
         return np.nan_to_num(s, nan=0.0)
 
     def peaks(self, k: int = 5) -> list[int]:
@@ -174,9 +178,13 @@ class ResultView:
 
     def sample(self, frames=()) -> list[int]:
         """The frames read to fix the camera and colour ranges: an even sample, the peaks and
-        ``frames`` (those drawn)."""
-        even = np.linspace(0, self.T - 1, min(self.T, SAMPLE_FRAMES)).round().astype(int)
-        return sorted(set(even.tolist()) | set(self.peaks(5)) | {int(f) for f in frames})
+        ``frames`` (those drawn, when they are few: a movie of the whole take is covered by
+        the sample and its peaks, not read twice more)."""
+        if self._sample is None:
+            even = np.linspace(0, self.T - 1, min(self.T, SAMPLE_FRAMES)).round().astype(int)
+            self._sample = set(even.tolist()) | set(self.peaks(5))
+        drawn = {int(f) for f in frames} if len(frames) <= SAMPLE_FRAMES else set()
+        return sorted(self._sample | drawn)
 
     def bounds(self, frames=()):
         """The box a fixed camera frames, one for the whole take, over the sampled frames:

@@ -172,9 +172,9 @@ class FrameRenderer:
         if points:
             self.points = pv.PolyData(np.zeros((1, 3)))
             pl.add_mesh(self.points, color=POINT_COLOR)  # drawn smaller: see _spheres
-            self.segments = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
-            pl.add_mesh(self.segments, color=SEGMENT_COLOR, line_width=3)
         self.pl = pl
+        if points:
+            self._segment_layer()
         self.title = title
         self._labels = None
         self._bounds = bounds
@@ -242,16 +242,14 @@ class FrameRenderer:
             if keep is not None:
                 both = keep & np.isfinite(p).all(axis=1)
                 segments = (m[both], p[both]) if segments is None else segments
+        if segments is not None and self.segments is None:
+            self._segment_layer()
         if self.segments is not None:
-            self._lines(segments)
-        elif segments is not None:
-            self.segments = self.pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
-            pl.add_mesh(self.segments, color=SEGMENT_COLOR, line_width=3)
             self._lines(segments)
         if self._labels is not None:
             pl.remove_actor(self._labels)
             self._labels = None
-        if labels is not None and markers is not None:
+        if labels is not None and keep is not None:
             self._labels = pl.add_point_labels(
                 m[keep], [n for n, k in zip(labels, keep, strict=True) if k], font_size=10,
                 point_size=1, shape_opacity=0.3, always_visible=True)
@@ -262,6 +260,10 @@ class FrameRenderer:
         pl.renderer.ResetCameraClippingRange()
         pl.render()
         return pl.screenshot(path, return_img=True)
+
+    def _segment_layer(self):
+        self.segments = self.pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
+        self.pl.add_mesh(self.segments, color=SEGMENT_COLOR, line_width=3)
 
     def _lines(self, segments):
         if segments is None or len(segments[0]) == 0:

@@ -59,6 +59,15 @@ class DeviceOperator:
     pipeline_depth: int = 3  # chunks in flight (measured best for streaming to HDF5)
 
 
+def n_devices(devices="auto") -> int:
+    """How many local devices ``devices`` ("auto" or a count) asks for, checked."""
+    devs = jax.local_devices()
+    n = len(devs) if devices == "auto" else int(devices or 1)
+    if n < 1 or n > len(devs):
+        raise JaxfaceError(f"devices: expected 1..{len(devs)} or 'auto', got {devices!r}")
+    return n
+
+
 def device_operator(op, *, chunk_bytes: int, devices="auto", native: bool = False
                     ) -> DeviceOperator:
     """Copy an :class:`~jaxface.operator.Operator` to the device(s) and fix the layout."""
@@ -75,10 +84,8 @@ def device_operator(op, *, chunk_bytes: int, devices="auto", native: bool = Fals
         W, post, sp = jnp.asarray(op.W.T, jnp.float32), None, None
     fill = FillParams(jnp.asarray(op.fill_K, jnp.float32), jnp.asarray(op.fill_P, jnp.float32))
     chunk = int(min(1024, pow2_floor(max(1, chunk_bytes // (V * 12)))))
+    n_dev = n_devices(devices)
     devs = jax.local_devices()
-    n_dev = len(devs) if devices == "auto" else int(devices or 1)
-    if n_dev < 1 or n_dev > len(devs):
-        raise JaxfaceError(f"devices: expected 1..{len(devs)} or 'auto', got {devices!r}")
     sharding = None
     if n_dev > 1:
         from jax.sharding import Mesh as DMesh
@@ -120,10 +127,9 @@ def choose(op, *, chunk_bytes: int, devices="auto", native=None):
     """The engine for an operator: returns (engine, uses the native kernel)."""
     if native not in (None, True, False):
         raise JaxfaceError(f"native: expected None, True or False, got {native!r}")
-    devs = jax.local_devices()
-    n_dev = len(devs) if devices == "auto" else int(devices or 1)
+    n_dev = n_devices(devices)
     use = False
-    if native is not False and 1 <= n_dev <= len(devs):
+    if native is not False:
         why = native_reason(op, n_dev, native)
         if why is not None and native is True:
             raise JaxfaceError(f"native=True: the native kernel cannot be used: {why}")

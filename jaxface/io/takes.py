@@ -42,6 +42,34 @@ def load_take(path: str | os.PathLike, **kwargs) -> Take:
     return _fn(ext, 0)(path, **kwargs)
 
 
+def read_take(path: str | os.PathLike, *, units: str | None = None, fps: float | None = None
+              ) -> tuple[Take, str | None]:
+    """Read a take with ``units`` and ``fps`` that give what the file lacks and override what
+    it says; returns the take and a note when they differ from the file (else None)."""
+    from ..units import normalize_unit
+
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    kw = {}
+    if units:
+        units = normalize_unit(units, "units")
+        kw["units"] = units
+    if fps is not None:
+        if not fps > 0:
+            raise JaxfaceError(f"fps: expected a frame rate > 0, got {fps:g}")
+        if FORMATS.get(ext, ("",))[0] == "csv":
+            kw["fps"] = float(fps)
+    take = load_take(path, **kw)
+    what = []
+    if units and take.units != units:
+        what.append(f"units {take.units} -> {units}")
+    if fps is not None and take.fps != fps:
+        what.append(f"{take.fps:g} -> {fps:g} fps")
+    if not what:
+        return take, None
+    return (Take(take.markers, take.names, float(fps or take.fps), units or take.units,
+                 dict(take.meta)), f"{path}: {', '.join(what)} (overriding the file)")
+
+
 def save_take(path: str | os.PathLike, take: Take) -> None:
     """Write a take, choosing the writer by extension (.trc, .c3d, .csv, .h5), atomically."""
     from . import atomic_output
