@@ -79,20 +79,21 @@ def _sha(path: str) -> str:
 
 
 def load_manifest(path) -> Manifest:
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise JaxfaceError(f"manifest: file not found: {path}")
-    try:
-        if path.endswith(".toml"):
-            import tomllib
+    from .io.files import read_json, read_text
 
-            with open(path, "rb") as fh:
-                d = tomllib.load(fh)
-        else:
-            with open(path) as fh:
-                d = json.load(fh)
-    except (ValueError, OSError) as exc:
-        raise JaxfaceError(f"manifest: {path} cannot be parsed ({exc})") from None
+    path = os.fspath(path)
+    if path.endswith(".toml"):
+        import tomllib
+
+        try:
+            d = tomllib.loads(read_text(path, "manifest"))
+        except (ValueError, RecursionError) as exc:
+            raise JaxfaceError(f"manifest: {path} cannot be parsed ({exc})") from None
+    else:
+        d = read_json(path, "manifest")
+    if not isinstance(d, dict):
+        raise JaxfaceError(f"manifest: {path}: expected a table of keys, got "
+                           f"{type(d).__name__}")
     unknown = set(d) - KNOWN
     if unknown:
         raise JaxfaceError(f"manifest: unknown key(s) {sorted(unknown)}; expected "
@@ -185,15 +186,38 @@ def input_checksum(man: Manifest, job: Job) -> str:
     return h.hexdigest()
 
 
+def sidecar(out_path: str) -> str:
+    """``NAME.h5.sha256`` beside an output: its sha256 in ``sha256sum`` format (check it
+    with ``sha256sum -c NAME.h5.sha256``)."""
+    return out_path + ".sha256"
+
+
+def record_output(out_path: str) -> str:
+    """Write the sidecar checksum of a completed output; returns the digest."""
+    from .io.files import atomic_output
+
+    digest = _sha(out_path)
+    with atomic_output(sidecar(out_path)) as tmp, open(tmp, "w") as fh:
+        fh.write(f"{digest}  {os.path.basename(out_path)}\n")
+    return digest
+
+
 def is_done(out_path: str, checksum: str) -> bool:
-    if not os.path.exists(out_path):
+    """True when ``out_path`` is complete for these inputs (``checksum``) and unchanged since
+    it was written: its sidecar checksum matches its bytes. A damaged or altered output (or
+    one without a sidecar) is redone."""
+    if not os.path.exists(out_path) or not os.path.exists(sidecar(out_path)):
         return False
     try:
         import h5py
 
         with h5py.File(out_path, "r") as f:
-            return f["animation/vertices"].attrs.get("input_sha256") == checksum
-    except (OSError, KeyError):
+            if f["animation/vertices"].attrs.get("input_sha256") != checksum:
+                return False
+        with open(sidecar(out_path)) as fh:
+            recorded = fh.read().split()[:1]
+        return recorded == [_sha(out_path)]
+    except (OSError, KeyError, ValueError):
         return False
 
 
@@ -227,12 +251,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         from .io.takes import read_take
         from .preprocess import preprocess
 
-        # a killed run leaves its temporary file (allocated at full size): clear it
-        for stale in glob.glob(os.path.join(outdir, f".{job.name}.h5.partial-*")):
-            try:
-                os.remove(stale)
-            except OSError:
-                pass
+        # a killed run's temporary file (allocated at full size) is swept by the writer
         st = _reconstructor(man)
         o = dict(job.options)
         # the manifest's units and fps give what the file lacks and override what it says
@@ -254,6 +273,9 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                                   extra_attrs={"input_sha256": checksum,
                                                "source": os.path.abspath(job.path),
                                                "notes": json.dumps(notes)})
+        if os.path.exists(sidecar(out)):
+            os.remove(sidecar(out))
+        record_output(out)
         r = {"take": job.name, "status": "done", "output": out, "frames": take.n_frames,
              "seconds": time.perf_counter() - t0, "notes": notes,
              "warnings": [str(w.message) for w in caught], "operator_cached": rec.cache_hit}
@@ -267,6 +289,36 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
 
 
 # ----------------------------------------------------------------------------- the batch
+
+
+def _worker_init(parent: int) -> None:
+    """A pool worker ends with its parent: SIGTERM when the parent dies (Linux
+    ``PR_SET_PDEATHSIG``, and a watchdog thread elsewhere), handled like SIGINT so that the
+    worker's writer removes its partial file."""
+    import signal
+    import threading
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+    if os.getppid() != parent:  # the parent died before the prctl
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    def watch():
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
+    threading.Thread(target=watch, name="jaxface-parent-watch", daemon=True).start()
 
 
 def _thread_env(workers: int) -> dict:
@@ -343,10 +395,18 @@ def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | Non
         old = {k: os.environ.get(k) for k in env}
         os.environ.update(env)
         try:
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+            ex = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                     initializer=_worker_init, initargs=(os.getpid(),))
+            try:
                 futs = [ex.submit(process_take, man, j, outdir) for j in man.jobs]
                 for f in as_completed(futs):
                     record(f.result())
+            except BaseException:  # interrupted: the workers stop now and clear their partials
+                for proc in list((getattr(ex, "_processes", None) or {}).values()):
+                    proc.terminate()
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+            ex.shutdown()
         finally:
             for k, v in old.items():
                 if v is None:
@@ -369,7 +429,9 @@ def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | Non
         from .report import write_index
 
         summary["index"] = write_index(outdir, results)
-    with open(os.path.join(outdir, "batch_summary.json"), "w") as fh:
+    from .io.files import atomic_output
+
+    with atomic_output(os.path.join(outdir, "batch_summary.json")) as tmp, open(tmp, "w") as fh:
         json.dump(summary, fh, indent=1)
     return summary
 

@@ -14,7 +14,6 @@ CURVES.json::
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 
@@ -257,9 +256,7 @@ def load_curves_arg(model, arg: str, fps: float):
     if not os.path.exists(arg):
         raise JaxfaceError(f"curves: file not found: {arg} (or use preset:each, "
                            "preset:performance)")
-    with open(arg) as fh:
-        try:
-            spec = json.load(fh)
-        except json.JSONDecodeError as exc:
-            raise JaxfaceError(f"curves: {arg} is not valid JSON ({exc})") from None
+    from .io.files import read_json
+
+    spec = read_json(arg, "curves")
     return curves_from_json(model, spec, fps)

@@ -10,6 +10,10 @@ import warnings
 import numpy as np
 
 from .commands import (
+    NONNEG_FLOAT,
+    NONNEG_INT,
+    POS_FLOAT,
+    POS_INT,
     _add_rbf_args,
     _take_args,
     cmd_batch,
@@ -38,6 +42,7 @@ def _cli_words(exc) -> str:
     return msg
 
 
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -58,25 +63,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="remove rigid head motion fitted to these markers (auto: the most rigid "
                         "subset, jaw, chin, lip and cheek markers left out; auto:all: any "
                         "marker; rig: the rig's 'stabilize' list)")
-    p.add_argument("--stabilize-smooth", type=float, default=None, metavar="HZ",
+    p.add_argument("--stabilize-smooth", type=POS_FLOAT, default=None, metavar="HZ",
                    help="low-pass the fitted head motion at this cutoff (zero-phase)")
     p.add_argument("--keep-head-motion", action="store_true",
                    help="re-apply the removed head motion to the output mesh")
     p.add_argument("--fill", choices=["linear", "cubic", "rigid"], default=None,
                    help="fill gaps before reconstruction")
-    p.add_argument("--max-gap", type=float, default=None, metavar="SECONDS",
+    p.add_argument("--max-gap", type=POS_FLOAT, default=None, metavar="SECONDS",
                    help="longest gap --fill fills (default: any)")
-    p.add_argument("--filter-hz", type=float, default=None,
+    p.add_argument("--filter-hz", type=POS_FLOAT, default=None,
                    help="zero-phase Butterworth low-pass cutoff (gaps respected)")
-    p.add_argument("--spike-speed", type=float, default=None, metavar="UNITS_PER_S",
+    p.add_argument("--spike-speed", type=POS_FLOAT, default=None, metavar="UNITS_PER_S",
                    help="samples reached and left faster than this become gaps")
     _add_rbf_args(p)
     p.set_defaults(func=cmd_reconstruct)
 
     p = sub.add_parser("demo", help="reconstruct the embedded procedural demo take")
     p.add_argument("-o", "--output", default="demo.h5")
-    p.add_argument("--frames", type=int, default=600)
-    p.add_argument("--noise-mm", type=float, default=0.1)
+    p.add_argument("--frames", type=POS_INT, default=600)
+    p.add_argument("--noise-mm", type=NONNEG_FLOAT, default=0.1)
     p.add_argument("--seed", type=int, default=0)
     _add_rbf_args(p)
     p.set_defaults(func=cmd_demo)
@@ -95,11 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", required=True, help="LAYOUT.json (marker -> vertex), or 'demo'")
     p.add_argument("-o", "--output", required=True, help="truth .h5")
     p.add_argument("--take-out", default=None, help="take file (.trc or .h5)")
-    p.add_argument("--noise-mm", type=float, default=0.0)
+    p.add_argument("--noise-mm", type=NONNEG_FLOAT, default=0.0)
     p.add_argument("--head-motion", default=None, metavar="DEG,MM")
-    p.add_argument("--drop", type=float, default=0.0, help="fraction of samples dropped")
+    p.add_argument("--drop", type=NONNEG_FLOAT, default=0.0, help="fraction of samples dropped")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--fps", type=float, default=60.0)
+    p.add_argument("--fps", type=POS_FLOAT, default=60.0)
     p.add_argument("--full-mesh", action="store_true",
                    help="use every vertex of the .npz, not only its face region")
     p.set_defaults(func=cmd_synth)
@@ -108,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("result")
     p.add_argument("--truth", required=True)
     p.add_argument("--region-mask", default=None, help="JSON: region name -> vertex list")
-    p.add_argument("--covered-mm", type=float, default=15.0)
+    p.add_argument("--covered-mm", type=POS_FLOAT, default=15.0)
     p.add_argument("--json", default=None)
     p.add_argument("--png", default=None, help="heat map of the worst frame")
     p.set_defaults(func=cmd_evaluate)
@@ -134,8 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--png", default=None)
     q.add_argument("--mesh-units", default="cm")
     _take_args(q)
-    q.add_argument("--neutral-frame", type=int, default=0)
-    q.add_argument("--suspect-mm", type=float, default=5.0)
+    q.add_argument("--neutral-frame", type=NONNEG_INT, default=0)
+    q.add_argument("--suspect-mm", type=POS_FLOAT, default=5.0)
     q.set_defaults(func=cmd_rig_fit)
 
     p = sub.add_parser("render", help="PyVista off-screen picture or movie of a result")
@@ -144,13 +149,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", default=None,
                    help="N, N,M,... or A:B:STEP (default: the take's motion peaks for a PNG, "
                         "every frame for a movie)")
-    p.add_argument("--peaks", type=int, default=5,
+    p.add_argument("--peaks", type=POS_INT, default=5,
                    help="how many motion peaks a PNG strip shows without --frames (default 5)")
     p.add_argument("--view", default="front", choices=["front", "three-quarter", "profile"])
     p.add_argument("--color", default="displacement", choices=["displacement", "skin"],
                    help="displacement: mm from the neutral frame, one range for the take "
                         "(default); skin: plain shading")
-    p.add_argument("--max-mm", type=float, default=None,
+    p.add_argument("--max-mm", type=POS_FLOAT, default=None,
                    help="top of the colour range in mm (default: the take's largest)")
     p.add_argument("--framing", default="face", choices=["face", "head"],
                    help="frame the marker-covered face (default) or the whole head")
@@ -170,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", default=None, help="dense truth: adds error tables and maps")
     p.add_argument("--markers", default=None, metavar="NAME,NAME,...",
                    help="markers whose trajectories are plotted (default: the 4 that move most)")
-    p.add_argument("--peaks", type=int, default=5, help="motion peaks pictured (default 5)")
+    p.add_argument("--peaks", type=POS_INT, default=5, help="motion peaks pictured (default 5)")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("export", help="export a result: pc2, mdd, obj, obj-mesh, vtk, gltf")
@@ -180,13 +185,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="file, or folder for obj/vtk series")
     p.add_argument("--up", choices=["y", "z"], default="y",
                    help="axis convention written: y (as stored) or z (x, -z, y)")
-    p.add_argument("--start-frame", type=float, default=0.0, help="PC2 start frame")
+    p.add_argument("--start-frame", type=NONNEG_FLOAT, default=0.0, help="PC2 start frame")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("batch", help="reconstruct every take of a manifest (resumable)")
     p.add_argument("manifest", help="TOML or JSON manifest")
     p.add_argument("-o", "--output", required=True, help="output folder")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
+    p.add_argument("--workers", type=POS_INT, default=None, help="local processes (default: cores)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     p.add_argument("--no-report", action="store_true",
                    help="no HTML report per take and no index.html")
@@ -220,25 +225,86 @@ def enable_compile_cache() -> str | None:
     return d
 
 
+class _Signals:
+    """SIGTERM (what ``timeout``, schedulers and ``kill`` send) handled like SIGINT: both raise
+    :class:`KeyboardInterrupt` in the main thread, so that writers remove their partial files.
+    ``received`` remembers the signal, so that an interrupt that surfaced inside a library as
+    another exception still ends as an interruption."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self._old = {}
+
+    def _handler(self, signum, frame):
+        self.received = signum
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    self._old[sig] = signal.signal(sig, self._handler)
+                except (ValueError, OSError):  # pragma: no cover - embedded interpreters
+                    pass
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+    def code(self) -> int:
+        import signal
+
+        return 128 + int(self.received or signal.SIGINT)
+
+
 def main(argv=None) -> int:
     from .errors import JaxfaceError
+    from .io.files import one_line
 
     ap = build_parser()
-    a = ap.parse_args(argv)
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, a usage error: its exit status
+        return exc.code if isinstance(exc.code, int) else 2
     if argv is None:  # the installed command (in-process callers keep their JAX settings)
         enable_compile_cache()
     warnings.simplefilter("default")
-    try:
-        return int(a.func(a) or 0)
-    except JaxfaceError as exc:
-        print(f"jaxface {a.cmd}: error: {_cli_words(exc)}", file=sys.stderr)
-        return 2
-    except (OSError, np.linalg.LinAlgError) as exc:
-        print(f"jaxface {a.cmd}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
-        return 130
+    with _Signals() as sig:
+        try:
+            return int(a.func(a) or 0)
+        except KeyboardInterrupt:
+            print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+            return sig.code()
+        except JaxfaceError as exc:
+            if sig.received:
+                print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+                return sig.code()
+            print(f"jaxface {a.cmd}: error: {_cli_words(exc)}", file=sys.stderr)
+            return 2
+        except (OSError, np.linalg.LinAlgError, MemoryError) as exc:
+            if sig.received:
+                print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+                return sig.code()
+            what = "out of memory" if isinstance(exc, MemoryError) else one_line(exc)
+            print(f"jaxface {a.cmd}: error: {what}", file=sys.stderr)
+            return 2
+        except Exception as exc:
+            if sig.received:
+                print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+                return sig.code()
+            if os.environ.get("JAXFACE_TRACEBACK"):
+                raise
+            print(f"jaxface {a.cmd}: internal error: {type(exc).__name__}: {one_line(exc)} "
+                  "(a bug in jaxface; set JAXFACE_TRACEBACK=1 for the traceback)",
+                  file=sys.stderr)
+            return 3
 
 
 if __name__ == "__main__":

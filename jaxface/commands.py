@@ -10,14 +10,36 @@ import time
 import numpy as np
 
 
+def _number(kind, lo, strict):
+    """An argparse type: a finite ``kind`` >= ``lo`` (> ``lo`` when ``strict``)."""
+    def conv(text):
+        try:
+            v = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not np.isfinite(v) or v < lo or (strict and v == lo):
+            op = ">" if strict else ">="
+            raise argparse.ArgumentTypeError(f"expected a number {op} {lo:g}, got {text}")
+        return v
+    conv.__name__ = kind.__name__
+    return conv
+
+
+POS_FLOAT = _number(float, 0.0, True)
+NONNEG_FLOAT = _number(float, 0.0, False)
+POS_INT = _number(int, 0, True)
+NONNEG_INT = _number(int, 0, False)
+
+
 def _add_rbf_args(p):
     from .kernels import KERNELS
 
     p.add_argument("--method", default="rbf", help="reconstruction method (default: rbf)")
     p.add_argument("--kernel", default="linear", help=f"RBF kernel: {', '.join(KERNELS)}")
-    p.add_argument("--epsilon", type=float, default=None,
+    p.add_argument("--epsilon", type=POS_FLOAT, default=None,
                    help="shape parameter of gaussian/multiquadric/... kernels (1/mesh units)")
-    p.add_argument("--smoothing", type=float, default=0.0, help="RBF smoothing >= 0")
+    p.add_argument("--smoothing", type=NONNEG_FLOAT, default=0.0, help="RBF smoothing >= 0")
     p.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
                    help="neutral frame (default 0; auto: the most complete frame closest to "
                         "the take's rest shape, reported)")
@@ -25,10 +47,10 @@ def _add_rbf_args(p):
                    help="markers are already in mesh space: skip the cross-mapping RBF")
     p.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
                    help="onering: which motion V_j Eq. 5 subtracts (default neutral)")
-    p.add_argument("--iterations", type=int, default=None, help="onering smooth: iterations k")
+    p.add_argument("--iterations", type=POS_INT, default=None, help="onering smooth: iterations k")
     p.add_argument("--apply", choices=["auto", "folded", "sparse"], default=None,
                    help="onering: folded dense operator or sparse ring average per frame")
-    p.add_argument("--blend-width", type=float, default=None,
+    p.add_argument("--blend-width", type=POS_FLOAT, default=None,
                    help="regions: seam blend band width in mesh units (default 0: hard borders)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -49,7 +71,7 @@ def _take_args(p, what="take"):
     p.add_argument("--units", default=None,
                    help=f"the {what}'s units (mm, cm, m): needed where the file has none, and "
                         "overrides what it says")
-    p.add_argument("--fps", type=float, default=None,
+    p.add_argument("--fps", type=POS_FLOAT, default=None,
                    help=f"the {what}'s frame rate: needed where the file has none (a CSV "
                         "without a Time column), and overrides what it says")
 
@@ -261,16 +283,13 @@ def cmd_convert(a) -> int:
 def cmd_rig_fit(a) -> int:
 
     from . import load_mesh
-    from .errors import JaxfaceError
     from .rigfit import fit_rig
 
     mesh = load_mesh(a.mesh)
     take = read_take_args(a.take, a)
-    try:
-        with open(a.landmarks) as fh:
-            lm = json.load(fh)
-    except (OSError, json.JSONDecodeError) as exc:
-        raise JaxfaceError(f"landmarks: cannot read {a.landmarks} ({exc})") from None
+    from .io.files import read_json
+
+    lm = read_json(a.landmarks, "landmarks")
     lm = lm.get("markers", lm) if isinstance(lm, dict) else lm
     rig, rep = fit_rig(mesh, take, lm, mesh_units=a.mesh_units, neutral_frame=a.neutral_frame,
                        suspect_mm=a.suspect_mm)

@@ -17,8 +17,6 @@ region borders** other than the lips (relative to the truth's own motion across 
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 from .errors import JaxfaceError
@@ -225,8 +223,9 @@ def format_summary(r: dict) -> str:
 
 
 def load_region_masks(path) -> dict:
-    with open(path) as fh:
-        d = json.load(fh)
+    from .io.files import read_json
+
+    d = read_json(path, "region-mask")
     if not isinstance(d, dict):
         raise JaxfaceError(f"region-mask: {path} must map region names to vertex lists")
     return d

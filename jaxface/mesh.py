@@ -201,6 +201,9 @@ def _read_obj(path: str) -> Mesh:
                     idx = []
                     for tok in line.split()[1:]:
                         i = int(tok.split("/")[0])
+                        if i == 0:
+                            raise FileFormatError(f"{path}:{lineno}: face index 0 (OBJ counts "
+                                                  "vertices from 1)")
                         idx.append(i - 1 if i > 0 else len(verts) + i)
                     if len(idx) < 3:
                         raise FileFormatError(f"{path}:{lineno}: face needs at least 3 corners")
@@ -215,27 +218,54 @@ def _read_obj(path: str) -> Mesh:
     F = np.full((len(faces), k), -1, np.int64)
     for i, f in enumerate(faces):
         F[i, : len(f)] = f
-    return Mesh(np.asarray(verts), F)
+    try:
+        return Mesh(np.asarray(verts), F)
+    except JaxfaceError as exc:
+        raise FileFormatError(f"{path}: {exc}") from None
+
+
+_VTK_READER = r"""
+import sys
+import numpy as np
+import pyvista as pv
+data = pv.read(sys.argv[1])
+if not isinstance(data, pv.PolyData):
+    data = data.extract_surface()
+np.savez(sys.argv[2], points=np.asarray(data.points, np.float64),
+         faces=np.asarray(data.faces, np.int64))
+"""
 
 
 def _read_pyvista(path: str) -> Mesh:
-    import pyvista as pv
+    """Read a PLY / VTK / VTP / STL file with PyVista in a child process: VTK's readers can
+    crash (a binary PLY cut short is a segmentation fault) or fill the terminal with log lines
+    on a corrupt file; here either ends as one :class:`FileFormatError`."""
+    from .io.files import check_input, read_in_child
 
+    check_input(path, "mesh")
+    z = read_in_child(_VTK_READER, path, "mesh")
+    points, flat = z["points"], z["faces"]
+    if points.size == 0:
+        raise FileFormatError(f"{path}: not a readable mesh (no points)")
     try:
-        data = pv.read(path)
-    except Exception as exc:  # noqa: BLE001 - pyvista raises many kinds
-        raise FileFormatError(f"{path}: PyVista could not read the mesh ({exc})") from None
-    if not isinstance(data, pv.PolyData):
-        data = data.extract_surface()
-    return mesh_from_polydata(data)
+        return mesh_from_arrays(points, flat)
+    except JaxfaceError as exc:
+        raise FileFormatError(f"{path}: {exc}") from None
 
 
 def mesh_from_polydata(data) -> Mesh:
     """Convert a ``pyvista.PolyData`` (polygon cells) into a :class:`Mesh`."""
-    flat = np.asarray(data.faces)
+    return mesh_from_arrays(np.asarray(data.points, np.float64), np.asarray(data.faces))
+
+
+def mesh_from_arrays(points, flat) -> Mesh:
+    """A :class:`Mesh` from points and VTK's flat cell array ``[n, i0, ..., n, ...]``."""
+    flat = np.asarray(flat, np.int64)
     polys, i = [], 0
     while i < flat.size:
         n = int(flat[i])
+        if n < 1 or i + 1 + n > flat.size:
+            raise FileFormatError("mesh: the polygon list is corrupt")
         polys.append(flat[i + 1 : i + 1 + n])
         i += n + 1
     if not polys:
@@ -244,15 +274,16 @@ def mesh_from_polydata(data) -> Mesh:
     F = np.full((len(polys), k), -1, np.int64)
     for j, p in enumerate(polys):
         F[j, : len(p)] = p
-    return Mesh(np.asarray(data.points, np.float64), F)
+    return Mesh(np.asarray(points, np.float64), F)
 
 
 def load_mesh(path: str | os.PathLike) -> Mesh:
     """Read a face mesh. OBJ is parsed directly (vertex order kept exactly, including vertices
     that no face uses); PLY, VTK/VTP and STL go through PyVista."""
+    from .io.files import check_input
+
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise JaxfaceError(f"mesh: file not found: {path}")
+    check_input(path, "mesh")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".obj":
         return _read_obj(path)

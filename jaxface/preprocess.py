@@ -46,6 +46,20 @@ def trim_empty(take):
     return take.frames(first, last), first, take.n_frames - last
 
 
+_FLAGS = {"spike_speed": "--spike-speed", "max_gap": "--max-gap", "filter_hz": "--filter-hz",
+          "stabilize_smooth_hz": "--stabilize-smooth"}
+
+
+def _positive(val, key: str) -> float:
+    """``val`` as a finite number > 0, or a :class:`JaxfaceError` naming ``key`` (and its
+    command-line flag)."""
+    ok = isinstance(val, int | float | np.integer | np.floating) and not isinstance(val, bool)
+    if not ok or not (np.isfinite(val) and val > 0):
+        raise JaxfaceError(f"{key} ({_FLAGS.get(key, key)}): expected a number > 0, got "
+                           f"{val!r}")
+    return float(val)
+
+
 def parse_frame_range(spec, n_frames: int | None = None, what: str = "frames"):
     """``START:END`` (END exclusive, either may be empty) or a [start, stop] pair -> (a, b)."""
     try:
@@ -85,6 +99,12 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
     ``stabilize``: ``"auto"`` (the most rigid subset of the rig's markers, jaw, chin, lip and
     cheek markers left out), ``"auto:all"`` (any marker), ``"rig"`` (the rig's ``stabilize``
     list) or comma-separated marker names. ``neutral_frame``: a frame number or ``"auto"``."""
+    for key, val in (("spike_speed", spike_speed), ("max_gap", max_gap),
+                     ("filter_hz", filter_hz), ("stabilize_smooth_hz", stabilize_smooth_hz)):
+        if val is not None:
+            _positive(val, key)
+    if fill not in (None, "linear", "cubic", "rigid"):
+        raise JaxfaceError(f"fill: expected 'linear', 'cubic' or 'rigid', got {fill!r}")
     notes = []
     if frames is not None:
         a, b = parse_frame_range(frames, take.n_frames)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import JaxfaceError, RigError
+from .errors import RigError
 from .units import normalize_unit
 
 RIG_FORMAT = "jaxface-rig"
@@ -219,21 +219,54 @@ def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig")
         if isinstance(a, bool) or not isinstance(a, int | dict):
             raise RigError(
                 f"{source}: marker {name!r}: expected a vertex index or "
-                f'{{"face": F, "bary": [...]}}, got {a!r}'
+                f'{{"face": F, "bary": [...]}}, got {_short(a)}'
             )
         if isinstance(a, int):
-            rows.append(([a], [1.0]))
+            rows.append(([_index(a, source, name, "vertex index")], [1.0]))
         elif "face" in a:
-            bary = [float(x) for x in a.get("bary", [])]
+            bary = _numbers(a.get("bary"), source, name, "bary")
+            if not bary:
+                raise RigError(f"{source}: marker {name!r}: 'bary' must list the face corners' "
+                               "weights, got none")
+            fi = a["face"]
             if faces is None:
-                pending[name] = (a["face"], bary)
-                rows.append(([0] * len(bary), [1.0 / max(len(bary), 1)] * len(bary)))
+                pending[name] = (_index(fi, source, name, "face"), bary)
+                rows.append(([0] * len(bary), [1.0 / len(bary)] * len(bary)))
             else:
-                rows.append(_face_anchor(name, a["face"], bary, faces, source))
+                rows.append(_face_anchor(name, fi, bary, faces, source))
         elif "vertices" in a:
-            rows.append(([int(i) for i in a["vertices"]], [float(x) for x in a["weights"]]))
+            if "weights" not in a:
+                raise RigError(f"{source}: marker {name!r}: 'vertices' needs 'weights' "
+                               "(one per vertex)")
+            vs = a["vertices"]
+            if not isinstance(vs, list) or not vs:
+                raise RigError(f"{source}: marker {name!r}: 'vertices' must be a non-empty list "
+                               f"of vertex indices, got {_short(vs)}")
+            rows.append(([_index(i, source, name, "vertices") for i in vs],
+                         _numbers(a["weights"], source, name, "weights")))
         else:
             raise RigError(f"{source}: marker {name!r}: expected 'face'+'bary' or a vertex index")
+    regions = d.get("regions")
+    if regions is not None and not (isinstance(regions, dict)
+                                    and all(isinstance(v, dict) for v in regions.values())):
+        raise RigError(f"{source}: 'regions' must be an object of region name -> object, got "
+                       f"{_short(regions)}")
+    stab = d.get("stabilize")
+    if stab is not None and not (isinstance(stab, list)
+                                 and all(isinstance(v, str) for v in stab)):
+        raise RigError(f"{source}: 'stabilize' must be a list of marker names, got "
+                       f"{_short(stab)}")
+    pinned = d.get("pinned")
+    if pinned is not None:
+        if not isinstance(pinned, dict):
+            raise RigError(f"{source}: 'pinned' must be an object such as "
+                           f'{{"still": [vertex, ...]}}, got {_short(pinned)}')
+        still = pinned.get("still", [])
+        if not isinstance(still, list):
+            raise RigError(f"{source}: 'pinned.still' must be a list of vertex indices, got "
+                           f"{_short(still)}")
+        for i in still:
+            _index(i, source, "pinned.still", "vertex index")
     idx, w = _pack(rows)
     known = {"format", "version", "units", "markers", "regions", "stabilize", "pinned", "mesh"}
     return Rig(
@@ -241,12 +274,42 @@ def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig")
         idx,
         w,
         units=d["units"],
-        regions=d.get("regions"),
-        stabilize=d.get("stabilize"),
-        pinned=d.get("pinned"),
+        regions=regions,
+        stabilize=stab,
+        pinned=pinned,
         extra={k_: v for k_, v in d.items() if k_ not in known},
         face_anchors=pending,
     )
+
+
+def _short(v) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+#: vertex and face indices above this are refused (they would not fit the int32 layouts)
+MAX_INDEX = 2**31 - 1
+
+
+def _index(v, source, name, what) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_INDEX:
+        raise RigError(f"{source}: marker {name!r}: {what} must be an integer from 0 to "
+                       f"{MAX_INDEX}, got {_short(v)}")
+    return v
+
+
+def _numbers(v, source, name, what) -> list[float]:
+    if not isinstance(v, list) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in v):
+        raise RigError(f"{source}: marker {name!r}: {what!r} must be a list of numbers, got "
+                       f"{_short(v)}")
+    try:
+        out = [float(x) for x in v]
+    except OverflowError:
+        out = [float("inf")]
+    if not all(np.isfinite(out)):
+        raise RigError(f"{source}: marker {name!r}: {what!r} holds a value that is not finite")
+    return out
 
 
 def _face_anchor(name, fi, bary, faces, source):
@@ -277,14 +340,16 @@ def _pack(rows):
 
 def load_rig(path: str | os.PathLike, mesh=None) -> Rig:
     """Read a rig JSON file. Pass ``mesh`` when markers use ``{"face", "bary"}`` anchors."""
+    from .io.files import read_text
+
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise JaxfaceError(f"rig: file not found: {path}")
+    text = read_text(path, "rig")
     try:
-        with open(path) as fh:
-            d = json.load(fh)
+        d = json.loads(text)
     except json.JSONDecodeError as exc:
         raise RigError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise RigError(f"{path}: not a rig (JSON nested too deeply)") from None
     rig = rig_from_dict(d, None if mesh is None else mesh.faces, source=path)
     if mesh is not None:
         rig.check_mesh(mesh.n_vertices)

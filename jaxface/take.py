@@ -27,8 +27,8 @@ class Take:
         m = np.asarray(self.markers)
         if m.ndim != 3 or m.shape[2] != 3:
             raise JaxfaceError(f"take.markers: expected shape (T, M, 3), got {m.shape}")
-        if not np.issubdtype(m.dtype, np.number):
-            raise JaxfaceError(f"take.markers: expected a float array, got dtype {m.dtype}")
+        if not np.issubdtype(m.dtype, np.number) or np.iscomplexobj(m):
+            raise JaxfaceError(f"take.markers: expected a real float array, got dtype {m.dtype}")
         if m.shape[0] == 0:
             raise JaxfaceError("take.markers: expected at least one frame, got 0")
         m = np.ascontiguousarray(m, dtype=np.float32)
@@ -46,7 +46,10 @@ class Take:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise JaxfaceError(f"take.names: duplicate marker names {dup}")
-        fps = float(self.fps)
+        try:
+            fps = float(self.fps)
+        except (TypeError, ValueError):
+            fps = float("nan")
         if not np.isfinite(fps) or fps <= 0:
             raise JaxfaceError(f"take.fps: expected a positive frame rate, got {self.fps!r}")
         m.setflags(write=False)

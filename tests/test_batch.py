@@ -10,6 +10,7 @@ import pytest
 import jaxface
 from jaxface.batch import load_manifest, run_batch
 from jaxface.io import save_take
+from jaxface.io.files import _HOST
 from jaxface.mesh import save_obj
 
 from .conftest import RENDER_PROBLEM
@@ -73,13 +74,30 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
     assert any(n.startswith("operator-") for n in os.listdir(day / ".jaxface-cache"))
     # a half-written take (killed run: only a temp file, or a stale output) is redone
     os.remove(out / "t2.h5")
-    (out / ".t2.h5.partial-xyz").write_bytes(b"half")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a process id that no longer runs: a killed writer's partial is stale
+    stale = out / f".t2.partial-{_HOST}-{dead.pid}-0123456789ab.h5"
+    stale.write_bytes(b"half")
+    live = out / f".t2.partial-{_HOST}-{os.getpid()}-0123456789ab.h5"
+    live.write_bytes(b"being written")  # a running writer's partial stays
     with h5py.File(out / "t0.h5", "r+") as f:
         f["animation/vertices"].attrs["input_sha256"] = "stale"
+    # t1's data bytes damaged after it completed: the sidecar checksum no longer matches
+    with h5py.File(out / "t1.h5", "r") as f:
+        at = f["animation/vertices"].id.get_chunk_info(0).byte_offset + 100
+    with open(out / "t1.h5", "r+b") as fh:
+        fh.seek(at)
+        b = fh.read(1)
+        fh.seek(at)
+        fh.write(bytes([b[0] ^ 0xFF]))
+    with h5py.File(out / "t1.h5", "r") as f:  # still a readable file, with a changed vertex
+        f["animation/vertices"][0]
     s3 = run_batch(day / "m.toml", out, workers=1, progress=False)
-    assert {r["take"]: r["status"] for r in s3["takes"]} == {"t0": "done", "t1": "skipped",
+    assert {r["take"]: r["status"] for r in s3["takes"]} == {"t0": "done", "t1": "done",
                                                            "t2": "done"}
-    assert not list(out.glob(".t2.h5.partial-*"))  # the killed run's temp file is cleared
+    assert not stale.exists() and live.exists()
+    live.unlink()
+    assert (out / "t1.h5.sha256").read_text().split()[1] == "t1.h5"
     # a take whose markers the rig lacks fails alone, named in the summary
     t = demo.take.frames(0, 20)
     save_take(day / "takes" / "t9.trc", t.select(t.names[:-3]))

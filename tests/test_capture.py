@@ -75,7 +75,7 @@ def test_motive_and_qualisys_csv(tmp_path):
 
 def test_reader_errors(tmp_path):
     (tmp_path / "bad.c3d").write_bytes(b"not a c3d file at all" * 10)
-    with pytest.raises(jaxface.FileFormatError, match="not a readable C3D file"):
+    with pytest.raises(jaxface.FileFormatError, match="not a C3D file"):
         jaxface.load_take(tmp_path / "bad.c3d")
     (tmp_path / "a.csv").write_text("Frame,Time,A_X,A_Y\n1,0,1,2\n")
     with pytest.raises(ValueError, match="marker 'A' lacks a Y or Z column|does not follow"):
@@ -448,7 +448,7 @@ def test_other_labs_csv_trimmed_with_flags(tmp_path, demo, capsys):
     np.testing.assert_array_equal(h.markers, back.markers[10:20])
     for bad, msg in ((["--frames", "abc"], "--frames: expected START:END"),
                      (["--frames", "20:10"], "0 <= START < END"),
-                     (["--fps", "0"], "--fps: expected a frame rate > 0"),
+                     (["--fps", "0"], "--fps: expected a number > 0"),
                      (["--units", "furlong"], "--units")):
         assert main(["convert", str(tmp_path / "g.trc"), str(tmp_path / "x.h5"), *bad]) == 2
         assert msg in capsys.readouterr().err

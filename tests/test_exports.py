@@ -126,7 +126,7 @@ def test_export_errors(result, tmp_path, capsys):
         f.attrs["fps"] = 60.0
     assert main(["export", str(tmp_path / "noanim.h5"), "--format", "pc2", "-o",
                  str(tmp_path / "x.pc2")]) == 2
-    assert "no /animation/vertices" in capsys.readouterr().err
+    assert "/mesh/vertices is missing" in capsys.readouterr().err
 
 
 def _have_consumers():

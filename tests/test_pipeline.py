@@ -283,7 +283,7 @@ def test_write_failure_propagates_and_leaves_no_file(tmp_path, demo, demo_rec, m
         raise OSError("disk full (simulated)")
 
     monkeypatch.setattr(h5.ResultWriter, "write", fail)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(jaxface.JaxfaceError, match=r"could not write .*o\.h5 \(disk full"):
         demo_rec.reconstruct_to_h5(demo.take, tmp_path / "o.h5")
     assert not list(tmp_path.iterdir())
 

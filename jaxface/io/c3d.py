@@ -6,12 +6,14 @@ Analog data is ignored.
 from __future__ import annotations
 
 import os
+import struct
 
 import numpy as np
 
 from ..errors import FileFormatError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
+from .files import check_elements, check_input, clean_coordinates, read_in_child
 
 
 def _ezc3d():
@@ -22,44 +24,109 @@ def _ezc3d():
     return ezc3d
 
 
+def c3d_header(path: str) -> dict:
+    """What a C3D file's 512-byte header declares: ``points``, ``analog`` (samples per frame),
+    ``frames`` (last - first + 1), ``float`` (scale < 0), ``data_start`` (byte offset) and
+    ``data_bytes`` (the 3-D and analog data the header promises), checked against the file."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+        if len(head) < 512 or head[1] != 0x50:
+            raise FileFormatError(f"{path}: not a C3D file (no 512-byte header with key 0x50)")
+        pblock = head[0]
+        fh.seek(max(0, pblock - 1) * 512)
+        ph = fh.read(4)
+    proc = ph[3] if len(ph) == 4 else 84
+    if proc == 86:
+        order = ">"  # MIPS / SGI
+    elif proc in (83, 84, 85):
+        order = "<"  # Intel (DEC floats differ, but the integers read alike)
+    else:
+        raise FileFormatError(f"{path}: C3D parameter section has processor type {proc}, "
+                              "expected 84 (Intel), 85 (DEC) or 86 (MIPS)")
+    n, analog, first, last = struct.unpack(order + "hHHH", head[2:10])
+    (scale,) = struct.unpack(order + "f", head[12:16])
+    data_block, analog_per_frame = struct.unpack(order + "HH", head[16:20])
+    if proc == 85:
+        scale = -1.0 if head[15 if order == "<" else 12] & 0x80 else 1.0
+    if n < 0:
+        raise FileFormatError(f"{path}: C3D header declares {n} points")
+    frames = max(0, last - first + 1)
+    word = 4 if scale < 0 else 2
+    data_start = max(0, data_block - 1) * 512
+    data_bytes = frames * (n * 4 + analog) * word
+    if data_start + data_bytes > size:
+        have = (size - data_start) // max(1, (n * 4 + analog) * word)
+        raise FileFormatError(
+            f"{path}: truncated C3D file: its header declares {frames} frames of {n} points "
+            f"({data_start + data_bytes:,} bytes), the file has {size:,} bytes "
+            f"(about {max(0, have)} frames)")
+    check_elements((frames, n, 4), 8, f"{path}: C3D")
+    return {"points": n, "analog": analog, "frames": frames, "float": scale < 0,
+            "data_start": data_start, "data_bytes": data_bytes}
+
+
+#: run in a child process (ezc3d crashes on some corrupt files); saves what read_c3d needs
+_CHILD = r"""
+import sys
+import numpy as np
+import ezc3d
+c = ezc3d.c3d(sys.argv[1])
+pt = c["parameters"].get("POINT", {})
+labels = list(pt.get("LABELS", {}).get("value", []))
+pts = np.asarray(c["data"]["points"], np.float64)
+n = pts.shape[1] if pts.ndim == 3 else 0
+k = 2
+while len(labels) < n and f"LABELS{k}" in pt:  # labels beyond 255 go on in LABELS2, ...
+    labels += list(pt[f"LABELS{k}"]["value"])
+    k += 1
+units = (pt.get("UNITS", {}).get("value", [""]) or [""])[0]
+rate = np.atleast_1d(np.asarray(pt.get("RATE", {}).get("value", [0]), np.float64)).ravel()
+res = c["data"].get("meta_points", {}).get("residuals")
+res = np.zeros(0) if res is None else np.asarray(res, np.float64)
+np.savez(sys.argv[2], points=pts, labels=np.array([str(s) for s in labels], dtype=str),
+         units=np.array(str(units)), rate=rate, residuals=res)
+"""
+
+
 def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
     path = os.fspath(path)
-    ezc3d = _ezc3d()
-    try:
-        c = ezc3d.c3d(path)
-    except Exception as exc:  # noqa: BLE001 - ezc3d raises plain RuntimeErrors
-        raise FileFormatError(f"{path}: not a readable C3D file ({exc})") from None
-    pt = c["parameters"].get("POINT", {})
-    labels = list(pt.get("LABELS", {}).get("value", []))
-    pts = np.asarray(c["data"]["points"])
+    check_input(path, "take")
+    _ezc3d()  # a clear message when the package is missing
+    declared = c3d_header(path)
+    z = read_in_child(_CHILD, path, "C3D file")
+    pts, labels = z["points"], [str(x) for x in z["labels"]]
     n = pts.shape[1] if pts.ndim == 3 else 0
     if n == 0:
         raise FileFormatError(f"{path}: the C3D file holds no 3-D points")
-    if len(labels) < n:
-        # labels beyond 255 continue in LABELS2, LABELS3, ...
-        k = 2
-        while len(labels) < n and f"LABELS{k}" in pt:
-            labels += list(pt[f"LABELS{k}"]["value"])
-            k += 1
-    labels = [str(s).strip() for s in labels[:n]]
+    labels = [s.strip() for s in labels[:n]]
     if len(labels) < n or any(not s for s in labels):
         raise FileFormatError(
             f"{path}: the C3D file has {n} points but {sum(bool(s) for s in labels)} labels "
             "(POINT:LABELS); unlabelled points cannot be matched to a rig"
         )
-    unit = units or (pt.get("UNITS", {}).get("value", [""]) or [""])[0]
+    unit = units or str(z["units"])
     if not unit:
         raise MissingInfoError(f"{path}: no POINT:UNITS; pass units='mm' (or cm, m)", "units")
     unit = normalize_unit(str(unit).strip(), f"{path}: POINT:UNITS")
-    rate = pt.get("RATE", {}).get("value", [0])
+    rate = [float(x) for x in z["rate"]]
     fps = float(rate[0]) if len(rate) else 0.0
-    if not fps > 0:
+    if not (np.isfinite(fps) and fps > 0):
         raise FileFormatError(f"{path}: POINT:RATE is {rate!r}, expected a positive frame rate")
-    xyz = pts[:3].transpose(2, 1, 0).astype(np.float32)  # (T, M, 3)
-    res = c["data"].get("meta_points", {}).get("residuals")
-    if res is not None and np.size(res):
-        r = np.asarray(res)[0].T  # (T, M)
+    if pts.shape[2] < declared["frames"]:
+        raise FileFormatError(f"{path}: truncated C3D file: its header declares "
+                              f"{declared['frames']} frames, {pts.shape[2]} could be read")
+    if pts.shape[2] == 0:
+        raise FileFormatError(f"{path}: the C3D file holds no frames")
+    if len(set(labels)) < len(labels):
+        dup = sorted({s for s in labels if labels.count(s) > 1})
+        raise FileFormatError(f"{path}: POINT:LABELS names {dup} more than once")
+    xyz = pts[:3].transpose(2, 1, 0).astype(np.float64)  # (T, M, 3)
+    res = z["residuals"]
+    if res.size and res.size % (n * pts.shape[2]) == 0:
+        r = res.reshape(-1, n, pts.shape[2])[0].T  # (T, M)
         xyz[(r < 0) | np.isnan(r)] = np.nan
+    xyz = clean_coordinates(xyz, unit, path)
     return Take(xyz, tuple(labels), fps, unit, {"source": path, "format": "c3d"})
 
 

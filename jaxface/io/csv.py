@@ -26,9 +26,10 @@ import re
 
 import numpy as np
 
-from ..errors import FileFormatError, MissingInfoError
+from ..errors import FileFormatError, JaxfaceError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
+from .files import check_input, clean_coordinates, one_line
 
 _AXIS = re.compile(r"^(.*?)[ _.:\-]?([XYZxyz])$")
 
@@ -53,16 +54,26 @@ def _floats(cells, path, lineno):
 def read_csv(path: str | os.PathLike, units: str | None = None, fps: float | None = None
              ) -> Take:
     path = os.fspath(path)
+    check_input(path, "take")
     try:
         with open(path, encoding="utf-8-sig", errors="replace") as fh:
             text = fh.read()
     except OSError as exc:
-        raise FileFormatError(f"{path}: cannot read ({exc})") from None
+        raise FileFormatError(f"{path}: cannot read ({one_line(exc)})") from None
+    if "\0" in text[:65536]:
+        raise FileFormatError(f"{path}: a binary file, not a CSV file")
     if not text.strip():
         raise FileFormatError(f"{path}: empty file")
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise JaxfaceError(f"fps: expected a frame rate > 0, got {fps!r}")
     first = next((ln for ln in text.splitlines() if ln.strip()), "")
     delim = max(("\t", ";", ","), key=first.count) if any(d in first for d in "\t;,") else ","
-    rows = list(csv.reader(io.StringIO(text), delimiter=delim))
+    try:
+        rows = list(csv.reader(io.StringIO(text), delimiter=delim))
+    except csv.Error as exc:
+        raise FileFormatError(f"{path}: not a readable CSV file ({exc})") from None
+    if not rows:
+        raise FileFormatError(f"{path}: empty file")
     if rows and rows[0] and rows[0][0].strip() == "Format Version":
         return _read_motive(path, rows, units)
     if any(r and r[0].strip().upper() == "MARKER_NAMES" for r in rows[:20]):
@@ -106,7 +117,7 @@ def _read_wide(path, rows, units, fps):
     if not data:
         raise FileFormatError(f"{path}: no data rows")
     T, M = len(data), len(names)
-    out = np.full((T, M, 3), np.nan, np.float32)
+    out = np.full((T, M, 3), np.nan, np.float64)
     times = []
     for t, (lineno, r) in enumerate(data):
         if len(r) < len(header):
@@ -118,22 +129,29 @@ def _read_wide(path, rows, units, fps):
             times.append(_floats([r[time_col]], path, lineno)[0])
     if fps is None:
         if len(times) >= 2 and np.all(np.isfinite(times)) and times[1] > times[0]:
-            fps = float(np.round(1.0 / np.median(np.diff(times)), 3))
+            with np.errstate(divide="ignore"):
+                fps = float(np.round(1.0 / np.median(np.diff(times)), 3))
         else:
             raise MissingInfoError(f"{path}: no Time column to take the frame rate from; "
                                    "pass fps=", "fps")
     if units is None:
         raise MissingInfoError(f"{path}: CSV has no units; pass units='mm' (or cm, m)", "units")
-    return Take(out, tuple(names), fps, normalize_unit(units, "units"),
+    units = normalize_unit(units, "units")
+    if not (np.isfinite(fps) and fps > 0):
+        raise FileFormatError(f"{path}: the Time column gives a frame rate of {fps:g}; "
+                              "pass fps=")
+    return Take(clean_coordinates(out, units, path), tuple(names), fps, units,
                 {"source": path, "format": "csv"})
 
 
 def _read_motive(path, rows, units):
     meta = rows[0]
     kv = {meta[i].strip(): meta[i + 1].strip() for i in range(0, len(meta) - 1, 2)}
-    fps = float(kv.get("Export Frame Rate") or kv.get("Capture Frame Rate") or 0)
-    if not fps > 0:
-        raise FileFormatError(f"{path}:1: Motive header lacks 'Export Frame Rate'")
+    raw = kv.get("Export Frame Rate") or kv.get("Capture Frame Rate") or ""
+    fps = _number(raw)
+    if not (np.isfinite(fps) and fps > 0):
+        raise FileFormatError(f"{path}:1: Motive 'Export Frame Rate' is {raw!r}, expected a "
+                              "positive frame rate")
     u = kv.get("Length Units") or units
     if not u:
         raise MissingInfoError(f"{path}: Motive export has no 'Length Units'; pass units=",
@@ -160,18 +178,28 @@ def _read_motive(path, rows, units):
         if typ[c].strip() != "Marker" or kind[c].strip() != "Position":
             continue
         nm = name[c].strip().split(":")[-1]
+        ax = axis[c].strip().upper()
+        if ax not in ("X", "Y", "Z"):
+            raise FileFormatError(f"{path}:{hdr + 1}: column {c + 1} of marker {nm!r} is "
+                                  f"{axis[c]!r}, expected X, Y or Z")
         if nm not in cols:
             names.append(nm)
             cols[nm] = [None, None, None]
-        cols[nm]["XYZ".index(axis[c].strip().upper())] = c
+        cols[nm]["XYZ".index(ax)] = c
     if not names:
         raise FileFormatError(f"{path}: Motive export has no Marker position columns")
+    lack = [n for n in names if None in cols[n]]
+    if lack:
+        raise FileFormatError(f"{path}: Motive marker {lack[0]!r} lacks an X, Y or Z column")
     data = [(k + 1, r) for k, r in enumerate(rows[hdr + 1 :], start=hdr + 1) if any(r)]
-    out = np.full((len(data), len(names), 3), np.nan, np.float32)
+    if not data:
+        raise FileFormatError(f"{path}: no data rows")
+    out = np.full((len(data), len(names), 3), np.nan, np.float64)
     for t, (lineno, r) in enumerate(data):
         r = r + [""] * (len(axis) - len(r))
         out[t] = _floats([r[c] for n in names for c in cols[n]], path, lineno).reshape(-1, 3)
-    return Take(out, tuple(names), fps, normalize_unit(u, f"{path}: Length Units"),
+    u = normalize_unit(u, f"{path}: Length Units")
+    return Take(clean_coordinates(out, u, path), tuple(names), fps, u,
                 {"source": path, "format": "motive-csv"})
 
 
@@ -183,7 +211,11 @@ def _read_qualisys(path, rows, units, fps):
         if key == "MARKER_NAMES":
             names = [c.strip() for c in r[1:] if c.strip()]
         elif key == "FREQUENCY":
-            freq = float(r[1])
+            freq = _number(r[1] if len(r) > 1 else "")
+            if not (np.isfinite(freq) and freq > 0):
+                raise FileFormatError(f"{path}:{k + 1}: FREQUENCY is "
+                                      f"{r[1] if len(r) > 1 else ''!r}, expected a positive "
+                                      "frame rate")
         elif names is not None and r and _isnum(r[0]):
             start = k
             break
@@ -198,13 +230,21 @@ def _read_qualisys(path, rows, units, fps):
     if not data:
         raise FileFormatError(f"{path}: no data rows")
     M = len(names)
-    out = np.full((len(data), M, 3), np.nan, np.float32)
+    out = np.full((len(data), M, 3), np.nan, np.float64)
     for t, r in enumerate(data):
         v = _floats(r[: 3 * M] + [""] * max(0, 3 * M - len(r)), path, start + t + 1)
         out[t] = v.reshape(M, 3)
     out[np.all(out == 0, axis=2)] = np.nan  # QTM writes 0,0,0 for a missing marker
-    return Take(out, tuple(names), fps, normalize_unit(units, "units"),
+    units = normalize_unit(units, "units")
+    return Take(clean_coordinates(out, units, path), tuple(names), fps, units,
                 {"source": path, "format": "qualisys-csv"})
+
+
+def _number(s) -> float:
+    try:
+        return float(str(s).strip())
+    except ValueError:
+        return float("nan")
 
 
 def _isnum(s):

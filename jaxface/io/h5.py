@@ -58,13 +58,21 @@ class ResultWriter:
         extra: dict[str, np.ndarray] | None = None,
         chunk_frames: int | None = None,
     ):
-        self.path = os.fspath(path)
-        d = os.path.dirname(os.path.abspath(self.path))
-        if not os.path.isdir(d):
-            raise JaxfaceError(f"output: folder does not exist: {d}")
-        from . import partial_path
+        from .files import check_output, partial_path, sweep_partials
 
+        self.path = check_output(os.fspath(path))
+        sweep_partials(self.path)
+        self.f = None
         self.tmp = partial_path(self.path)
+        try:
+            self._create(rest_vertices, faces, n_frames, units, fps, take, control_points,
+                         attrs, extra, chunk_frames)
+        except BaseException:  # an error or a signal while the partial is created
+            self._discard()
+            raise
+
+    def _create(self, rest_vertices, faces, n_frames, units, fps, take, control_points, attrs,
+                extra, chunk_frames):
         self.f = h5py.File(self.tmp, "w-")  # created fresh (see partial_path)
         f = self.f
         f.attrs["format"] = FORMAT
@@ -132,23 +140,51 @@ class ResultWriter:
             self.dset[start : start + n] = block
         self.written = max(self.written, start + n)
 
+    def _discard(self) -> None:
+        f, self.f = self.f, None
+        try:
+            if f is not None:
+                f.close()
+        except Exception:  # noqa: BLE001 - the partial is removed either way
+            pass
+        finally:
+            if os.path.lexists(self.tmp):
+                os.remove(self.tmp)
+
     def close(self, ok: bool = True) -> None:
+        """Close the file; with ``ok`` rename it to the target, else remove it. The rename
+        happens only after a successful close: a failed flush (a full disk) removes the
+        partial and leaves any old output untouched."""
         if self.f is None:
+            return
+        if not ok:
+            self._discard()
             return
         try:
             self.f.close()
-        finally:
+        except BaseException as exc:
             self.f = None
-            if ok:
-                os.replace(self.tmp, self.path)
-            elif os.path.exists(self.tmp):
+            if os.path.lexists(self.tmp):
                 os.remove(self.tmp)
+            if isinstance(exc, Exception):
+                from .files import one_line
+
+                raise JaxfaceError(f"output: could not finish {self.path} "
+                                   f"({one_line(exc)}); nothing was written") from None
+            raise
+        self.f = None
+        os.replace(self.tmp, self.path)
 
     def __enter__(self):
         return self
 
     def __exit__(self, exc_type, exc, tb):
         self.close(ok=exc_type is None and self.written == self.dset.shape[0])
+        if isinstance(exc, OSError):  # h5py's write errors: one line naming the output
+            from .files import one_line
+
+            raise JaxfaceError(f"output: could not write {self.path} ({one_line(exc)}); "
+                               "nothing was written") from None
         if exc_type is None and not os.path.exists(self.path):
             raise JaxfaceError(
                 f"output: only {self.written} of {self.dset.shape[0]} frames were written; "
@@ -168,36 +204,128 @@ def write_arrays(path, *, vertices, rest_vertices, faces, units, fps, **kw) -> N
 
 
 def _open(path) -> h5py.File:
+    from .files import check_input, one_line
+
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise JaxfaceError(f"file not found: {path}")
+    # no size limit: results are read frame by frame; what is read whole is checked by shape
+    check_input(path, "input", max_bytes=1 << 62)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        raise FileFormatError(f"{path}: not a readable HDF5 file ({exc})") from None
-    if f.attrs.get("format") != FORMAT:
-        f.close()
-        raise FileFormatError(f"{path}: not a jaxface file (root attribute format != 'jaxface')")
-    if int(f.attrs.get("version", -1)) != VERSION:
+        raise FileFormatError(f"{path}: not a readable HDF5 file ({one_line(exc)})") from None
+    try:
+        fmt = _attr_str(f.attrs.get("format"))
+        if fmt != FORMAT:
+            raise FileFormatError(
+                f"{path}: not a jaxface file (root attribute format is {fmt!r}, expected "
+                f"{FORMAT!r})")
         v = f.attrs.get("version")
+        if _attr_int(v) != VERSION:
+            raise FileFormatError(f"{path}: jaxface layout version {v!r}, expected {VERSION}")
+        for key in ("units", "fps"):
+            if key not in f.attrs:
+                raise FileFormatError(f"{path}: root attribute {key!r} is missing")
+    except BaseException:
         f.close()
-        raise FileFormatError(f"{path}: jaxface layout version {v}, expected {VERSION}")
+        raise
     return f
 
 
+def _attr_str(v) -> str | None:
+    if isinstance(v, bytes):
+        try:
+            return v.decode()
+        except UnicodeDecodeError:
+            return None
+    return v if isinstance(v, str) else None
+
+
+def _attr_int(v) -> int | None:
+    if isinstance(v, bool | np.bool_):
+        return None
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating) and float(v).is_integer():
+        return int(v)
+    return None
+
+
+def _attr_fps(v, path, where) -> float:
+    try:
+        fps = float(v)
+    except (TypeError, ValueError):
+        raise FileFormatError(f"{path}: {where} fps is {v!r}, expected a frame rate") from None
+    if not (np.isfinite(fps) and fps > 0):
+        raise FileFormatError(f"{path}: {where} fps is {fps:g}, expected a positive frame rate")
+    return fps
+
+
+def _attr_units(v, path, where) -> str:
+    from ..units import normalize_unit
+
+    u = _attr_str(v)
+    if u is None:
+        raise FileFormatError(f"{path}: {where} units is {v!r}, expected 'mm', 'cm' or 'm'")
+    try:
+        return normalize_unit(u, f"{path}: {where} units")
+    except JaxfaceError as exc:
+        raise FileFormatError(str(exc)) from None
+
+
+def _dataset(f, key, path, *, ndim=None, last=None, kind="f"):
+    """The dataset ``key``, checked: present, a dataset, of ``ndim`` dimensions (the last of
+    size ``last``), of a real float (``kind="f"``) or integer (``"i"``) type."""
+    if key not in f:
+        raise FileFormatError(f"{path}: /{key} is missing")
+    d = f[key]
+    if not isinstance(d, h5py.Dataset):
+        raise FileFormatError(f"{path}: /{key} is a group, expected a dataset")
+    if ndim is not None and (d.ndim != ndim or (last is not None and d.shape[-1] != last)):
+        want = "(" + ", ".join(["N"] * (ndim - 1) + [str(last) if last else "N"]) + ")"
+        raise FileFormatError(f"{path}: /{key} has shape {d.shape}, expected {want}")
+    dk = d.dtype.kind
+    ok = dk == "f" if kind == "f" else dk in "iu" if kind == "i" else True
+    if not ok:
+        want = {"f": "a float", "i": "an integer"}[kind]
+        raise FileFormatError(f"{path}: /{key} has dtype {d.dtype}, expected {want} type")
+    return d
+
+
+def _names(f, key, path, n) -> tuple[str, ...]:
+    d = _dataset(f, key, path, ndim=1, kind="any")
+    if d.dtype.kind not in "OSU":
+        raise FileFormatError(f"{path}: /{key} has dtype {d.dtype}, expected strings")
+    if d.shape[0] != n:
+        raise FileFormatError(f"{path}: /{key} holds {d.shape[0]} names for {n} markers")
+    out = []
+    for v in d[()]:
+        try:
+            out.append(v.decode() if isinstance(v, bytes) else str(v))
+        except UnicodeDecodeError:
+            raise FileFormatError(f"{path}: /{key} holds a name that is not UTF-8") from None
+    return tuple(out)
+
+
 def read_take(path) -> Take:
+    from .files import check_elements, clean_coordinates
+
     with _open(path) as f:
-        if "take" not in f or "markers" not in f["take"]:
+        if "take" not in f or not isinstance(f["take"], h5py.Group) or "markers" not in f["take"]:
             raise FileFormatError(f"{path}: no /take/markers in this jaxface file")
         g = f["take"]
-        names = [n.decode() if isinstance(n, bytes) else str(n) for n in g["names"][()]]
-        return Take(
-            g["markers"][()],
-            tuple(names),
-            float(g.attrs.get("fps", f.attrs["fps"])),
-            str(g.attrs.get("units", f.attrs["units"])),
-            {"source": os.fspath(path), "format": "h5"},
-        )
+        m = _dataset(f, "take/markers", path, ndim=3, last=3)
+        check_elements(m.shape, 4, f"{path}: /take/markers")
+        if m.shape[0] == 0 or m.shape[1] == 0:
+            raise FileFormatError(f"{path}: /take/markers has shape {m.shape}, expected at "
+                                  "least one frame and one marker")
+        names = _names(f, "take/names", path, m.shape[1])
+        fps = _attr_fps(g.attrs.get("fps", f.attrs["fps"]), path, "/take")
+        units = _attr_units(g.attrs.get("units", f.attrs["units"]), path, "/take")
+        markers = clean_coordinates(m[()], units, os.fspath(path))
+        try:
+            return Take(markers, names, fps, units, {"source": os.fspath(path), "format": "h5"})
+        except JaxfaceError as exc:
+            raise FileFormatError(f"{path}: {exc}") from None
 
 
 def write_take(path, take: Take) -> None:
@@ -243,7 +371,11 @@ class Result:
     def attrs(self) -> dict:
         a = dict(self.vertices.attrs)
         if "params" in a:
-            a["params"] = json.loads(a["params"])
+            try:
+                a["params"] = json.loads(a["params"])
+            except (TypeError, ValueError):
+                raise FileFormatError(f"{self.path}: /animation/vertices attribute params is "
+                                      "not JSON") from None
         return a
 
     def close(self):
@@ -256,16 +388,54 @@ class Result:
         self.close()
 
 
-def open_result(path) -> Result:
+def open_result(path, *, animation: bool = True) -> Result:
+    """Open a jaxface result, checking its layout first: ``/mesh/vertices`` (V, 3) finite
+    floats, ``/mesh/faces`` (F, K>=3) integers indexing them, and (``animation``)
+    ``/animation/vertices`` (T>=1, V, 3) floats."""
     f = _open(path)
-    return Result(os.fspath(path), f, str(f.attrs["units"]), float(f.attrs["fps"]))
+    p = os.fspath(path)
+    try:
+        units = _attr_units(f.attrs["units"], p, "root")
+        fps = _attr_fps(f.attrs["fps"], p, "root")
+        rest = _dataset(f, "mesh/vertices", p, ndim=2, last=3)
+        V = rest.shape[0]
+        if V == 0:
+            raise FileFormatError(f"{p}: /mesh/vertices holds no vertices")
+        faces = _dataset(f, "mesh/faces", p, ndim=2, kind="i")
+        if faces.shape[0] == 0 or faces.shape[1] < 3:
+            raise FileFormatError(f"{p}: /mesh/faces has shape {faces.shape}, expected (F>=1, "
+                                  "K>=3)")
+        from .files import check_elements
+
+        check_elements(faces.shape, 8, f"{p}: /mesh/faces")
+        check_elements(rest.shape, 8, f"{p}: /mesh/vertices")
+        fv = faces[()]
+        if fv.max() >= V or fv.min() < -1:
+            bad = int(fv.max()) if fv.max() >= V else int(fv.min())
+            raise FileFormatError(f"{p}: /mesh/faces indexes vertex {bad}, expected 0 to "
+                                  f"{V - 1} (or -1 as padding)")
+        if not np.isfinite(rest[()]).all():
+            raise FileFormatError(f"{p}: /mesh/vertices holds NaN or inf")
+        if animation and "animation" in f and "vertices" in f["animation"]:
+            a = _dataset(f, "animation/vertices", p, ndim=3, last=3)
+            if a.shape[1] != V:
+                raise FileFormatError(f"{p}: /animation/vertices has {a.shape[1]} vertices per "
+                                      f"frame, /mesh/vertices {V}")
+            if a.shape[0] == 0:
+                raise FileFormatError(f"{p}: /animation/vertices holds no frames")
+    except BaseException:
+        f.close()
+        raise
+    return Result(p, f, units, fps)
 
 
 def info(path) -> str:
     """A human-readable summary of a jaxface HDF5 file."""
     lines = []
-    with open_result(path) as r:
-        f = r.file
+    with _open(path) as f:
+        units = _attr_units(f.attrs["units"], os.fspath(path), "root")
+        fps = _attr_fps(f.attrs["fps"], os.fspath(path), "root")
+        r = Result(os.fspath(path), f, units, fps)
         lines.append(f"{path}: jaxface v{f.attrs['version']} file, units {r.units}, "
                      f"{r.fps:g} fps, written by jaxface {f.attrs.get('jaxface_version', '?')}")
 

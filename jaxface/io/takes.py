@@ -30,9 +30,10 @@ def _fn(ext: str, which: int):
 
 def load_take(path: str | os.PathLike, **kwargs) -> Take:
     """Read a take, choosing the reader by extension (see :data:`FORMATS`)."""
+    from .files import check_input
+
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise JaxfaceError(f"take: file not found: {path}")
+    check_input(path, "take", max_bytes=1 << 62)  # exists, a regular file; sizes by reader
     ext = os.path.splitext(path)[1].lower()
     if ext not in FORMATS:
         raise JaxfaceError(f"take: unsupported extension {ext!r}; expected "

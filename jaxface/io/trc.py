@@ -9,16 +9,21 @@ import numpy as np
 from ..errors import FileFormatError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
+from .files import check_input, clean_coordinates, one_line
 
 
 def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
     """Read a TRC file. ``units`` overrides the header's Units entry."""
     path = os.fspath(path)
+    check_input(path, "take")
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
-            lines = fh.read().splitlines()
+            text = fh.read()
     except OSError as exc:
-        raise FileFormatError(f"{path}: cannot read ({exc})") from None
+        raise FileFormatError(f"{path}: cannot read ({one_line(exc)})") from None
+    if "\0" in text[:65536]:
+        raise FileFormatError(f"{path}: a binary file, not a TRC file")
+    lines = text.splitlines()
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise FileFormatError(
             f"{path}: not a TRC file (expected 'PathFileType' on line 1 and a 5-line header)"
@@ -51,7 +56,9 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
         )
     data_lines = [(i + 1, ln) for i, ln in enumerate(lines[5:], start=5) if ln.strip()]
     ncol = 2 + 3 * n_markers
-    markers = np.full((len(data_lines), n_markers, 3), np.nan, np.float32)
+    if n_markers <= 0:
+        raise FileFormatError(f"{path}:3: NumMarkers is {n_markers}, expected at least 1")
+    markers = np.full((len(data_lines), n_markers, 3), np.nan, np.float64)
     for row, (lineno, ln) in enumerate(data_lines):
         parts = ln.split("\t")
         if len(parts) > ncol and any(p.strip() for p in parts[ncol:]):
@@ -60,6 +67,10 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
             )
         if len(parts) < 2:
             raise FileFormatError(f"{path}:{lineno}: truncated data row")
+        if row == len(data_lines) - 1 and len(parts) < ncol and not text.endswith("\n"):
+            raise FileFormatError(
+                f"{path}:{lineno}: the last row has {len(parts)} of {ncol} columns and no line "
+                "end (truncated file?)")
         parts = parts[:ncol] + [""] * (ncol - len(parts))
         try:
             vals = np.array([float(p) if p.strip() else np.nan for p in parts[2:]], np.float64)
@@ -74,6 +85,9 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
         )
     if n_frames == 0:
         raise FileFormatError(f"{path}: no data rows")
+    if not (np.isfinite(fps) and fps > 0):
+        raise FileFormatError(f"{path}:3: DataRate is {fps:g}, expected a positive frame rate")
+    markers = clean_coordinates(markers, unit, path)
     return Take(markers, tuple(names), fps, unit, {"source": path, "format": "trc"})
 
 

@@ -1,0 +1,326 @@
+"""Files in and out, safely: inputs checked before they are read, outputs written atomically.
+
+* **Inputs** (:func:`check_input`): only regular files are read (a FIFO or a device such as
+  ``/dev/zero`` would block or never end), and a file larger than the input limit is refused
+  before anything is allocated. The limit is ``$JAXFACE_MAX_INPUT_MB`` (default 4096 MB) or the
+  ``max_bytes`` a caller passes.
+* **Coordinates** (:func:`clean_coordinates`): a marker sample that is not finite, or farther
+  than ``$JAXFACE_MAX_COORDINATE_M`` (default 100 m, converted to the take's units) from the
+  origin, is treated as missing, with a warning that counts them. Such values come from a
+  corrupt cell or a tracker's sentinel (``1e30``); squared in float32 they would overflow and
+  turn a whole output frame into NaN.
+* **Outputs** (:func:`atomic_output`, :func:`partial_path`): written as
+  ``.NAME.partial-HOST-PID-XXXX.EXT`` beside the target and renamed when complete; a failed or
+  interrupted write removes its partial, and partials of a process that no longer runs (a
+  ``kill -9``, a power cut) are swept by the next write to the same target
+  (:func:`sweep_partials`).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import secrets
+import shutil
+import socket
+import stat
+import time
+import warnings
+from contextlib import contextmanager
+
+import numpy as np
+
+from ..errors import FileFormatError, JaxfaceError
+
+DEFAULT_MAX_INPUT_MB = 4096
+DEFAULT_MAX_COORDINATE_M = 100.0
+#: partials in the naming of jaxface < 0.4 (no process id) are swept when older than this
+LEGACY_PARTIAL_AGE_S = 3600.0
+
+
+def max_input_bytes() -> int:
+    """The input size limit in bytes: ``$JAXFACE_MAX_INPUT_MB`` (default 4096 MB)."""
+    raw = os.environ.get("JAXFACE_MAX_INPUT_MB", "")
+    if not raw:
+        return DEFAULT_MAX_INPUT_MB << 20
+    try:
+        mb = float(raw)
+    except ValueError:
+        mb = -1.0
+    if not mb > 0:
+        raise JaxfaceError(f"JAXFACE_MAX_INPUT_MB: expected a size in MB > 0, got {raw!r}")
+    return int(mb * (1 << 20))
+
+
+def max_coordinate_m() -> float:
+    """The coordinate bound in metres: ``$JAXFACE_MAX_COORDINATE_M`` (default 100)."""
+    raw = os.environ.get("JAXFACE_MAX_COORDINATE_M", "")
+    if not raw:
+        return DEFAULT_MAX_COORDINATE_M
+    try:
+        m = float(raw)
+    except ValueError:
+        m = -1.0
+    if not (m > 0 and np.isfinite(m)):
+        raise JaxfaceError(f"JAXFACE_MAX_COORDINATE_M: expected a distance in metres > 0, "
+                           f"got {raw!r}")
+    return m
+
+
+def check_input(path, what: str = "input", *, max_bytes: int | None = None) -> int:
+    """Check that ``path`` is a readable regular file within the size limit; returns its size.
+
+    Raises :class:`JaxfaceError` (not found, a folder) or :class:`FileFormatError` (a FIFO,
+    socket or device; larger than the limit)."""
+    path = os.fspath(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise JaxfaceError(f"{what}: file not found: {path}") from None
+    except OSError as exc:
+        raise JaxfaceError(f"{what}: cannot read {path} ({one_line(exc)})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise JaxfaceError(f"{what}: expected a file, got a folder: {path}")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "a device")
+        raise FileFormatError(f"{what}: expected a regular file, got {kind}: {path}")
+    limit = max_input_bytes() if max_bytes is None else int(max_bytes)
+    if st.st_size > limit:
+        raise FileFormatError(
+            f"{what}: {path} is {st.st_size / 2**20:,.0f} MB, above the input limit of "
+            f"{limit / 2**20:,.0f} MB (raise it with JAXFACE_MAX_INPUT_MB)")
+    return st.st_size
+
+
+def read_text(path, what: str = "input", encoding: str = "utf-8") -> str:
+    """The text of a checked input file; a file that is not text is a clear error."""
+    path = os.fspath(path)
+    check_input(path, what)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except OSError as exc:
+        raise FileFormatError(f"{what}: cannot read {path} ({one_line(exc)})") from None
+    if b"\0" in raw[:65536]:
+        raise FileFormatError(f"{what}: {path} is a binary file, expected text")
+    try:
+        return raw.decode(encoding)
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"{what}: {path} is not {encoding.upper()} text (byte "
+                              f"{exc.start}: {raw[exc.start:exc.start + 1]!r})") from None
+
+
+def check_elements(shape, itemsize: int, what: str) -> None:
+    """Refuse a declared array (from a file's header) larger than the input limit."""
+    n = 1
+    for s in shape:
+        n *= max(0, int(s))
+    limit = max_input_bytes()
+    if n * itemsize > limit:
+        raise FileFormatError(
+            f"{what}: declares {' x '.join(str(int(s)) for s in shape)} values "
+            f"({n * itemsize / 2**20:,.0f} MB), above the input limit of {limit / 2**20:,.0f} MB "
+            "(raise it with JAXFACE_MAX_INPUT_MB)")
+
+
+def clean_coordinates(markers: np.ndarray, units: str, source: str) -> np.ndarray:
+    """(T, M, 3) float coordinates with every sample that is not finite or beyond the bound
+    set to NaN (a warning counts them); returns float32."""
+    from ..units import scale_factor
+
+    m = np.asarray(markers)
+    if np.iscomplexobj(m):
+        raise FileFormatError(f"{source}: expected real coordinates, got complex values")
+    m = m.astype(np.float64, copy=False)
+    try:
+        bound = max_coordinate_m() * scale_factor("m", units)
+    except JaxfaceError:
+        bound = np.inf  # unknown units are reported by the reader
+    with np.errstate(invalid="ignore"):
+        bad = (~np.isfinite(m) & ~np.isnan(m)) | (np.abs(m) > bound)
+    bad = bad.any(axis=-1) if m.ndim == 3 else bad
+    out = m.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        bad |= (np.isinf(out).any(axis=-1) if out.ndim == 3 else np.isinf(out))
+    if bad.any():
+        out = out.copy()
+        out[bad] = np.nan
+        t, k = np.argwhere(bad)[0][:2] if bad.ndim == 2 else (0, 0)
+        warnings.warn(
+            f"{source}: {int(bad.sum())} marker sample(s) not finite or farther than "
+            f"{max_coordinate_m():g} m from the origin (first: frame {int(t)}, marker {int(k)}) "
+            "were treated as missing (JAXFACE_MAX_COORDINATE_M sets the bound)",
+            stacklevel=3)
+    return out
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line (h5py and OS errors can span several)."""
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        msg = f"{exc.strerror}: {exc.filename}"
+    else:
+        msg = str(exc) or type(exc).__name__
+    return " ".join(msg.split())
+
+
+# ------------------------------------------------------------------ atomic outputs
+
+_HOST = re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:16] or "host"
+_NEW = re.compile(r"^\.(?P<base>.*)\.partial-(?P<host>[A-Za-z0-9]+)-(?P<pid>\d+)-[0-9a-f]{12}")
+_OLD = re.compile(r"^\.(?P<base>.*)\.partial-[0-9A-Za-z_]{6,12}(\.|$)")
+
+
+def partial_path(path) -> str:
+    """A unique, not yet existing ``.NAME.partial-HOST-PID-XXXX.EXT`` path beside ``path``.
+
+    The file is not created: a writer that creates it fresh avoids truncating an existing
+    (empty) file, which on ext4 (``auto_da_alloc``) forces a write-back of the whole file on
+    close (about 0.3 s per GB here). Host and process id let a later run tell a partial whose
+    writer died (swept) from one being written (left alone)."""
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    base, ext = os.path.splitext(os.path.basename(path))
+    while True:
+        tmp = os.path.join(d, f".{base}.partial-{_HOST}-{os.getpid()}-"
+                              f"{secrets.token_hex(6)}{ext}")
+        if not os.path.lexists(tmp):
+            return tmp
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    except OSError:
+        return True
+    return True
+
+
+def sweep_partials(path) -> list[str]:
+    """Remove the partial files and folders of ``path`` left by writers that no longer run
+    (same host, process gone; old-style names older than an hour). Returns what was removed."""
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    base = os.path.splitext(os.path.basename(path))[0]
+    prefix = f".{base}.partial-"
+    removed = []
+    try:
+        names = [n for n in os.listdir(d) if n.startswith(prefix)]
+    except OSError:
+        return removed
+    now = time.time()
+    for n in names:
+        full = os.path.join(d, n)
+        m = _NEW.match(n)
+        if m and m.group("base") == base:
+            stale = m.group("host") == _HOST and not _alive(int(m.group("pid")))
+        elif _OLD.match(n):
+            try:
+                stale = now - os.lstat(full).st_mtime > LEGACY_PARTIAL_AGE_S
+            except OSError:
+                stale = False
+        else:
+            stale = False
+        if not stale:
+            continue
+        try:
+            if os.path.isdir(full) and not os.path.islink(full):
+                shutil.rmtree(full)
+            else:
+                os.remove(full)
+            removed.append(full)
+        except OSError:
+            pass
+    return removed
+
+
+def check_output(path, *, folder: bool = False, what: str = "output") -> str:
+    """Refuse an output path that cannot be written as asked (a folder where a file goes, a
+    file where a folder goes, a missing parent folder)."""
+    path = os.fspath(path)
+    if not path:
+        raise JaxfaceError(f"{what}: expected a file name, got ''")
+    d = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(d):
+        raise JaxfaceError(f"{what}: folder does not exist: {d}")
+    if not folder and os.path.isdir(path):
+        raise JaxfaceError(f"{what}: {path} is a folder, expected a file name")
+    if folder and os.path.lexists(path) and not os.path.isdir(path):
+        raise JaxfaceError(f"{what}: {path} is a file, expected a folder")
+    return path
+
+
+@contextmanager
+def atomic_output(path, folder: bool = False):
+    """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds and
+    delete it when it fails, so a failed or interrupted write never leaves a half-written file.
+
+    ``folder=True``: a temporary folder whose files are moved into the folder ``path``."""
+    path = check_output(path, folder=folder)
+    sweep_partials(path)
+    tmp = partial_path(path)
+    try:
+        if folder:
+            os.mkdir(tmp)
+        yield tmp
+        if folder:
+            os.makedirs(path, exist_ok=True)
+            for name in sorted(os.listdir(tmp)):
+                os.replace(os.path.join(tmp, name), os.path.join(path, name))
+            os.rmdir(tmp)
+        else:
+            if not os.path.exists(tmp):
+                raise JaxfaceError(f"output: nothing was written for {path}")
+            os.replace(tmp, path)
+    except BaseException:
+        if os.path.isdir(tmp) and not os.path.islink(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif os.path.lexists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def read_json(path, what: str = "input"):
+    """A checked input file parsed as JSON; every failure a :class:`FileFormatError`."""
+    import json
+
+    path = os.fspath(path)
+    text = read_text(path, what)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"{what}: {path} is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise FileFormatError(f"{what}: {path}: JSON nested too deeply") from None
+
+
+def read_in_child(code: str, path: str, what: str, timeout: float = 600.0) -> dict:
+    """Run reader ``code`` (Python, given ``sys.argv[1:] = [path, out.npz]``) in a child
+    process and return the arrays it saved. A library reader that crashes on a corrupt file
+    (VTK, ezc3d: segmentation faults) or logs to the terminal ends here as one
+    :class:`FileFormatError` naming the file."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="jaxface-read-") as d:
+        out = os.path.join(d, "out.npz")
+        try:
+            p = subprocess.run([sys.executable, "-c", code, os.path.abspath(path), out],
+                               capture_output=True, text=True, timeout=timeout,
+                               env={**os.environ, "PYTHONWARNINGS": "ignore"})
+        except subprocess.TimeoutExpired:
+            raise FileFormatError(f"{path}: reading the {what} took over {timeout:g} s") from None
+        if p.returncode != 0 or not os.path.exists(out):
+            lines = [ln.strip() for ln in p.stderr.splitlines() if ln.strip()]
+            why = (f"the reader crashed (signal {-p.returncode})" if p.returncode < 0 else
+                   lines[-1] if lines else f"exit status {p.returncode}")
+            raise FileFormatError(f"{path}: not a readable {what} ({why[:300]})")
+        with np.load(out, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
