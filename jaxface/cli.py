@@ -236,13 +236,26 @@ class _Signals:
         self._old = {}
 
     def _handler(self, signum, frame):
+        from .io.files import note_signal
+
         self.received = signum
+        note_signal(signum)
         raise KeyboardInterrupt
+
+    def _unraisable(self, info):
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            return  # our own interrupt, swallowed in a __del__: main() reports it
+        self._hook(info)
 
     def __enter__(self):
         import signal
         import threading
 
+        from .io import files
+
+        files._received.clear()
+        self._hook = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:
@@ -254,8 +267,12 @@ class _Signals:
     def __exit__(self, *exc):
         import signal
 
+        from .io import files
+
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        sys.unraisablehook = self._hook
+        files._received.clear()
         return False
 
     def code(self) -> int:
@@ -278,7 +295,10 @@ def main(argv=None) -> int:
     warnings.simplefilter("default")
     with _Signals() as sig:
         try:
-            return int(a.func(a) or 0)
+            code = int(a.func(a) or 0)
+            if sig.received:  # its KeyboardInterrupt was swallowed (a __del__, a callback)
+                raise KeyboardInterrupt
+            return code
         except KeyboardInterrupt:
             print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
             return sig.code()

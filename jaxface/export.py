@@ -84,14 +84,13 @@ class _Source:
 
 
 def _check_out(path, is_dir=False):
-    d = path if is_dir else (os.path.dirname(os.path.abspath(path)) or ".")
-    if is_dir:
-        try:
-            os.makedirs(d, exist_ok=True)
-        except OSError as exc:
-            raise JaxfaceError(f"output: cannot create folder {d} ({exc})") from None
+    """The output's folder (for a series: the folder above it) exists and is writable; a
+    series folder is created only when the series is complete (see ``atomic_output``)."""
+    d = os.path.dirname(os.path.abspath(path)) or "."
     if not os.path.isdir(d) or not os.access(d, os.W_OK):
         raise JaxfaceError(f"output: cannot write to {d}")
+    if is_dir and os.path.lexists(path) and not os.path.isdir(path):
+        raise JaxfaceError(f"output: {path} is a file, expected a folder for the series")
 
 
 def write_pc2(src: _Source, path, start_frame: float = 0.0):

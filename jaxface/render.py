@@ -146,9 +146,38 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
                     img = image(t)
                     shape = img.shape
                     w.append_data(img)
+            check_movie(tmp, ext, out)  # ffmpeg can fail on close (a full disk) and exit 0
         return {"frames": fl, "shape": shape}
     finally:
         for r in renderers.values():
             r.close()
         for f in files:
             f.close()
+
+
+def check_movie(path, ext: str, name=None) -> None:
+    """Refuse a movie that was not finished: an MP4 whose top-level boxes do not span the file
+    or lack ``moov`` (written last by ffmpeg), a GIF without its trailer byte."""
+    name = name or path
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        if ext == ".gif":
+            fh.seek(max(0, size - 1))
+            ok = size > 13 and fh.read(1) == b"\x3b"
+        else:
+            boxes, at = set(), 0
+            while at + 8 <= size:
+                fh.seek(at)
+                n, kind = int.from_bytes(fh.read(4), "big"), fh.read(4)
+                if n == 1:
+                    n = int.from_bytes(fh.read(8), "big")
+                elif n == 0:
+                    n = size - at
+                if n < 8:
+                    break
+                boxes.add(kind)
+                at += n
+            ok = at == size and b"moov" in boxes and b"mdat" in boxes
+    if not ok:
+        raise JaxfaceError(f"output: the movie {name} could not be finished (disk full?); "
+                           "nothing was written")

@@ -20,7 +20,7 @@ Units come from the file when it says (Motive ``Length Units``), else from ``uni
 from __future__ import annotations
 
 import csv
-import io
+import itertools
 import os
 import re
 
@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import FileFormatError, JaxfaceError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
-from .files import check_input, clean_coordinates, one_line
+from .files import check_input, clean_coordinates, one_line, refuse_binary
 
 _AXIS = re.compile(r"^(.*?)[ _.:\-]?([XYZxyz])$")
 
@@ -38,6 +38,12 @@ MISSING_TOKENS = {"", "na", "n/a", "nan", "null", "none", "-"}
 
 
 def _floats(cells, path, lineno):
+    try:  # every cell a number: numpy parses them in one call
+        out = np.array(cells, dtype=np.float64)
+        if not np.isnan(out).any():  # 'nan'-like tokens go the careful way
+            return out
+    except ValueError:
+        pass
     out = np.empty(len(cells))
     for i, c in enumerate(cells):
         c = c.strip()
@@ -55,30 +61,61 @@ def read_csv(path: str | os.PathLike, units: str | None = None, fps: float | Non
              ) -> Take:
     path = os.fspath(path)
     check_input(path, "take")
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace") as fh:
-            text = fh.read()
-    except OSError as exc:
-        raise FileFormatError(f"{path}: cannot read ({one_line(exc)})") from None
-    if "\0" in text[:65536]:
-        raise FileFormatError(f"{path}: a binary file, not a CSV file")
-    if not text.strip():
-        raise FileFormatError(f"{path}: empty file")
+    refuse_binary(path, "take", "a CSV file")
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise JaxfaceError(f"fps: expected a frame rate > 0, got {fps!r}")
-    first = next((ln for ln in text.splitlines() if ln.strip()), "")
-    delim = max(("\t", ";", ","), key=first.count) if any(d in first for d in "\t;,") else ","
-    try:
-        rows = list(csv.reader(io.StringIO(text), delimiter=delim))
-    except csv.Error as exc:
-        raise FileFormatError(f"{path}: not a readable CSV file ({exc})") from None
-    if not rows:
-        raise FileFormatError(f"{path}: empty file")
-    if rows and rows[0] and rows[0][0].strip() == "Format Version":
-        return _read_motive(path, rows, units)
-    if any(r and r[0].strip().upper() == "MARKER_NAMES" for r in rows[:20]):
-        return _read_qualisys(path, rows, units, fps)
-    return _read_wide(path, rows, units, fps)
+    try:  # rows read from the file one by one: memory stays near the take's own size
+        with open(path, encoding="utf-8-sig", errors="replace", newline="") as fh:
+            first = next((ln for ln in fh if ln.strip()), "")
+            if not first:
+                raise FileFormatError(f"{path}: empty file")
+            delim = (max(("\t", ";", ","), key=first.count) if any(d in first for d in "\t;,")
+                     else ",")
+            fh.seek(0)
+            rows = _Rows(csv.reader(fh, delimiter=delim), path)
+            if not rows.head:
+                raise FileFormatError(f"{path}: empty file")
+            if rows.head[0] and rows.head[0][0].strip() == "Format Version":
+                return _read_motive(path, rows, units)
+            if any(r and r[0].strip().upper() == "MARKER_NAMES" for r in rows.head[:20]):
+                return _read_qualisys(path, rows, units, fps)
+            return _read_wide(path, rows, units, fps)
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read ({one_line(exc)})") from None
+
+
+class _Rows:
+    """The rows of a CSV file: the first ``HEAD`` kept for the header, the rest read one by one
+    (a list of every cell as a Python string takes 25 times the file's size)."""
+
+    HEAD = 64
+
+    def __init__(self, reader, path):
+        self.path = path
+        self._it = reader
+        self.head = []
+        for r in self._guard(reader):
+            self.head.append(r)
+            if len(self.head) == self.HEAD:
+                break
+
+    def _guard(self, it):
+        try:
+            yield from it
+        except csv.Error as exc:
+            raise FileFormatError(f"{self.path}: not a readable CSV file ({exc})") from None
+
+    def __getitem__(self, k):
+        return self.head[k]
+
+    def tail(self, start: int):
+        """(1-based line number, row) of every row from index ``start`` on, read once."""
+        for k in range(start, len(self.head)):
+            yield k + 1, self.head[k]
+        k = max(start, len(self.head))
+        for r in self._guard(self._it):
+            yield k + 1, r
+            k += 1
 
 
 def _read_wide(path, rows, units, fps):
@@ -113,20 +150,21 @@ def _read_wide(path, rows, units, fps):
     if any(c is None for trip in cols for c in trip):
         bad = next(n for n, trip in zip(names, cols, strict=True) if None in trip)
         raise FileFormatError(f"{path}:1: marker {bad!r} lacks a Y or Z column")
-    data = [(k + 2, r) for k, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
-    if not data:
-        raise FileFormatError(f"{path}: no data rows")
-    T, M = len(data), len(names)
-    out = np.full((T, M, 3), np.nan, np.float64)
-    times = []
-    for t, (lineno, r) in enumerate(data):
+    M = len(names)
+    frames, times = [], []
+    for lineno, r in rows.tail(1):
+        if not any(c.strip() for c in r):
+            continue
         if len(r) < len(header):
             raise FileFormatError(f"{path}:{lineno}: {len(r)} cells, expected {len(header)} "
                                   "(truncated row?)")
-        v = _floats([r[c] for trip in cols for c in trip], path, lineno)
-        out[t] = v.reshape(M, 3)
+        frames.append(_floats([r[c] for trip in cols for c in trip], path, lineno))
         if time_col is not None:
             times.append(_floats([r[time_col]], path, lineno)[0])
+    if not frames:
+        raise FileFormatError(f"{path}: no data rows")
+    out = np.stack(frames).reshape(len(frames), M, 3)
+    del frames
     if fps is None:
         if len(times) >= 2 and np.all(np.isfinite(times)) and times[1] > times[0]:
             with np.errstate(divide="ignore"):
@@ -157,7 +195,7 @@ def _read_motive(path, rows, units):
         raise MissingInfoError(f"{path}: Motive export has no 'Length Units'; pass units=",
                                "units")
     u = {"Millimeters": "mm", "Centimeters": "cm", "Meters": "m"}.get(u, u)
-    hdr = next((k for k, r in enumerate(rows) if r and r[0].strip() == "Frame"), None)
+    hdr = next((k for k, r in enumerate(rows.head) if r and r[0].strip() == "Frame"), None)
     if hdr is None or hdr < 3:
         raise FileFormatError(f"{path}: Motive export lacks the 'Frame,Time,...' axis row")
 
@@ -191,13 +229,16 @@ def _read_motive(path, rows, units):
     lack = [n for n in names if None in cols[n]]
     if lack:
         raise FileFormatError(f"{path}: Motive marker {lack[0]!r} lacks an X, Y or Z column")
-    data = [(k + 1, r) for k, r in enumerate(rows[hdr + 1 :], start=hdr + 1) if any(r)]
-    if not data:
-        raise FileFormatError(f"{path}: no data rows")
-    out = np.full((len(data), len(names), 3), np.nan, np.float64)
-    for t, (lineno, r) in enumerate(data):
+    frames = []
+    for lineno, r in rows.tail(hdr + 1):
+        if not any(r):
+            continue
         r = r + [""] * (len(axis) - len(r))
-        out[t] = _floats([r[c] for n in names for c in cols[n]], path, lineno).reshape(-1, 3)
+        frames.append(_floats([r[c] for n in names for c in cols[n]], path, lineno))
+    if not frames:
+        raise FileFormatError(f"{path}: no data rows")
+    out = np.stack(frames).reshape(len(frames), len(names), 3)
+    del frames
     u = normalize_unit(u, f"{path}: Length Units")
     return Take(clean_coordinates(out, u, path), tuple(names), fps, u,
                 {"source": path, "format": "motive-csv"})
@@ -205,19 +246,20 @@ def _read_motive(path, rows, units):
 
 def _read_qualisys(path, rows, units, fps):
     names = freq = None
-    start = None
-    for k, r in enumerate(rows):
+    data = rows.tail(0)
+    first = None
+    for lineno, r in data:
         key = r[0].strip().upper() if r else ""
         if key == "MARKER_NAMES":
             names = [c.strip() for c in r[1:] if c.strip()]
         elif key == "FREQUENCY":
             freq = _number(r[1] if len(r) > 1 else "")
             if not (np.isfinite(freq) and freq > 0):
-                raise FileFormatError(f"{path}:{k + 1}: FREQUENCY is "
+                raise FileFormatError(f"{path}:{lineno}: FREQUENCY is "
                                       f"{r[1] if len(r) > 1 else ''!r}, expected a positive "
                                       "frame rate")
         elif names is not None and r and _isnum(r[0]):
-            start = k
+            first = (lineno, r)
             break
     if not names:
         raise FileFormatError(f"{path}: Qualisys export lacks MARKER_NAMES")
@@ -226,14 +268,17 @@ def _read_qualisys(path, rows, units, fps):
         raise MissingInfoError(f"{path}: Qualisys export lacks FREQUENCY; pass fps=", "fps")
     if units is None:
         units = "mm"  # QTM exports millimetres
-    data = [r for r in rows[start:] if any(c.strip() for c in r)] if start is not None else []
-    if not data:
-        raise FileFormatError(f"{path}: no data rows")
     M = len(names)
-    out = np.full((len(data), M, 3), np.nan, np.float64)
-    for t, r in enumerate(data):
-        v = _floats(r[: 3 * M] + [""] * max(0, 3 * M - len(r)), path, start + t + 1)
-        out[t] = v.reshape(M, 3)
+    frames = []
+    if first is not None:
+        for lineno, r in itertools.chain([first], data):
+            if not any(c.strip() for c in r):
+                continue
+            frames.append(_floats(r[: 3 * M] + [""] * max(0, 3 * M - len(r)), path, lineno))
+    if not frames:
+        raise FileFormatError(f"{path}: no data rows")
+    out = np.stack(frames).reshape(len(frames), M, 3)
+    del frames
     out[np.all(out == 0, axis=2)] = np.nan  # QTM writes 0,0,0 for a missing marker
     units = normalize_unit(units, "units")
     return Take(clean_coordinates(out, units, path), tuple(names), fps, units,

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import secrets
@@ -93,6 +94,18 @@ def check_input(path, what: str = "input", *, max_bytes: int | None = None) -> i
     return st.st_size
 
 
+def refuse_binary(path, what: str, expected: str = "text") -> None:
+    """Refuse a file whose first 64 KB hold a NUL byte (not text), before reading it all."""
+    with open(path, "rb") as fh:
+        start = fh.read(65536)
+    if b"\0" in start and not start.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise FileFormatError(f"{what}: {path} is a binary file, expected {expected}")
+    for bom, enc in ((b"\xff\xfe", "UTF-16"), (b"\xfe\xff", "UTF-16")):
+        if start.startswith(bom):
+            raise FileFormatError(f"{what}: {path} is {enc} text, expected UTF-8 (save it as "
+                                  "UTF-8)")
+
+
 def read_text(path, what: str = "input", encoding: str = "utf-8") -> str:
     """The text of a checked input file; a file that is not text is a clear error."""
     path = os.fspath(path)
@@ -102,6 +115,11 @@ def read_text(path, what: str = "input", encoding: str = "utf-8") -> str:
             raw = fh.read()
     except OSError as exc:
         raise FileFormatError(f"{what}: cannot read {path} ({one_line(exc)})") from None
+    for bom, enc in ((b"\xff\xfe\0\0", "UTF-32"), (b"\0\0\xfe\xff", "UTF-32"),
+                     (b"\xff\xfe", "UTF-16"), (b"\xfe\xff", "UTF-16")):
+        if raw.startswith(bom):
+            raise FileFormatError(f"{what}: {path} is {enc} text, expected UTF-8 (save it as "
+                                  "UTF-8)")
     if b"\0" in raw[:65536]:
         raise FileFormatError(f"{what}: {path} is a binary file, expected text")
     try:
@@ -157,14 +175,33 @@ def clean_coordinates(markers: np.ndarray, units: str, source: str) -> np.ndarra
 
 def one_line(exc: BaseException) -> str:
     """An exception's message on one line (h5py and OS errors can span several)."""
-    if isinstance(exc, OSError) and exc.strerror and exc.filename:
-        msg = f"{exc.strerror}: {exc.filename}"
+    if isinstance(exc, OSError) and exc.strerror:
+        msg = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
     else:
         msg = str(exc) or type(exc).__name__
     return " ".join(msg.split())
 
 
 # ------------------------------------------------------------------ atomic outputs
+
+#: the signal a command-line run received (set by its handler): Python can swallow the
+#: KeyboardInterrupt a handler raises (inside a ``__del__`` or weakref callback), so writers
+#: also check this before they rename a finished output into place
+_received: list[int] = []
+
+
+def note_signal(signum: int) -> None:
+    _received.append(int(signum))
+
+
+def interrupted() -> int | None:
+    """The signal received by this command-line run, if any."""
+    return _received[-1] if _received else None
+
+
+def raise_if_interrupted() -> None:
+    if _received:
+        raise KeyboardInterrupt
 
 _HOST = re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:16] or "host"
 _NEW = re.compile(r"^\.(?P<base>.*)\.partial-(?P<host>[A-Za-z0-9]+)-(?P<pid>\d+)-[0-9a-f]{12}")
@@ -270,6 +307,7 @@ def atomic_output(path, folder: bool = False):
             os.mkdir(tmp)
         yield tmp
         if folder:
+            raise_if_interrupted()
             os.makedirs(path, exist_ok=True)
             for name in sorted(os.listdir(tmp)):
                 os.replace(os.path.join(tmp, name), os.path.join(path, name))
@@ -277,6 +315,7 @@ def atomic_output(path, folder: bool = False):
         else:
             if not os.path.exists(tmp):
                 raise JaxfaceError(f"output: nothing was written for {path}")
+            raise_if_interrupted()
             os.replace(tmp, path)
     except BaseException:
         if os.path.isdir(tmp) and not os.path.islink(tmp):
@@ -324,3 +363,55 @@ def read_in_child(code: str, path: str, what: str, timeout: float = 600.0) -> di
             raise FileFormatError(f"{path}: not a readable {what} ({why[:300]})")
         with np.load(out, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
+
+
+def check_file_limit(nbytes: int, what: str, name: str) -> None:
+    """Refuse a file larger than this process may write (``ulimit -f``)."""
+    import resource
+
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY and nbytes > soft:
+        raise JaxfaceError(f"{what}: {name} needs about {nbytes / 2**20:,.1f} MB, above this "
+                           f"process's file size limit of {soft / 2**20:,.1f} MB (ulimit -f)")
+
+
+def reserve_space(path, nbytes: int, what: str = "output", name: str | None = None) -> None:
+    """Reserve ``nbytes`` of disk for the (created) file ``path`` before it is written, so that
+    a full disk is refused up front with a clear message instead of failing mid-write (HDF5
+    can crash when a metadata write fails). Uses ``fallocate`` (keeping the file's size) where
+    the filesystem has it, else compares with the free space; a process file size limit
+    (``ulimit -f``) is checked too."""
+    nbytes = int(nbytes)
+    name = name or os.path.basename(path)
+    check_file_limit(nbytes, what, name)
+    d = os.path.dirname(os.path.abspath(path))
+    rc, err = _fallocate(path, nbytes)
+    if rc == 0:
+        return
+    try:
+        st = os.statvfs(d)
+        free = st.f_bavail * st.f_frsize
+    except OSError:
+        return
+    if err == errno.ENOSPC or free < nbytes:
+        raise JaxfaceError(f"{what}: not enough disk space in {d}: {name} "
+                           f"needs about {nbytes / 2**20:,.1f} MB, {free / 2**20:,.1f} MB free")
+
+
+def _fallocate(path, nbytes: int) -> tuple[int, int]:
+    """``fallocate(FALLOC_FL_KEEP_SIZE)`` of ``nbytes``: (0, 0) when reserved, else (-1,
+    errno); (-1, 0) where the call does not exist."""
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.fallocate64
+    except (OSError, AttributeError):
+        return -1, 0
+    fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        rc = fn(fd, 1, 0, nbytes)  # 1 = FALLOC_FL_KEEP_SIZE
+        return (0, 0) if rc == 0 else (-1, ctypes.get_errno())
+    finally:
+        os.close(fd)

@@ -57,6 +57,7 @@ class ResultWriter:
         attrs: dict | None = None,
         extra: dict[str, np.ndarray] | None = None,
         chunk_frames: int | None = None,
+        extra_bytes: int = 0,
     ):
         from .files import check_output, partial_path, sweep_partials
 
@@ -67,6 +68,7 @@ class ResultWriter:
         try:
             self._create(rest_vertices, faces, n_frames, units, fps, take, control_points,
                          attrs, extra, chunk_frames)
+            self._reserve(extra_bytes)
         except BaseException:  # an error or a signal while the partial is created
             self._discard()
             raise
@@ -122,6 +124,33 @@ class ResultWriter:
             self.dset.attrs[k] = v
         self.written = 0
 
+    def _reserve(self, extra_bytes: int) -> None:
+        """Reserve the disk space the whole file will take (the frames, what is stored so far
+        and ``extra_bytes`` written later, plus room for metadata)."""
+        from .files import check_file_limit, one_line, reserve_space
+
+        T, V, _ = self.dset.shape
+        name = os.path.basename(self.path)
+        stored = sum(d.size * d.dtype.itemsize for d in self._datasets())
+        frames = -(-T // self.chunk_frames) * self.chunk_frames * V * 12
+        estimate = stored + frames + int(extra_bytes)
+        check_file_limit(estimate + (64 << 10), "output", name)  # before HDF5 writes past it
+        try:
+            self.f.flush()
+            # the frames' chunks are allocated (ALLOC_TIME_EARLY): the end of the file's
+            # address space covers them and what was stored before
+            need = self.f.id.get_filesize() + int(extra_bytes)
+        except H5_ERRORS as exc:
+            raise JaxfaceError(f"output: could not write {self.path} ({one_line(exc)}); "
+                               "nothing was written") from None
+        reserve_space(self.tmp, need + (64 << 10) + need // 100, "output", name=name)
+
+    def _datasets(self):
+        out = []
+        self.f.visititems(lambda n, o: out.append(o) if isinstance(o, h5py.Dataset) and
+                          o.name != self.dset.name else None)
+        return out
+
     def write(self, start: int, block: np.ndarray) -> None:
         """Write frames [start, start + len(block)). Blocks that are whole HDF5 chunks (or the
         last, partial one) go straight to the file (``write_direct_chunk``, no chunk cache)."""
@@ -141,9 +170,16 @@ class ResultWriter:
         self.written = max(self.written, start + n)
 
     def _discard(self) -> None:
+        """Close and remove the partial. Its blocks are freed first (truncated to 0): on a full
+        disk HDF5's closing metadata writes then find room (without it, a close whose flush
+        fails can crash inside the HDF5 library)."""
         f, self.f = self.f, None
         try:
             if f is not None:
+                try:
+                    os.truncate(self.tmp, 0)
+                except OSError:
+                    pass
                 f.close()
         except Exception:  # noqa: BLE001 - the partial is removed either way
             pass
@@ -153,13 +189,23 @@ class ResultWriter:
 
     def close(self, ok: bool = True) -> None:
         """Close the file; with ``ok`` rename it to the target, else remove it. The rename
-        happens only after a successful close: a failed flush (a full disk) removes the
-        partial and leaves any old output untouched."""
+        happens only after a successful flush and close: a failed one (a full disk) removes
+        the partial and leaves any old output untouched."""
         if self.f is None:
             return
         if not ok:
             self._discard()
             return
+        try:
+            self.f.flush()  # the metadata written while the file can still be abandoned
+        except BaseException as exc:
+            self._discard()
+            if isinstance(exc, Exception):
+                from .files import one_line
+
+                raise JaxfaceError(f"output: could not finish {self.path} "
+                                   f"({one_line(exc)}); nothing was written") from None
+            raise
         try:
             self.f.close()
         except BaseException as exc:
@@ -173,6 +219,11 @@ class ResultWriter:
                                    f"({one_line(exc)}); nothing was written") from None
             raise
         self.f = None
+        from .files import interrupted
+
+        if interrupted():  # a signal whose KeyboardInterrupt was swallowed on the way
+            os.remove(self.tmp)
+            raise KeyboardInterrupt
         os.replace(self.tmp, self.path)
 
     def __enter__(self):
@@ -211,7 +262,7 @@ def _open(path) -> h5py.File:
     check_input(path, "input", max_bytes=1 << 62)
     try:
         f = h5py.File(path, "r")
-    except OSError as exc:
+    except H5_ERRORS as exc:
         raise FileFormatError(f"{path}: not a readable HDF5 file ({one_line(exc)})") from None
     try:
         fmt = _attr_str(f.attrs.get("format"))
@@ -225,6 +276,9 @@ def _open(path) -> h5py.File:
         for key in ("units", "fps"):
             if key not in f.attrs:
                 raise FileFormatError(f"{path}: root attribute {key!r} is missing")
+    except H5_ERRORS as exc:
+        f.close()
+        raise _corrupt(path, exc) from None
     except BaseException:
         f.close()
         raise
@@ -306,7 +360,26 @@ def _names(f, key, path, n) -> tuple[str, ...]:
     return tuple(out)
 
 
+#: what h5py raises on a corrupt file (bad signatures, addresses past the end, ...)
+H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError)
+
+
+def _corrupt(path, exc) -> FileFormatError:
+    from .files import one_line
+
+    return FileFormatError(f"{path}: corrupt or unreadable HDF5 file ({one_line(exc)})")
+
+
 def read_take(path) -> Take:
+    try:
+        return _read_take(path)
+    except JaxfaceError:
+        raise
+    except H5_ERRORS as exc:
+        raise _corrupt(path, exc) from None
+
+
+def _read_take(path) -> Take:
     from .files import check_elements, clean_coordinates
 
     with _open(path) as f:
@@ -395,38 +468,50 @@ def open_result(path, *, animation: bool = True) -> Result:
     f = _open(path)
     p = os.fspath(path)
     try:
-        units = _attr_units(f.attrs["units"], p, "root")
-        fps = _attr_fps(f.attrs["fps"], p, "root")
-        rest = _dataset(f, "mesh/vertices", p, ndim=2, last=3)
-        V = rest.shape[0]
-        if V == 0:
-            raise FileFormatError(f"{p}: /mesh/vertices holds no vertices")
-        faces = _dataset(f, "mesh/faces", p, ndim=2, kind="i")
-        if faces.shape[0] == 0 or faces.shape[1] < 3:
-            raise FileFormatError(f"{p}: /mesh/faces has shape {faces.shape}, expected (F>=1, "
-                                  "K>=3)")
-        from .files import check_elements
-
-        check_elements(faces.shape, 8, f"{p}: /mesh/faces")
-        check_elements(rest.shape, 8, f"{p}: /mesh/vertices")
-        fv = faces[()]
-        if fv.max() >= V or fv.min() < -1:
-            bad = int(fv.max()) if fv.max() >= V else int(fv.min())
-            raise FileFormatError(f"{p}: /mesh/faces indexes vertex {bad}, expected 0 to "
-                                  f"{V - 1} (or -1 as padding)")
-        if not np.isfinite(rest[()]).all():
-            raise FileFormatError(f"{p}: /mesh/vertices holds NaN or inf")
-        if animation and "animation" in f and "vertices" in f["animation"]:
-            a = _dataset(f, "animation/vertices", p, ndim=3, last=3)
-            if a.shape[1] != V:
-                raise FileFormatError(f"{p}: /animation/vertices has {a.shape[1]} vertices per "
-                                      f"frame, /mesh/vertices {V}")
-            if a.shape[0] == 0:
-                raise FileFormatError(f"{p}: /animation/vertices holds no frames")
+        _check_result(f, p, animation)
+    except JaxfaceError:
+        f.close()
+        raise
+    except H5_ERRORS as exc:
+        f.close()
+        raise _corrupt(p, exc) from None
     except BaseException:
         f.close()
         raise
-    return Result(p, f, units, fps)
+    return Result(p, f, _attr_units(f.attrs["units"], p, "root"),
+                  _attr_fps(f.attrs["fps"], p, "root"))
+
+
+def _check_result(f, p, animation) -> None:
+    """Check a result's layout (see :func:`open_result`)."""
+    _attr_units(f.attrs["units"], p, "root")
+    _attr_fps(f.attrs["fps"], p, "root")
+    rest = _dataset(f, "mesh/vertices", p, ndim=2, last=3)
+    V = rest.shape[0]
+    if V == 0:
+        raise FileFormatError(f"{p}: /mesh/vertices holds no vertices")
+    faces = _dataset(f, "mesh/faces", p, ndim=2, kind="i")
+    if faces.shape[0] == 0 or faces.shape[1] < 3:
+        raise FileFormatError(f"{p}: /mesh/faces has shape {faces.shape}, expected (F>=1, "
+                              "K>=3)")
+    from .files import check_elements
+
+    check_elements(faces.shape, 8, f"{p}: /mesh/faces")
+    check_elements(rest.shape, 8, f"{p}: /mesh/vertices")
+    fv = faces[()]
+    if fv.max() >= V or fv.min() < -1:
+        bad = int(fv.max()) if fv.max() >= V else int(fv.min())
+        raise FileFormatError(f"{p}: /mesh/faces indexes vertex {bad}, expected 0 to "
+                              f"{V - 1} (or -1 as padding)")
+    if not np.isfinite(rest[()]).all():
+        raise FileFormatError(f"{p}: /mesh/vertices holds NaN or inf")
+    if animation and "animation" in f and "vertices" in f["animation"]:
+        a = _dataset(f, "animation/vertices", p, ndim=3, last=3)
+        if a.shape[1] != V:
+            raise FileFormatError(f"{p}: /animation/vertices has {a.shape[1]} vertices per "
+                                  f"frame, /mesh/vertices {V}")
+        if a.shape[0] == 0:
+            raise FileFormatError(f"{p}: /animation/vertices holds no frames")
 
 
 def info(path) -> str:

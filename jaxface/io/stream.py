@@ -72,6 +72,8 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=No
         path, rest_vertices=op.mesh.vertices, faces=op.mesh.faces, n_frames=pt.n_frames,
         units=rig.units, fps=pt.fps, take=pt.take, control_points=op.control_points,
         attrs=attrs, chunk_frames=chunk_frames, extra=extra,
+        # written after the frames: the operator, the marker motion and the base
+        extra_bytes=op.W.size * 4 + pt.n_frames * rig.n_markers * 12 + op.mesh.n_vertices * 12,
     ) as w:
         motion = np.zeros((pt.n_frames, rig.n_markers, 3), np.float32)
         it = blocks(motion)

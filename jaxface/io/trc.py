@@ -9,13 +9,14 @@ import numpy as np
 from ..errors import FileFormatError, MissingInfoError
 from ..take import Take
 from ..units import normalize_unit
-from .files import check_input, clean_coordinates, one_line
+from .files import check_input, clean_coordinates, one_line, refuse_binary
 
 
 def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
     """Read a TRC file. ``units`` overrides the header's Units entry."""
     path = os.fspath(path)
     check_input(path, "take")
+    refuse_binary(path, "take", "a TRC file")
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
             text = fh.read()
