@@ -208,15 +208,15 @@ def is_done(out_path: str, checksum: str) -> bool:
     one without a sidecar) is redone."""
     if not os.path.exists(out_path) or not os.path.exists(sidecar(out_path)):
         return False
-    try:
+    try:  # the bytes first: a damaged file never reaches the HDF5 library
+        with open(sidecar(out_path)) as fh:
+            recorded = fh.read().split()[:1]
+        if recorded != [_sha(out_path)]:
+            return False
         import h5py
 
         with h5py.File(out_path, "r") as f:
-            if f["animation/vertices"].attrs.get("input_sha256") != checksum:
-                return False
-        with open(sidecar(out_path)) as fh:
-            recorded = fh.read().split()[:1]
-        return recorded == [_sha(out_path)]
+            return f["animation/vertices"].attrs.get("input_sha256") == checksum
     except (OSError, KeyError, ValueError):
         return False
 

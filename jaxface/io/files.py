@@ -355,7 +355,8 @@ def read_in_child(code: str, path: str, what: str, timeout: float = 600.0) -> di
                                capture_output=True, text=True, timeout=timeout,
                                env={**os.environ, "PYTHONWARNINGS": "ignore"})
         except subprocess.TimeoutExpired:
-            raise FileFormatError(f"{path}: reading the {what} took over {timeout:g} s") from None
+            raise FileFormatError(f"{path}: reading the {what} took over {timeout:g} s (a "
+                                  "corrupt file?)") from None
         if p.returncode != 0 or not os.path.exists(out):
             lines = [ln.strip() for ln in p.stderr.splitlines() if ln.strip()]
             why = (f"the reader crashed (signal {-p.returncode})" if p.returncode < 0 else

@@ -254,12 +254,58 @@ def write_arrays(path, *, vertices, rest_vertices, faces, units, fps, **kw) -> N
         w.write(0, vertices)
 
 
+#: walks a file's metadata in a child process: every attribute, every dataset's shape and
+#: chunk index, the names; HDF5 loops forever or crashes on some corrupt files (a global-heap
+#: loop reading a string attribute), which no in-process timeout can stop
+_PROBE = r"""
+import sys
+import h5py
+import numpy as np
+with h5py.File(sys.argv[1], "r") as f:
+    def visit(name, obj):
+        for k in obj.attrs:
+            obj.attrs[k]
+        if isinstance(obj, h5py.Dataset):
+            obj.shape, obj.dtype
+            if obj.chunks is not None and obj.id.get_num_chunks() > 0:
+                n = obj.id.get_num_chunks()
+                for i in sorted({0, n // 2, n - 1}):
+                    obj.id.get_chunk_info(i)
+            if obj.dtype.kind == "O" and obj.size < 1_000_000:
+                obj[()]
+    for k in f.attrs:
+        f.attrs[k]
+    f.visititems(visit)
+np.savez(sys.argv[2], ok=np.ones(1))
+"""
+_probed: dict = {}
+#: seconds the metadata walk may take (``$JAXFACE_H5_PROBE_S``; 0 turns it off)
+PROBE_SECONDS = 20.0
+
+
+def probe(path) -> None:
+    """Walk the file's metadata in a child process first (once per file version), so that a
+    corrupt file that would hang or crash HDF5 is one :class:`FileFormatError`."""
+    from .files import read_in_child
+
+    limit = float(os.environ.get("JAXFACE_H5_PROBE_S", PROBE_SECONDS))
+    if limit <= 0:
+        return
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key in _probed:
+        return
+    read_in_child(_PROBE, path, "HDF5 file", timeout=limit)
+    _probed[key] = True
+
+
 def _open(path) -> h5py.File:
     from .files import check_input, one_line
 
     path = os.fspath(path)
     # no size limit: results are read frame by frame; what is read whole is checked by shape
     check_input(path, "input", max_bytes=1 << 62)
+    probe(path)
     try:
         f = h5py.File(path, "r")
     except H5_ERRORS as exc:
