@@ -1,10 +1,18 @@
 """Radial basis kernels, written once for numpy (fit, float64) and jax.numpy (apply, float32).
 
 Each kernel is a function of the scaled distance ``s``: for the polyharmonic kernels (linear,
-thin-plate, cubic) ``s = r / scale`` with the centres' own scale (they are scale invariant with an
-affine term, so this only helps conditioning); for kernels with a shape parameter ``s = epsilon*r``
-with ``r`` in mesh units (so ``1/epsilon`` is a length in mesh units; for Wendland C2 it is the
-support radius).
+thin-plate, cubic) ``s = r / L`` with ``L`` the centres' radius about their centroid (rotation
+invariant); for kernels with a shape parameter ``s = epsilon*r`` with ``r`` in mesh units (so
+``1/epsilon`` is a length in mesh units; for Wendland C2 it is the support radius).
+
+At smoothing 0 the polyharmonic interpolant does not depend on ``L``. With smoothing ``s`` it
+does: ``s`` is added to the diagonal of the kernel matrix of the distances divided by ``L``, so
+the same ``s`` means the same thing whatever the units or size of the rig (results are
+invariant to rotation, translation and uniform scaling of centres and targets). SciPy's
+``RBFInterpolator`` adds its ``smoothing`` to the kernel matrix of raw distances; the same fit
+there takes ``smoothing = s * L**k`` (``k`` the kernel's :attr:`Kernel.order`: 1 linear, 2
+thin-plate, 3 cubic) and ``smoothing = s`` for the shape kernels (whose argument is ``epsilon *
+r`` in both). :attr:`jaxface.rbf.RBFSystem.scipy_smoothing` gives the converted values.
 """
 
 from __future__ import annotations
@@ -24,6 +32,9 @@ class Kernel:
     min_degree: int  # smallest polynomial degree that makes the system solvable
     needs_epsilon: bool
     doc: str
+    #: k with phi(a s) = a^k phi(s) + (a polynomial the side conditions cancel) for the
+    #: polyharmonic kernels (linear 1, thin-plate 2, cubic 3); None for shape kernels
+    order: int | None = None
 
     def __call__(self, s, xp=np):
         return self.fn(s, xp)
@@ -67,9 +78,9 @@ def _wendland(s, xp):
 KERNELS: dict[str, Kernel] = {
     k.name: k
     for k in [
-        Kernel("linear", _linear, 0, False, "-r, the 3-D biharmonic (polyharmonic k=1)"),
-        Kernel("thin_plate_spline", _tps, 1, False, "r^2 log r"),
-        Kernel("cubic", _cubic, 1, False, "r^3 (3-D triharmonic)"),
+        Kernel("linear", _linear, 0, False, "-r, the 3-D biharmonic (polyharmonic k=1)", 1),
+        Kernel("thin_plate_spline", _tps, 1, False, "r^2 log r", 2),
+        Kernel("cubic", _cubic, 1, False, "r^3 (3-D triharmonic)", 3),
         Kernel("gaussian", _gaussian, -1, True, "exp(-(eps r)^2)"),
         Kernel("multiquadric", _mq, 0, True, "-sqrt(1 + (eps r)^2)"),
         Kernel("inverse_multiquadric", _imq, -1, True, "1/sqrt(1 + (eps r)^2)"),

@@ -40,7 +40,7 @@ class Operator:
     Wc: np.ndarray | None  # base = X + Wc (g(A_0) - C); None: the base is the rest mesh
     info: dict  # the method's build report
     sparse: dict | None  # a sparse per-frame operator (onering "sparse" apply), else None
-    fill_K: np.ndarray  # (M, M) deformation kernel matrix (+ smoothing) for the gap fill
+    fill_K: np.ndarray  # (M, M) deformation kernel matrix (+ smoothing), equilibrated, for the fill
     fill_P: np.ndarray  # (M, n_poly) its polynomial block
     cross_map: bool
     cross_kernel: str
@@ -111,7 +111,9 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = "rbf", kernel: str = "lin
     # the neutral-frame calibration of every take's base mesh: X + Wc (g(A_0) - C) (None
     # for the usual W0 == W with calibration: the base is then the rest mesh)
     Wc = None if (calibrate and op.W0 is None) else (op.W - W0 if calibrate else op.W)
-    K = rbf.kernel_matrix(control_points) + np.diag(rbf.smoothing)
+    # the gap fill's kernel block, equilibrated like the factored system (divided by its
+    # largest entry): the same fill, and a float32 solve that stays accurate for any smoothing
+    K = (rbf.kernel_matrix(control_points) + np.diag(rbf.smoothing)) * rbf.d[0] ** 2
     Pm = poly_matrix(rbf.normalize(control_points), rbf.degree)
     return Operator(
         mesh=mesh, rig=rig, method=method, kernel=kernel, params=params,
@@ -126,6 +128,11 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = "rbf", kernel: str = "lin
 # ------------------------------------------------------------------ the on-disk cache
 
 
+#: the RBF numerics' revision: operators cached under another are rebuilt (2: distances and
+#: smoothing normalised by the rotation-invariant spread, equilibrated symmetric factorisation)
+NUMERICS = 2
+
+
 def operator_key(mesh, rig, method, kernel, epsilon, smoothing, degree, options) -> str:
     """sha256 of everything the operator depends on (mesh, rig, method and its parameters)."""
     import hashlib
@@ -136,8 +143,8 @@ def operator_key(mesh, rig, method, kernel, epsilon, smoothing, degree, options)
     h.update(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
     h.update(json.dumps(rig.to_dict(), sort_keys=True, default=str).encode())
-    h.update(json.dumps([method, kernel, epsilon, smoothing, degree, options, __version__],
-                        sort_keys=True, default=str).encode())
+    h.update(json.dumps([method, kernel, epsilon, smoothing, degree, options, __version__,
+                         NUMERICS], sort_keys=True, default=str).encode())
     return h.hexdigest()
 
 

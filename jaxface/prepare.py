@@ -74,7 +74,8 @@ def sparse_frames(op: Operator, present: np.ndarray) -> list[int]:
             continue
         try:
             build_rbf(op.control_points[mask], op.kernel, epsilon=rbf.epsilon,
-                      smoothing=rbf.smoothing[mask], degree=rbf.degree)
+                      smoothing=rbf.smoothing[mask], degree=rbf.degree, shift=rbf.shift,
+                      scale=rbf.scale)
         except SingularSystemError:
             bad += frames.tolist()
     return sorted(int(t) for t in bad)

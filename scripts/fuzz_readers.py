@@ -50,7 +50,7 @@ def main(argv=None) -> int:
         res = json.loads(p.stdout.strip().splitlines()[-1])
         rows[name] = res
         findings[name] = {k: v for k, v in res.items() if k.startswith("bad:")}
-    print(f"| reader | trials | clear error | correct read | findings |\n|---|---|---|---|---|")
+    print("| reader | trials | clear error | correct read | findings |\n|---|---|---|---|---|")
     for name, r in rows.items():
         if "crash" in r:
             print(f"| {name} | {a.trials} | – | – | CRASH {r['crash']} |")

@@ -230,7 +230,8 @@ def test_rig_json_fields(tmp_path, markers, match):
 
 @pytest.mark.parametrize("raw, match", [
     (b"\x89PNG\r\n\x1a\n\0\0\0", "is a binary file, expected text"),
-    (json.dumps({"units": "cm", "markers": {"A": 1}}).encode("utf-16"), "is UTF-16 text, expected UTF-8"),
+    (json.dumps({"units": "cm", "markers": {"A": 1}}).encode("utf-16"),
+     "is UTF-16 text, expected UTF-8"),
     (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
     (json.dumps({"units": "cm", "markers": {"A": 1}, "pinned": "x"}).encode(),
      "'pinned' must be an object"),

@@ -210,7 +210,7 @@ def test_kernel_parameter_errors(demo):
         jaxface.Reconstructor(demo.mesh, demo.rig, kernel="spline")
     with pytest.raises(ValueError, match="needs a polynomial of degree >= 1"):
         jaxface.Reconstructor(demo.mesh, demo.rig, kernel="thin_plate_spline", degree=0)
-    with pytest.raises(ValueError, match="smoothing must be >= 0"):
+    with pytest.raises(ValueError, match="smoothing must be finite and >= 0"):
         jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=-1)
     with pytest.raises(ValueError, match="unknown method 'magic'"):
         jaxface.Reconstructor(demo.mesh, demo.rig, method="magic")
