@@ -237,3 +237,16 @@ def test_float32_apply_equals_the_float64_operator_any_length_or_chunk(demo, nat
         for T in (77, 5, 33):
             got = rec.reconstruct(take.frames(0, T))
             np.testing.assert_allclose(got, want[:T], atol=1e-4)
+
+
+def test_degree_0_fills_a_frame_with_one_marker_present(demo):
+    from jaxface.prepare import sparse_frames
+
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, degree=0)
+    present = np.ones((4, demo.rig.n_markers), bool)
+    present[2] = False
+    present[2, 5] = True  # one marker: a constant fit, solvable with degree 0
+    present[3] = False  # none: rebuilt from the neighbours
+    assert sparse_frames(rec.op, present) == [3]
+    rec1 = jaxface.Reconstructor(demo.mesh, demo.rig, degree=1)
+    assert sparse_frames(rec1.op, present) == [2, 3]
