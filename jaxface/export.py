@@ -74,7 +74,9 @@ class _Source:
 
     def frames(self):
         for s in range(0, self.T, self.chunk):
-            block = self.vset[s : s + self.chunk]
+            from .io.h5 import finite_frames
+
+            block = finite_frames(self.vset[s : s + self.chunk], s, self.r.path)
             if not self.all_used:
                 block = block[:, self.keep]
             yield s, _axis(block.astype(np.float32), self.up)

@@ -243,7 +243,7 @@ def _read_pyvista(path: str) -> Mesh:
     from .io.files import check_input, read_in_child
 
     check_input(path, "mesh")
-    z = read_in_child(_VTK_READER, path, "mesh")
+    z = read_in_child(_VTK_READER, path, "mesh", timeout=60.0 + os.path.getsize(path) / 1e7)
     points, flat = z["points"], z["faces"]
     if points.size == 0:
         raise FileFormatError(f"{path}: not a readable mesh (no points)")

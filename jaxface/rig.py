@@ -68,6 +68,8 @@ class Rig:
             w = np.zeros(idx.shape, np.float64)
             w[:, 0] = 1.0
         else:
+            if np.iscomplexobj(self.marker_weights):
+                raise RigError("rig.marker_weights: expected real weights, got complex")
             w = np.asarray(self.marker_weights, np.float64)
             if w.shape != idx.shape:
                 raise RigError(

@@ -145,7 +145,9 @@ class ResultView:
             D = A - A[self.neutral_frame]
         else:  # no markers in the file: a sample of vertices
             step = max(1, self.V // 500)
-            Y = self.r.vertices[:, ::step].astype(np.float64)
+            from .io.h5 import finite_frames
+
+            Y = finite_frames(self.r.vertices[:, ::step].astype(np.float64), 0, self.r.path)
             return np.linalg.norm(Y - Y[self.neutral_frame], axis=-1).mean(1) * self.mm
         d = np.linalg.norm(D, axis=-1)
         if self.present is not None and self.present.shape == d.shape:
@@ -160,7 +162,9 @@ class ResultView:
 
     # -- vertices ------------------------------------------------------------------------------
     def frame(self, t: int) -> np.ndarray:
-        return self.r.vertices[t].astype(np.float64)
+        from .io.h5 import finite_frames
+
+        return finite_frames(self.r.vertices[t].astype(np.float64)[None], t, self.r.path)[0]
 
     def _unhead(self, t: int, P):
         if self.head is None:

@@ -209,6 +209,36 @@ def test_bad_result_files_are_refused_by_every_reader(tmp_path, demo, case, matc
     assert not [n for n in os.listdir(tmp_path) if n != "r.h5"]
 
 
+def test_result_frames_that_are_not_finite_are_refused(tmp_path, demo):
+    V = demo.mesh.vertices
+    A = np.repeat(V[None], 4, 0).astype(np.float32)
+    A[2, :10] = np.nan
+    A[3, :5] = np.inf
+    write_arrays(tmp_path / "r.h5", vertices=A, rest_vertices=V, faces=demo.mesh.faces,
+                 units="cm", fps=60.0, control_points=V[::50])
+    for cmd in (["export", "--format", "pc2", "-o", tmp_path / "x.pc2"],
+                ["export", "--format", "gltf", "-o", tmp_path / "x.glb"],
+                ["render", "-o", tmp_path / "x.png", "--frames", "0,2"],
+                ["evaluate", "--truth", tmp_path / "r.h5"]):
+        with pytest.raises(FileFormatError if cmd[0] != "evaluate" else JaxfaceError,
+                           match="frame 2 holds NaN or inf"):
+            _api(cmd, tmp_path / "r.h5")
+    assert sorted(os.listdir(tmp_path)) == ["r.h5"]
+
+
+def _api(cmd, result):
+    from jaxface.evaluate import evaluate
+    from jaxface.export import export
+    from jaxface.render import render_result
+
+    kw = {str(cmd[i]).lstrip("-"): cmd[i + 1] for i in range(1, len(cmd), 2)}
+    if cmd[0] == "export":
+        return export(result, kw["format"], kw["o"])
+    if cmd[0] == "render":
+        return render_result(result, kw["o"], frames=kw["frames"], progress=False)
+    return evaluate(result, kw["truth"])
+
+
 RIGS = [
     ({"Chin": 10**30}, r"vertex index must be an integer from 0 to 2147483647"),
     ({"Chin": {"face": 0, "bary": "abc"}}, r"'bary' must be a list of numbers, got 'abc'"),

@@ -94,7 +94,8 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
     check_input(path, "take")
     _ezc3d()  # a clear message when the package is missing
     declared = c3d_header(path)
-    z = read_in_child(_CHILD, path, "C3D file")
+    # a corrupt parameter section can send ezc3d into endless recursion: bounded by a timeout
+    z = read_in_child(_CHILD, path, "C3D file", timeout=30.0 + os.path.getsize(path) / 1e7)
     pts, labels = z["points"], [str(x) for x in z["labels"]]
     n = pts.shape[1] if pts.ndim == 3 else 0
     if n == 0:

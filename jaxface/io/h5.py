@@ -507,6 +507,16 @@ class Result:
         self.close()
 
 
+def finite_frames(block: np.ndarray, start: int, path, what: str = "/animation/vertices"):
+    """``block`` (frames from ``start``) unchanged, or a :class:`FileFormatError` naming the
+    first frame that holds NaN or inf (a damaged result: never drawn or exported as is)."""
+    ok = np.isfinite(block).reshape(block.shape[0], -1).all(axis=1)
+    if not ok.all():
+        t = start + int(np.argmin(ok))
+        raise FileFormatError(f"{path}: {what} frame {t} holds NaN or inf (a damaged result?)")
+    return block
+
+
 def open_result(path, *, animation: bool = True) -> Result:
     """Open a jaxface result, checking its layout first: ``/mesh/vertices`` (V, 3) finite
     floats, ``/mesh/faces`` (F, K>=3) integers indexing them, and (``animation``)
