@@ -273,8 +273,6 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                                   extra_attrs={"input_sha256": checksum,
                                                "source": os.path.abspath(job.path),
                                                "notes": json.dumps(notes)})
-        if os.path.exists(sidecar(out)):
-            os.remove(sidecar(out))
         record_output(out)
         r = {"take": job.name, "status": "done", "output": out, "frames": take.n_frames,
              "seconds": time.perf_counter() - t0, "notes": notes,

@@ -282,8 +282,6 @@ class _Signals:
 
 
 def main(argv=None) -> int:
-    from .errors import JaxfaceError
-    from .io.files import one_line
 
     ap = build_parser()
     try:
@@ -296,35 +294,37 @@ def main(argv=None) -> int:
     with _Signals() as sig:
         try:
             code = int(a.func(a) or 0)
-            if sig.received:  # its KeyboardInterrupt was swallowed (a __del__, a callback)
-                raise KeyboardInterrupt
-            return code
+            if not sig.received:
+                return code
         except KeyboardInterrupt:
-            print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
-            return sig.code()
-        except JaxfaceError as exc:
-            if sig.received:
-                print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
-                return sig.code()
-            print(f"jaxface {a.cmd}: error: {_cli_words(exc)}", file=sys.stderr)
-            return 2
-        except (OSError, np.linalg.LinAlgError, MemoryError) as exc:
-            if sig.received:
-                print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
-                return sig.code()
-            what = "out of memory" if isinstance(exc, MemoryError) else one_line(exc)
-            print(f"jaxface {a.cmd}: error: {what}", file=sys.stderr)
-            return 2
+            pass
         except Exception as exc:
-            if sig.received:
-                print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
-                return sig.code()
-            if os.environ.get("JAXFACE_TRACEBACK"):
-                raise
-            print(f"jaxface {a.cmd}: internal error: {type(exc).__name__}: {one_line(exc)} "
-                  "(a bug in jaxface; set JAXFACE_TRACEBACK=1 for the traceback)",
-                  file=sys.stderr)
-            return 3
+            # after a signal, whatever surfaced (its KeyboardInterrupt may have been swallowed
+            # or turned into another error inside a library) is the interruption
+            if not sig.received:
+                return _failure(a.cmd, exc)
+        print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+        return sig.code()
+
+
+def _failure(cmd: str, exc: Exception) -> int:
+    """Report a failed command on one line; returns its exit status (2: an error in the input
+    or the environment, 3: a bug in jaxface)."""
+    from .errors import JaxfaceError
+    from .io.files import one_line
+
+    if isinstance(exc, JaxfaceError):
+        print(f"jaxface {cmd}: error: {_cli_words(exc)}", file=sys.stderr)
+        return 2
+    if isinstance(exc, OSError | np.linalg.LinAlgError | MemoryError):
+        what = "out of memory" if isinstance(exc, MemoryError) else one_line(exc)
+        print(f"jaxface {cmd}: error: {what}", file=sys.stderr)
+        return 2
+    if os.environ.get("JAXFACE_TRACEBACK"):
+        raise exc
+    print(f"jaxface {cmd}: internal error: {type(exc).__name__}: {one_line(exc)} "
+          "(a bug in jaxface; set JAXFACE_TRACEBACK=1 for the traceback)", file=sys.stderr)
+    return 3
 
 
 if __name__ == "__main__":

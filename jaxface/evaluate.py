@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import JaxfaceError
-from .io.h5 import open_result
+from .io.h5 import finite_frames, open_result
 from .mesh import Mesh
 from .metrics import border_steps, covered_mask, edge_list
 from .regions import geodesic_from, lower_side, mouth_frame
@@ -91,14 +91,6 @@ def evaluate(result_path, truth_path, region_masks: dict | None = None,
         return out
 
 
-def _finite(block, frames, what):
-    ok = np.isfinite(block).reshape(block.shape[0], -1).all(axis=1)
-    if not ok.all():
-        raise JaxfaceError(f"{what}: frame {int(frames[int(np.argmin(ok))])} holds NaN or inf "
-                           "vertices (a damaged file?)")
-    return block
-
-
 def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str | None = None,
                     region_masks: dict | None = None, covered_mm: float = 15.0, chunk: int = 64,
                     frames=None) -> dict:
@@ -144,9 +136,10 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
             lab[masks["lips"]] = 2
         for s in range(0, sel.size, chunk):
             fr = sel[s : s + chunk]
-            P = _finite(Rv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr, "result")
-            Q = _finite(Gv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
-                        "truth") * g_scale
+            P = finite_frames(Rv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
+                              "result")
+            Q = finite_frames(Gv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
+                              "truth") * g_scale
             e = np.linalg.norm(P - Q, axis=-1) * s_mm  # (n, V)
             for k, m in masks.items():
                 em = e[:, m]

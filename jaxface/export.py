@@ -76,7 +76,8 @@ class _Source:
         for s in range(0, self.T, self.chunk):
             from .io.h5 import finite_frames
 
-            block = finite_frames(self.vset[s : s + self.chunk], s, self.r.path)
+            block = finite_frames(self.vset[s : s + self.chunk], s,
+                                  f"{self.r.path}: /animation/vertices")
             if not self.all_used:
                 block = block[:, self.keep]
             yield s, _axis(block.astype(np.float32), self.up)

@@ -113,7 +113,7 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = "rbf", kernel: str = "lin
     Wc = None if (calibrate and op.W0 is None) else (op.W - W0 if calibrate else op.W)
     # the gap fill's kernel block, equilibrated like the factored system (divided by its
     # largest entry): the same fill, and a float32 solve that stays accurate for any smoothing
-    K = (rbf.kernel_matrix(control_points) + np.diag(rbf.smoothing)) * rbf.d[0] ** 2
+    K = (rbf.kernel_matrix(control_points) + np.diag(rbf.smoothing)) / rbf.sigma
     Pm = poly_matrix(rbf.normalize(control_points), rbf.degree)
     return Operator(
         mesh=mesh, rig=rig, method=method, kernel=kernel, params=params,

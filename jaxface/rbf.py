@@ -80,7 +80,7 @@ class RBFSystem:
     degree: int
     smoothing: np.ndarray  # (M,)
     factor: tuple  # ("cholesky", c_and_lower) | ("bunch-kaufman", lu, ipiv)
-    d: np.ndarray  # (M+P,) equilibration
+    sigma: float  # the kernel block's largest entry: the equilibration
     cond: float  # of the equilibrated system
 
     @property
@@ -119,15 +119,25 @@ class RBFSystem:
         A[M:, :M] = Pm.T
         return A
 
+    @property
+    def d(self) -> np.ndarray:
+        """(M+P,) the symmetric equilibration: 1/sqrt(sigma) on the kernel rows, sqrt(sigma)
+        on the polynomial rows."""
+        M = self.n_centers
+        d = np.full(M + n_poly(self.degree), np.sqrt(self.sigma))
+        d[:M] = 1.0 / d[:M]
+        return d
+
     def _solve(self, rhs: np.ndarray) -> np.ndarray:
-        b = self.d[:, None] * rhs
+        d = self.d[:, None]
+        b = d * rhs
         if self.factor[0] == "cholesky":
             x = sla.cho_solve(self.factor[1], b)
         else:
             x, info = sla.lapack.dsytrs(self.factor[1], self.factor[2], b)
             if info != 0:  # pragma: no cover - only for invalid arguments
                 raise SingularSystemError(f"rbf: the solve failed (LAPACK dsytrs info {info})")
-        return self.d[:, None] * x
+        return d * x
 
     def solve(self, values) -> np.ndarray:
         """Coefficients (M+P, ...) for data ``values`` (M, ...) at the centres: any trailing
@@ -276,14 +286,13 @@ def build_rbf(
                 f"these {M} points lie on {shape} (rank of the polynomial part is {rank + 1} < 4). "
                 "Add markers off that plane or use degree=0."
             )
-    sys0 = RBFSystem(c, shift, scale, k, epsilon, degree, sm, ("none",), np.ones(M + P), np.nan)
+    sys0 = RBFSystem(c, shift, scale, k, epsilon, degree, sm, ("none",), 1.0, np.nan)
     A = sys0.system_matrix()
     # equilibrate: a large smoothing (the least-squares limit) makes the kernel block dwarf the
     # polynomial block; the scaled system is well conditioned and gives the same solution
     sigma = float(np.abs(A[:M, :M]).max()) or 1.0
-    d = np.ones(M + P)
-    d[:M] = 1.0 / np.sqrt(sigma)
-    d[M:] = np.sqrt(sigma)
+    sys0 = RBFSystem(c, shift, scale, k, epsilon, degree, sm, ("none",), sigma, np.nan)
+    d = sys0.d
     As = A * d[:, None] * d[None, :]
     if not np.all(np.isfinite(As)):
         raise SingularSystemError(f"{what}: the RBF system holds values that are not finite")
@@ -313,7 +322,7 @@ def build_rbf(
             "results may carry rounding error",
             stacklevel=2,
         )
-    return RBFSystem(c, shift, scale, k, epsilon, degree, sm, factor, d, cond)
+    return RBFSystem(c, shift, scale, k, epsilon, degree, sm, factor, sigma, cond)
 
 
 def rbf_operator(centers, points, kernel="linear", **kw) -> np.ndarray:

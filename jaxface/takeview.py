@@ -147,7 +147,8 @@ class ResultView:
             step = max(1, self.V // 500)
             from .io.h5 import finite_frames
 
-            Y = finite_frames(self.r.vertices[:, ::step].astype(np.float64), 0, self.r.path)
+            Y = finite_frames(self.r.vertices[:, ::step].astype(np.float64), 0,
+                              f"{self.r.path}: /animation/vertices")
             return np.linalg.norm(Y - Y[self.neutral_frame], axis=-1).mean(1) * self.mm
         d = np.linalg.norm(D, axis=-1)
         if self.present is not None and self.present.shape == d.shape:
@@ -164,7 +165,8 @@ class ResultView:
     def frame(self, t: int) -> np.ndarray:
         from .io.h5 import finite_frames
 
-        return finite_frames(self.r.vertices[t].astype(np.float64)[None], t, self.r.path)[0]
+        return finite_frames(self.r.vertices[t].astype(np.float64)[None], t,
+                             f"{self.r.path}: /animation/vertices")[0]
 
     def _unhead(self, t: int, P):
         if self.head is None:

@@ -24,10 +24,9 @@ def _ezc3d():
     return ezc3d
 
 
-def c3d_header(path: str) -> dict:
-    """What a C3D file's 512-byte header declares: ``points``, ``analog`` (samples per frame),
-    ``frames`` (last - first + 1), ``float`` (scale < 0), ``data_start`` (byte offset) and
-    ``data_bytes`` (the 3-D and analog data the header promises), checked against the file."""
+def c3d_header_frames(path: str) -> int:
+    """The frames a C3D file's 512-byte header declares (last - first + 1), after checking
+    that the file holds the 3-D and analog data they take."""
     size = os.path.getsize(path)
     with open(path, "rb") as fh:
         head = fh.read(512)
@@ -46,7 +45,7 @@ def c3d_header(path: str) -> dict:
                               "expected 84 (Intel), 85 (DEC) or 86 (MIPS)")
     n, analog, first, last = struct.unpack(order + "hHHH", head[2:10])
     (scale,) = struct.unpack(order + "f", head[12:16])
-    data_block, analog_per_frame = struct.unpack(order + "HH", head[16:20])
+    (data_block,) = struct.unpack(order + "H", head[16:18])
     if proc == 85:
         scale = -1.0 if head[15 if order == "<" else 12] & 0x80 else 1.0
     if n < 0:
@@ -62,8 +61,7 @@ def c3d_header(path: str) -> dict:
             f"({data_start + data_bytes:,} bytes), the file has {size:,} bytes "
             f"(about {max(0, have)} frames)")
     check_elements((frames, n, 4), 8, f"{path}: C3D")
-    return {"points": n, "analog": analog, "frames": frames, "float": scale < 0,
-            "data_start": data_start, "data_bytes": data_bytes}
+    return frames
 
 
 #: run in a child process (ezc3d crashes on some corrupt files); saves what read_c3d needs
@@ -93,7 +91,7 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
     path = os.fspath(path)
     check_input(path, "take")
     _ezc3d()  # a clear message when the package is missing
-    declared = c3d_header(path)
+    declared = c3d_header_frames(path)
     # a corrupt parameter section can send ezc3d into endless recursion: bounded by a timeout
     z = read_in_child(_CHILD, path, "C3D file", timeout=30.0 + os.path.getsize(path) / 1e7)
     pts, labels = z["points"], [str(x) for x in z["labels"]]
@@ -114,9 +112,9 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
     fps = float(rate[0]) if len(rate) else 0.0
     if not (np.isfinite(fps) and fps > 0):
         raise FileFormatError(f"{path}: POINT:RATE is {rate!r}, expected a positive frame rate")
-    if pts.shape[2] < declared["frames"]:
+    if pts.shape[2] < declared:
         raise FileFormatError(f"{path}: truncated C3D file: its header declares "
-                              f"{declared['frames']} frames, {pts.shape[2]} could be read")
+                              f"{declared} frames, {pts.shape[2]} could be read")
     if pts.shape[2] == 0:
         raise FileFormatError(f"{path}: the C3D file holds no frames")
     if len(set(labels)) < len(labels):

@@ -94,16 +94,25 @@ def check_input(path, what: str = "input", *, max_bytes: int | None = None) -> i
     return st.st_size
 
 
-def refuse_binary(path, what: str, expected: str = "text") -> None:
-    """Refuse a file whose first 64 KB hold a NUL byte (not text), before reading it all."""
-    with open(path, "rb") as fh:
-        start = fh.read(65536)
-    if b"\0" in start and not start.startswith((b"\xff\xfe", b"\xfe\xff")):
-        raise FileFormatError(f"{what}: {path} is a binary file, expected {expected}")
-    for bom, enc in ((b"\xff\xfe", "UTF-16"), (b"\xfe\xff", "UTF-16")):
+_WIDE = ((b"\xff\xfe\0\0", "UTF-32"), (b"\0\0\xfe\xff", "UTF-32"), (b"\xff\xfe", "UTF-16"),
+         (b"\xfe\xff", "UTF-16"))
+
+
+def _refuse_not_text(start: bytes, path, what: str, expected: str) -> None:
+    """Refuse a file whose first bytes ``start`` are UTF-16/32 text (by their byte-order mark)
+    or hold a NUL byte (binary)."""
+    for bom, enc in _WIDE:
         if start.startswith(bom):
             raise FileFormatError(f"{what}: {path} is {enc} text, expected UTF-8 (save it as "
                                   "UTF-8)")
+    if b"\0" in start[:65536]:
+        raise FileFormatError(f"{what}: {path} is a binary file, expected {expected}")
+
+
+def refuse_binary(path, what: str, expected: str = "text") -> None:
+    """Refuse a file that is not UTF-8 text by its first 64 KB, before reading it all."""
+    with open(path, "rb") as fh:
+        _refuse_not_text(fh.read(65536), path, what, expected)
 
 
 def read_text(path, what: str = "input", encoding: str = "utf-8") -> str:
@@ -115,13 +124,7 @@ def read_text(path, what: str = "input", encoding: str = "utf-8") -> str:
             raw = fh.read()
     except OSError as exc:
         raise FileFormatError(f"{what}: cannot read {path} ({one_line(exc)})") from None
-    for bom, enc in ((b"\xff\xfe\0\0", "UTF-32"), (b"\0\0\xfe\xff", "UTF-32"),
-                     (b"\xff\xfe", "UTF-16"), (b"\xfe\xff", "UTF-16")):
-        if raw.startswith(bom):
-            raise FileFormatError(f"{what}: {path} is {enc} text, expected UTF-8 (save it as "
-                                  "UTF-8)")
-    if b"\0" in raw[:65536]:
-        raise FileFormatError(f"{what}: {path} is a binary file, expected text")
+    _refuse_not_text(raw, path, what, "text")
     try:
         return raw.decode(encoding)
     except UnicodeDecodeError as exc:
@@ -155,16 +158,12 @@ def clean_coordinates(markers: np.ndarray, units: str, source: str) -> np.ndarra
         bound = max_coordinate_m() * scale_factor("m", units)
     except JaxfaceError:
         bound = np.inf  # unknown units are reported by the reader
-    with np.errstate(invalid="ignore"):
-        bad = (~np.isfinite(m) & ~np.isnan(m)) | (np.abs(m) > bound)
-    bad = bad.any(axis=-1) if m.ndim == 3 else bad
     out = m.astype(np.float32)
-    with np.errstate(invalid="ignore"):
-        bad |= (np.isinf(out).any(axis=-1) if out.ndim == 3 else np.isinf(out))
+    with np.errstate(invalid="ignore"):  # inf, beyond the bound, or beyond float32
+        bad = (np.isinf(m) | (np.abs(m) > bound) | np.isinf(out)).any(axis=-1)
     if bad.any():
-        out = out.copy()
         out[bad] = np.nan
-        t, k = np.argwhere(bad)[0][:2] if bad.ndim == 2 else (0, 0)
+        t, k = np.argwhere(bad)[0]
         warnings.warn(
             f"{source}: {int(bad.sum())} marker sample(s) not finite or farther than "
             f"{max_coordinate_m():g} m from the origin (first: frame {int(t)}, marker {int(k)}) "
@@ -232,10 +231,8 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True
-    except OSError:
-        return True
+    except OSError:  # PermissionError: another user's process
+        pass
     return True
 
 

@@ -196,34 +196,25 @@ class ResultWriter:
         if not ok:
             self._discard()
             return
-        try:
-            self.f.flush()  # the metadata written while the file can still be abandoned
-        except BaseException as exc:
-            self._discard()
-            if isinstance(exc, Exception):
-                from .files import one_line
+        from .files import one_line, raise_if_interrupted
 
-                raise JaxfaceError(f"output: could not finish {self.path} "
-                                   f"({one_line(exc)}); nothing was written") from None
-            raise
-        try:
-            self.f.close()
-        except BaseException as exc:
-            self.f = None
-            if os.path.lexists(self.tmp):
-                os.remove(self.tmp)
-            if isinstance(exc, Exception):
-                from .files import one_line
-
-                raise JaxfaceError(f"output: could not finish {self.path} "
-                                   f"({one_line(exc)}); nothing was written") from None
-            raise
+        for step in ("flush", "close"):  # the metadata flushed while the file can be abandoned
+            try:
+                getattr(self.f, step)()
+            except BaseException as exc:
+                if step == "close":
+                    self.f = None  # closing it twice is not safe: only the partial goes
+                self._discard()
+                if isinstance(exc, Exception):
+                    raise JaxfaceError(f"output: could not finish {self.path} "
+                                       f"({one_line(exc)}); nothing was written") from None
+                raise
         self.f = None
-        from .files import interrupted
-
-        if interrupted():  # a signal whose KeyboardInterrupt was swallowed on the way
+        try:
+            raise_if_interrupted()  # a signal whose KeyboardInterrupt was swallowed
+        except KeyboardInterrupt:
             os.remove(self.tmp)
-            raise KeyboardInterrupt
+            raise
         os.replace(self.tmp, self.path)
 
     def __enter__(self):
@@ -310,25 +301,43 @@ def _open(path) -> h5py.File:
         f = h5py.File(path, "r")
     except H5_ERRORS as exc:
         raise FileFormatError(f"{path}: not a readable HDF5 file ({one_line(exc)})") from None
+    _checked(f, path, _check_root, f, path)
+    return f
+
+
+def _checked(f, path, fn, *args):
+    """``fn(*args)`` on the open file ``f``; on any failure ``f`` is closed, and what h5py
+    raises on a corrupt file becomes a :class:`FileFormatError`."""
     try:
-        fmt = _attr_str(f.attrs.get("format"))
-        if fmt != FORMAT:
-            raise FileFormatError(
-                f"{path}: not a jaxface file (root attribute format is {fmt!r}, expected "
-                f"{FORMAT!r})")
-        v = f.attrs.get("version")
-        if _attr_int(v) != VERSION:
-            raise FileFormatError(f"{path}: jaxface layout version {v!r}, expected {VERSION}")
-        for key in ("units", "fps"):
-            if key not in f.attrs:
-                raise FileFormatError(f"{path}: root attribute {key!r} is missing")
+        return fn(*args)
+    except JaxfaceError:
+        f.close()
+        raise
     except H5_ERRORS as exc:
         f.close()
         raise _corrupt(path, exc) from None
     except BaseException:
         f.close()
         raise
-    return f
+
+
+def _check_root(f, path) -> None:
+    """The root attributes that make a jaxface file."""
+    fmt = _attr_str(f.attrs.get("format"))
+    if fmt != FORMAT:
+        raise FileFormatError(
+            f"{path}: not a jaxface file (root attribute format is {fmt!r}, expected "
+            f"{FORMAT!r})")
+    v = f.attrs.get("version")
+    if _attr_int(v) != VERSION:
+        raise FileFormatError(f"{path}: jaxface layout version {v!r}, expected {VERSION}")
+    for key in ("units", "fps"):
+        if key not in f.attrs:
+            raise FileFormatError(f"{path}: root attribute {key!r} is missing")
+
+
+def _root_units_fps(f, path) -> tuple[str, float]:
+    return _attr_units(f.attrs["units"], path, "root"), _attr_fps(f.attrs["fps"], path, "root")
 
 
 def _attr_str(v) -> str | None:
@@ -507,13 +516,15 @@ class Result:
         self.close()
 
 
-def finite_frames(block: np.ndarray, start: int, path, what: str = "/animation/vertices"):
-    """``block`` (frames from ``start``) unchanged, or a :class:`FileFormatError` naming the
-    first frame that holds NaN or inf (a damaged result: never drawn or exported as is)."""
+def finite_frames(block: np.ndarray, frames, where: str):
+    """``block`` unchanged, or a :class:`FileFormatError` naming the first of its ``frames``
+    (an int: the first frame's number; else one number per row) that holds NaN or inf (a
+    damaged result: never drawn, exported or scored as is). ``where`` names the data."""
     ok = np.isfinite(block).reshape(block.shape[0], -1).all(axis=1)
     if not ok.all():
-        t = start + int(np.argmin(ok))
-        raise FileFormatError(f"{path}: {what} frame {t} holds NaN or inf (a damaged result?)")
+        i = int(np.argmin(ok))
+        t = frames + i if isinstance(frames, int | np.integer) else int(np.asarray(frames)[i])
+        raise FileFormatError(f"{where} frame {t} holds NaN or inf (a damaged result?)")
     return block
 
 
@@ -523,25 +534,12 @@ def open_result(path, *, animation: bool = True) -> Result:
     ``/animation/vertices`` (T>=1, V, 3) floats."""
     f = _open(path)
     p = os.fspath(path)
-    try:
-        _check_result(f, p, animation)
-    except JaxfaceError:
-        f.close()
-        raise
-    except H5_ERRORS as exc:
-        f.close()
-        raise _corrupt(p, exc) from None
-    except BaseException:
-        f.close()
-        raise
-    return Result(p, f, _attr_units(f.attrs["units"], p, "root"),
-                  _attr_fps(f.attrs["fps"], p, "root"))
+    return Result(p, f, *_checked(f, p, _check_result, f, p, animation))
 
 
-def _check_result(f, p, animation) -> None:
-    """Check a result's layout (see :func:`open_result`)."""
-    _attr_units(f.attrs["units"], p, "root")
-    _attr_fps(f.attrs["fps"], p, "root")
+def _check_result(f, p, animation) -> tuple[str, float]:
+    """Check a result's layout (see :func:`open_result`); returns its (units, fps)."""
+    units_fps = _root_units_fps(f, p)
     rest = _dataset(f, "mesh/vertices", p, ndim=2, last=3)
     V = rest.shape[0]
     if V == 0:
@@ -568,15 +566,15 @@ def _check_result(f, p, animation) -> None:
                                   f"frame, /mesh/vertices {V}")
         if a.shape[0] == 0:
             raise FileFormatError(f"{p}: /animation/vertices holds no frames")
+    return units_fps
 
 
 def info(path) -> str:
     """A human-readable summary of a jaxface HDF5 file."""
     lines = []
     with _open(path) as f:
-        units = _attr_units(f.attrs["units"], os.fspath(path), "root")
-        fps = _attr_fps(f.attrs["fps"], os.fspath(path), "root")
-        r = Result(os.fspath(path), f, units, fps)
+        p = os.fspath(path)
+        r = Result(p, f, *_checked(f, p, _root_units_fps, f, p))
         lines.append(f"{path}: jaxface v{f.attrs['version']} file, units {r.units}, "
                      f"{r.fps:g} fps, written by jaxface {f.attrs.get('jaxface_version', '?')}")
 

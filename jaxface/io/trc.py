@@ -22,8 +22,6 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
             text = fh.read()
     except OSError as exc:
         raise FileFormatError(f"{path}: cannot read ({one_line(exc)})") from None
-    if "\0" in text[:65536]:
-        raise FileFormatError(f"{path}: a binary file, not a TRC file")
     lines = text.splitlines()
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise FileFormatError(
