@@ -7,27 +7,43 @@
     rec  = jaxface.Reconstructor(mesh, rig, method="rbf", kernel="linear")
     P    = rec.reconstruct(take)              # (T, V, 3) float32, mesh units
     rec.reconstruct_to_h5(take, "out.h5")     # streamed, same numbers
+
+The names below are imported on first use, so that ``import jaxface`` (and the command line's
+help, ``info``, ``convert``, ``export`` and ``render``) does not pay for JAX and SciPy.
 """
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.2.0"
 
-from . import synth
-from .errors import FileFormatError, JaxfaceError, RigError, SingularSystemError
-from .io.h5 import open_result
-from .io.takes import load_take
-from .kernels import KERNELS, get_kernel
-from .mesh import Mesh, load_mesh, one_ring_adjacency
-from .methods import available as available_methods
-from .methods.onering import muscle_weights, ring_average
-from .muscle import LinearMuscle
-from .pipeline import Reconstructor
-from .rbf import build_rbf, rbf_operator
-from .rig import Rig, load_rig
-from .take import Take
+#: public name -> the module that defines it (a module itself where the value is None)
+_LAZY = {
+    "FileFormatError": "errors", "JaxfaceError": "errors", "RigError": "errors",
+    "SingularSystemError": "errors", "open_result": "io.h5", "load_take": "io.takes",
+    "KERNELS": "kernels", "get_kernel": "kernels", "Mesh": "mesh", "load_mesh": "mesh",
+    "one_ring_adjacency": "mesh", "available_methods": "methods", "muscle_weights":
+    "methods.onering", "ring_average": "methods.onering", "LinearMuscle": "muscle",
+    "Reconstructor": "pipeline", "build_rbf": "rbf", "rbf_operator": "rbf", "Rig": "rig",
+    "load_rig": "rig", "Take": "take", "synth": None,
+}
+_ATTR = {"available_methods": "available"}
 
-__all__ = [
-    "FileFormatError", "JaxfaceError", "KERNELS", "LinearMuscle", "Mesh", "Reconstructor", "Rig",
-    "RigError", "SingularSystemError", "Take", "__version__", "available_methods", "build_rbf",
-    "get_kernel", "load_mesh", "load_rig", "load_take", "muscle_weights", "one_ring_adjacency",
-    "open_result", "rbf_operator", "ring_average", "synth",
-]
+__all__ = sorted([*_LAZY, "__version__"])
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'jaxface' has no attribute {name!r}")
+    where = _LAZY[name]
+    if where is None:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        value = getattr(importlib.import_module(f".{where}", __name__), _ATTR.get(name, name))
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

@@ -3,77 +3,10 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
-
-
-def _number(kind, lo, strict):
-    """An argparse type: a finite ``kind`` >= ``lo`` (> ``lo`` when ``strict``)."""
-    def conv(text):
-        try:
-            v = kind(text)
-        except ValueError:
-            what = "an integer" if kind is int else "a number"
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if not np.isfinite(v) or v < lo or (strict and v == lo):
-            op = ">" if strict else ">="
-            raise argparse.ArgumentTypeError(f"expected a number {op} {lo:g}, got {text}")
-        return v
-    conv.__name__ = kind.__name__
-    return conv
-
-
-POS_FLOAT = _number(float, 0.0, True)
-NONNEG_FLOAT = _number(float, 0.0, False)
-POS_INT = _number(int, 0, True)
-NONNEG_INT = _number(int, 0, False)
-
-
-def _add_rbf_args(p):
-    from .kernels import KERNELS
-
-    p.add_argument("--method", default="rbf", help="reconstruction method (default: rbf)")
-    p.add_argument("--kernel", default="linear", help=f"RBF kernel: {', '.join(KERNELS)}")
-    p.add_argument("--epsilon", type=POS_FLOAT, default=None,
-                   help="shape parameter of gaussian/multiquadric/... kernels (1/mesh units)")
-    p.add_argument("--smoothing", type=NONNEG_FLOAT, default=0.0, help="RBF smoothing >= 0")
-    p.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
-                   help="neutral frame (default 0; auto: the most complete frame closest to "
-                        "the take's rest shape, reported)")
-    p.add_argument("--no-cross-map", action="store_true",
-                   help="markers are already in mesh space: skip the cross-mapping RBF")
-    p.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
-                   help="onering: which motion V_j Eq. 5 subtracts (default neutral)")
-    p.add_argument("--iterations", type=POS_INT, default=None, help="onering smooth: iterations k")
-    p.add_argument("--apply", choices=["auto", "folded", "sparse"], default=None,
-                   help="onering: folded dense operator or sparse ring average per frame")
-    p.add_argument("--blend-width", type=POS_FLOAT, default=None,
-                   help="regions: seam blend band width in mesh units (default 0: hard borders)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _neutral_arg(v: str):
-    if v == "auto":
-        return v
-    try:
-        n = int(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a frame number or 'auto', got {v!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a frame number >= 0, got {n}")
-    return n
-
-
-def _take_args(p, what="take"):
-    p.add_argument("--units", default=None,
-                   help=f"the {what}'s units (mm, cm, m): needed where the file has none, and "
-                        "overrides what it says")
-    p.add_argument("--fps", type=POS_FLOAT, default=None,
-                   help=f"the {what}'s frame rate: needed where the file has none (a CSV "
-                        "without a Time column), and overrides what it says")
 
 
 def _method_options(a) -> dict:
@@ -94,40 +27,49 @@ def _rec_kwargs(a):
 def read_take_args(path, a):
     """Read a take with the CLI's ``--units`` and ``--fps`` (which override what the file
     says, with a note when they differ)."""
-    from .errors import JaxfaceError
     from .io.takes import read_take
 
-    units, fps = getattr(a, "units", None), getattr(a, "fps", None)
-    try:
-        take, note = read_take(path, units=units, fps=fps)
-    except JaxfaceError as exc:  # the CLI names its flags
-        msg = str(exc)
-        for kw, flag in (("units:", "--units:"), ("fps:", "--fps:")):
-            if msg.startswith(kw):
-                raise JaxfaceError(flag + msg[len(kw):]) from None
-        raise
-    if note:
-        print(f"  {note} (--units/--fps)")
+    take, note = read_take(path, units=getattr(a, "units", None), fps=getattr(a, "fps", None))
+    if note:  # in the CLI's words
+        print("  " + note.replace("units: the", "--units: the").replace("fps: the", "--fps: the"))
     return take
 
 
 def cmd_reconstruct(a) -> int:
-    from . import Reconstructor, load_mesh, load_rig
-    from .preprocess import preprocess
+    from .cli import STARTED
+    from .timing import Phases
+
+    with Phases(STARTED) as ph:
+        code = _reconstruct(a, ph)
+    if a.verbose:
+        print("phases (seconds; 'start' is Python, JAX and jaxface imported):")
+        print(ph.table())
+    return code
+
+
+def _reconstruct(a, ph) -> int:
+    from .timing import phase
+
+    with phase("start"):
+        from . import Reconstructor, load_mesh, load_rig
+        from .preprocess import preprocess
 
     t0 = time.perf_counter()
-    mesh = load_mesh(a.mesh)
-    rig = load_rig(a.rig, mesh)
-    take = read_take_args(a.take, a)
-    take, head, notes, nf = preprocess(
-        take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
-        filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
-        neutral_frame=a.neutral_frame, frames=a.frames,
-        stabilize_smooth_hz=a.stabilize_smooth)
+    with phase("read"):
+        mesh = load_mesh(a.mesh)
+        rig = load_rig(a.rig, mesh)
+        take = read_take_args(a.take, a)
+    with phase("preprocess"):
+        take, head, notes, nf = preprocess(
+            take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
+            filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
+            neutral_frame=a.neutral_frame, frames=a.frames,
+            stabilize_smooth_hz=a.stabilize_smooth)
     for n in notes:
         print(f"  {n}")
     a.neutral_frame = nf
-    rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
+    with phase("build"):
+        rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
     t1 = time.perf_counter()
     rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head,
                           extra_attrs={"build_seconds": t1 - t0, "notes": json.dumps(notes)})
@@ -148,9 +90,14 @@ def cmd_demo(a) -> int:
     from .metrics import covered_mask, summarize, vertex_errors
 
     t0 = time.perf_counter()
+    if a.out_dir:  # made first: the result may go into it
+        import os
+
+        os.makedirs(a.out_dir, exist_ok=True)
     sc = synth.demo_scene(n_frames=a.frames, noise_mm=a.noise_mm, seed=a.seed)
     rec = Reconstructor(sc.mesh, sc.rig, method=a.method, kernel=a.kernel, epsilon=a.epsilon,
-                        smoothing=a.smoothing, **_method_options(a))
+                        smoothing=a.smoothing, neutral_frame=_demo_neutral(a),
+                        cross_map=not a.no_cross_map, **_method_options(a))
     t1 = time.perf_counter()
     rec.reconstruct_to_h5(sc.take, a.output, progress=not a.no_progress)
     t2 = time.perf_counter()
@@ -158,7 +105,8 @@ def cmd_demo(a) -> int:
 
     with open_result(a.output) as r:
         P = r.vertices[()]
-    err = vertex_errors(P, sc.truth(), "cm")
+    truth = sc.truth()
+    err = vertex_errors(P, truth, "cm")
     cov = covered_mask(sc.mesh.vertices, rec.control_points, 15.0, "cm")
     s_all, s_cov = summarize(err), summarize(err, cov)
     print(f"jaxface demo: {sc.take.n_frames} frames, {sc.mesh.n_vertices} vertices, "
@@ -168,7 +116,48 @@ def cmd_demo(a) -> int:
     print(f"  error vs ground truth: mean {s_all['mean']:.2f} mm, p95 {s_all['p95']:.2f} mm, "
           f"max {s_all['max']:.2f} mm (all vertices); covered face ({int(cov.sum())} vertices) "
           f"mean {s_cov['mean']:.2f} mm, p95 {s_cov['p95']:.2f} mm")
+    if a.out_dir:
+        for line in write_demo_inputs(a.out_dir, sc, truth, rec.control_points):
+            print(f"  {line}")
     return 0
+
+
+def _demo_neutral(a) -> int:
+    if a.neutral_frame == "auto":
+        from .errors import JaxfaceError
+
+        raise JaxfaceError("neutral_frame: the demo's neutral frame is 0 ('auto' is for takes "
+                           "read from a file)")
+    return int(a.neutral_frame)
+
+
+def write_demo_inputs(folder, sc, truth, control_points) -> list[str]:
+    """The demo's mesh (OBJ), rig (JSON), take (TRC) and dense truth (HDF5) in ``folder``, so
+    that every other command can be tried on them; returns a line per file."""
+    import os
+
+    from .io import atomic_output, save_take
+    from .io.h5 import ResultWriter
+    from .mesh import save_obj
+
+    os.makedirs(folder, exist_ok=True)
+    paths = {k: os.path.join(folder, n) for k, n in
+             (("mesh", "mesh.obj"), ("rig", "rig.json"), ("take", "take.trc"),
+              ("truth", "truth.h5"))}
+    with atomic_output(paths["mesh"]) as tmp:
+        save_obj(tmp, sc.mesh.vertices, sc.mesh.faces)
+    sc.rig.save(paths["rig"])
+    save_take(paths["take"], sc.take)
+    T = truth.shape[0]
+    with ResultWriter(paths["truth"], rest_vertices=sc.mesh.vertices, faces=sc.mesh.faces,
+                      n_frames=T, units=sc.rig.units, fps=sc.take.fps, take=sc.take,
+                      control_points=control_points,
+                      attrs={"method": "truth", "kernel": "", "params": {"source": "demo"}}) as w:
+        w.write(0, truth)
+    return [f"{paths['mesh']}: the mesh ({sc.mesh.n_vertices} vertices, {sc.rig.units})",
+            f"{paths['rig']}: the rig ({sc.rig.n_markers} markers)",
+            f"{paths['take']}: the take ({T} frames, {sc.take.units}, {sc.take.fps:g} fps)",
+            f"{paths['truth']}: the dense truth, for jaxface evaluate and render --truth"]
 
 
 def cmd_regions(a) -> int:

@@ -32,8 +32,9 @@ import numpy as np
 from .errors import FileFormatError, JaxfaceError
 from .io import atomic_output
 from .io.h5 import open_result
+from .registry import EXPORT_FORMATS
 
-FORMATS = ("pc2", "mdd", "obj", "obj-mesh", "vtk", "gltf")
+FORMATS = tuple(EXPORT_FORMATS)
 
 
 def _axis(points: np.ndarray, up: str) -> np.ndarray:

@@ -7,8 +7,6 @@ invents data beyond what it says.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.signal import butter, filtfilt
 
 from .errors import JaxfaceError
 from .stabilize import kabsch
@@ -74,7 +72,7 @@ def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None
                     for k in range(3):
                         A[s:e, m, k] = np.interp(tt, good, A[good, m, k])
                 else:
-                    A[s:e, m] = CubicSpline(knots, A[knots, m])(tt)
+                    A[s:e, m] = _cubic(knots, A[knots, m])(tt)
             filled[s:e, m] = True
     out = Take(A.astype(np.float32), take.names, take.fps, take.units, dict(take.meta))
     return out, {"filled_samples": int(filled.sum()), "left_missing": int(out.missing.sum()),
@@ -113,6 +111,8 @@ def lowpass(take: Take, cutoff_hz: float, order: int = 4) -> tuple[Take, dict]:
         raise JaxfaceError(
             f"filter: cutoff {cutoff_hz} Hz must lie in (0, {take.fps / 2:g}) (Nyquist)"
         )
+    from scipy.signal import butter, filtfilt  # scipy.signal costs ~0.7 s to import
+
     b, a = butter(order, cutoff_hz / (take.fps / 2))
     pad = 3 * max(len(a), len(b))
     A = take.markers.astype(np.float64).copy()
@@ -155,3 +155,9 @@ def neutral_reference(markers: np.ndarray, frame: int, nearest: int = 5) -> np.n
         near = have[np.argsort(np.abs(have - frame), kind="stable")[:nearest]]
         ref[m] = np.median(A[near, m], axis=0)
     return ref
+
+
+def _cubic(x, y):
+    from scipy.interpolate import CubicSpline
+
+    return CubicSpline(x, y)

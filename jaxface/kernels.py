@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import JaxfaceError
+from .registry import KERNELS as _DOC
 
 
 @dataclass(frozen=True)
@@ -78,14 +79,14 @@ def _wendland(s, xp):
 KERNELS: dict[str, Kernel] = {
     k.name: k
     for k in [
-        Kernel("linear", _linear, 0, False, "-r, the 3-D biharmonic (polyharmonic k=1)", 1),
-        Kernel("thin_plate_spline", _tps, 1, False, "r^2 log r", 2),
-        Kernel("cubic", _cubic, 1, False, "r^3 (3-D triharmonic)", 3),
-        Kernel("gaussian", _gaussian, -1, True, "exp(-(eps r)^2)"),
-        Kernel("multiquadric", _mq, 0, True, "-sqrt(1 + (eps r)^2)"),
-        Kernel("inverse_multiquadric", _imq, -1, True, "1/sqrt(1 + (eps r)^2)"),
-        Kernel("inverse_quadratic", _iq, -1, True, "1/(1 + (eps r)^2)"),
-        Kernel("wendland_c2", _wendland, -1, True, "(1-eps r)_+^4 (4 eps r + 1), support 1/eps"),
+        Kernel("linear", _linear, 0, False, _DOC["linear"], 1),
+        Kernel("thin_plate_spline", _tps, 1, False, _DOC["thin_plate_spline"], 2),
+        Kernel("cubic", _cubic, 1, False, _DOC["cubic"], 3),
+        Kernel("gaussian", _gaussian, -1, True, _DOC["gaussian"]),
+        Kernel("multiquadric", _mq, 0, True, _DOC["multiquadric"]),
+        Kernel("inverse_multiquadric", _imq, -1, True, _DOC["inverse_multiquadric"]),
+        Kernel("inverse_quadratic", _iq, -1, True, _DOC["inverse_quadratic"]),
+        Kernel("wendland_c2", _wendland, -1, True, _DOC["wendland_c2"]),
     ]
 }
 _ALIASES = {

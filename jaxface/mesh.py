@@ -9,12 +9,16 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from ._typing import Faces, Triangles, Vertices
 from .errors import FileFormatError, JaxfaceError
+from .registry import MESH_FORMATS
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 
 def _as_faces(faces, n_vertices: int | None, what: str = "faces") -> np.ndarray:
@@ -98,7 +102,9 @@ class Mesh:
     @functools.cached_property
     def components(self) -> np.ndarray:
         """Connected component label of every vertex (isolated vertices get their own)."""
-        return sp.csgraph.connected_components(self.adjacency, directed=False)[1]
+        from scipy.sparse.csgraph import connected_components
+
+        return connected_components(self.adjacency, directed=False)[1]
 
     def referenced(self) -> np.ndarray:
         """Boolean (V,) mask of vertices used by at least one face."""
@@ -144,6 +150,8 @@ def one_ring_adjacency(faces: Faces, n_vertices: int) -> sp.csr_matrix:
     not links). The matrix is symmetric, binary (float64 ones) and has no diagonal; vertices that
     no face uses have empty rows.
     """
+    import scipy.sparse as sp  # imported on use: 0.1 s that the rbf method never needs
+
     f = _as_faces(faces, n_vertices)
     e = face_edges(f)
     e = e[e[:, 0] != e[:, 1]]
@@ -189,6 +197,7 @@ def boundary_loops(faces: Faces, n_vertices: int) -> list[np.ndarray]:
 
 def _read_obj(path: str) -> Mesh:
     verts, faces = [], []
+    nv = 0
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
             for lineno, line in enumerate(fh, 1):
@@ -196,28 +205,35 @@ def _read_obj(path: str) -> Mesh:
                     parts = line.split()
                     if len(parts) < 4:
                         raise FileFormatError(f"{path}:{lineno}: vertex line needs 3 coordinates")
-                    verts.append([float(p) for p in parts[1:4]])
+                    verts.append(parts[1:4])  # parsed by numpy below, all at once
+                    nv += 1
                 elif line.startswith("f "):
-                    idx = []
-                    for tok in line.split()[1:]:
-                        i = int(tok.split("/")[0])
-                        if i == 0:
-                            raise FileFormatError(f"{path}:{lineno}: face index 0 (OBJ counts "
-                                                  "vertices from 1)")
-                        idx.append(i - 1 if i > 0 else len(verts) + i)
+                    toks = line.split()[1:]
+                    if "/" in line:
+                        toks = [t.split("/")[0] for t in toks]
+                    idx = [int(t) for t in toks]
+                    if 0 in idx:
+                        raise FileFormatError(f"{path}:{lineno}: face index 0 (OBJ counts "
+                                              "vertices from 1)")
+                    if min(idx) < 0:  # relative to the vertices read so far
+                        idx = [i if i > 0 else nv + i + 1 for i in idx]
                     if len(idx) < 3:
                         raise FileFormatError(f"{path}:{lineno}: face needs at least 3 corners")
                     faces.append(idx)
+        verts = np.array(verts, np.float64) if verts else []
     except ValueError as exc:
         if isinstance(exc, FileFormatError):
             raise
         raise FileFormatError(f"{path}: not a readable OBJ file ({exc})") from None
-    if not verts or not faces:
-        raise FileFormatError(f"{path}: OBJ has {len(verts)} vertices and {len(faces)} faces")
+    if not nv or not faces:
+        raise FileFormatError(f"{path}: OBJ has {nv} vertices and {len(faces)} faces")
     k = max(len(f) for f in faces)
-    F = np.full((len(faces), k), -1, np.int64)
-    for i, f in enumerate(faces):
-        F[i, : len(f)] = f
+    if all(len(f) == k for f in faces):
+        F = np.array(faces, np.int64) - 1
+    else:
+        F = np.full((len(faces), k), -1, np.int64)
+        for i, f in enumerate(faces):
+            F[i, : len(f)] = np.asarray(f) - 1
     try:
         return Mesh(np.asarray(verts), F)
     except JaxfaceError as exc:
@@ -287,11 +303,9 @@ def load_mesh(path: str | os.PathLike) -> Mesh:
     ext = os.path.splitext(path)[1].lower()
     if ext == ".obj":
         return _read_obj(path)
-    if ext in (".ply", ".vtk", ".vtp", ".stl", ".vtu"):
+    if ext in MESH_FORMATS:
         return _read_pyvista(path)
-    raise JaxfaceError(
-        f"mesh: unsupported extension {ext!r}; expected .obj, .ply, .vtk, .vtp, .stl"
-    )
+    raise JaxfaceError(f"mesh: unsupported extension {ext!r}; expected {', '.join(MESH_FORMATS)}")
 
 
 def save_obj(path: str | os.PathLike, vertices, faces) -> None:

@@ -266,9 +266,11 @@ class Reconstructor:
         With ``head`` (a stabilisation) the per-frame head rotation (T,3,3) and translation
         (T,3) are stored under /take, and re-applied to the mesh when ``head.keep``."""
         from .io.stream import stream_to_h5
+        from .timing import phase
 
         started = time.perf_counter()
-        pt = self._with_head(self.prepare(take), head)
+        with phase("prepare"):  # the take matched to the rig, its cross map fitted
+            pt = self._with_head(self.prepare(take), head)
         attrs = self.attrs()
         attrs.update(extra_attrs or {})
         return stream_to_h5(

@@ -133,30 +133,33 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
     head = None
     nf = rest_frame(take) if auto_nf else int(neutral_frame)
     if stabilize:
-        if stabilize in ("auto", "auto:all"):
-            names = [n for n in (rig.marker_names if rig is not None else take.names)
-                     if n in take.names]
-            markers = auto_stabilizers(take, candidates=names,
-                                       include_moving=stabilize == "auto:all")
-            notes.append(f"stabilize {stabilize}: picked {', '.join(markers)}")
-        elif stabilize == "rig":
-            if rig is None or not rig.stabilize:
-                raise JaxfaceError("--stabilize rig: the rig has no 'stabilize' marker list")
-            markers = list(rig.stabilize)
-        else:
-            markers = [m.strip() for m in stabilize.split(",") if m.strip()]
-        st = stabilize_take(take, markers, nf, smooth_hz=stabilize_smooth_hz)
-        if auto_nf:  # the rest shape judged with the head motion removed (the stabilised
-            nf = rest_frame(st.take)  # take stays in the first pick's head pose: consistent)
-        down = int((st.rejected >= 0).sum())
-        interp = int(st.interpolated.sum()) if st.interpolated is not None else 0
-        notes.append(f"stabilized on {len(markers)} markers: rigid-fit RMS "
-                     f"{np.nanmean(st.rms):.3f} {take.units}; a marker down-weighted in {down} "
-                     f"frames; {interp} frame(s) with an interpolated head pose"
-                     + (f"; head motion low-passed at {stabilize_smooth_hz:g} Hz"
-                        if stabilize_smooth_hz else ""))
-        take = st.take
-        head = st.keeping(bool(keep_head_motion))
+        from .timing import phase
+
+        with phase("stabilize"):
+            if stabilize in ("auto", "auto:all"):
+                names = [n for n in (rig.marker_names if rig is not None else take.names)
+                         if n in take.names]
+                markers = auto_stabilizers(take, candidates=names,
+                                           include_moving=stabilize == "auto:all")
+                notes.append(f"stabilize {stabilize}: picked {', '.join(markers)}")
+            elif stabilize == "rig":
+                if rig is None or not rig.stabilize:
+                    raise JaxfaceError("--stabilize rig: the rig has no 'stabilize' marker list")
+                markers = list(rig.stabilize)
+            else:
+                markers = [m.strip() for m in stabilize.split(",") if m.strip()]
+            st = stabilize_take(take, markers, nf, smooth_hz=stabilize_smooth_hz)
+            if auto_nf:  # the rest shape judged with the head motion removed (the stabilised
+                nf = rest_frame(st.take)  # take stays in the first pick's head pose: consistent)
+            down = int((st.rejected >= 0).sum())
+            interp = int(st.interpolated.sum()) if st.interpolated is not None else 0
+            notes.append(f"stabilized on {len(markers)} markers: rigid-fit RMS "
+                         f"{np.nanmean(st.rms):.3f} {take.units}; a marker down-weighted in {down} "
+                         f"frames; {interp} frame(s) with an interpolated head pose"
+                         + (f"; head motion low-passed at {stabilize_smooth_hz:g} Hz"
+                            if stabilize_smooth_hz else ""))
+            take = st.take
+            head = st.keeping(bool(keep_head_motion))
     if fill:
         take, r = fill_gaps(take, fill, max_gap)
         notes.append(f"fill ({fill}): {r['filled_samples']} samples filled, "

@@ -107,8 +107,11 @@ class RBFSystem:
         """phi(|x_i - y_j|) for raw points ``x`` (N,3), ``y`` (default: the centres)."""
         xn = self.normalize(x)
         yn = self.normalize(self.centers if y is None else y)
-        r = np.sqrt(((xn[:, None, :] - yn[None, :, :]) ** 2).sum(-1))
-        return self.kernel(r * self.kscale, np)
+        # per axis, summed in the order of .sum(-1): the same numbers without an (N, M, 3)
+        r2 = (xn[:, None, 0] - yn[None, :, 0]) ** 2
+        for k in range(1, xn.shape[1]):
+            r2 += (xn[:, None, k] - yn[None, :, k]) ** 2
+        return self.kernel(np.sqrt(r2, out=r2) * self.kscale, np)
 
     def system_matrix(self) -> np.ndarray:
         M, P = self.n_centers, n_poly(self.degree)

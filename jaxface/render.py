@@ -11,9 +11,9 @@ import os
 import numpy as np
 
 from .errors import JaxfaceError
+from .registry import RENDER_FORMATS as FORMATS
 
 COLORS = ("displacement", "skin")
-FORMATS = (".png", ".mp4", ".gif")
 
 
 def _panel_title(view, path) -> str:

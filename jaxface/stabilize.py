@@ -171,8 +171,11 @@ def auto_stabilizers(take: Take, k: int | None = None, candidates=None,
     d = np.linalg.norm(A[:, :, None] - A[:, None, :], axis=-1)  # (T,M,M)
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        spread = np.nanpercentile(np.abs(d - np.nanmedian(d, axis=0)), 90, axis=0)
-        ref = np.nanmedian(A, axis=0)  # each marker's typical position
+        # numpy's nan-quantiles loop over columns in Python: without gaps the plain ones
+        med, pct = (np.median, np.percentile) if np.isfinite(A).all() else \
+            (np.nanmedian, np.nanpercentile)
+        spread = pct(np.abs(d - med(d, axis=0)), 90, axis=0)
+        ref = med(A, axis=0)  # each marker's typical position
     spread = np.where(np.isfinite(spread), spread, 1e30)
     np.fill_diagonal(spread, 0.0)
     k = k or min(6, M)

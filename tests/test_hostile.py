@@ -459,7 +459,7 @@ def test_a_real_full_disk(files, tmp_path, kb):
         pytest.skip(f"cannot mount a tmpfs here ({p.stderr.strip()[-100:]})")
     assert "rc=2" in p.stdout, p.stdout + p.stderr
     line = p.stderr.strip().splitlines()[-1]
-    assert line.startswith("jaxface reconstruct: error: output: not enough disk space in "), line
+    assert line.startswith("jaxface reconstruct: error: --output: not enough disk space in "), line
     listing = p.stdout.split("rc=2", 1)[1].split()
     assert sorted(listing[:3]) == [".", "..", "o.h5"] and listing[3] == "old", p.stdout
 

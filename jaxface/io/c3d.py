@@ -104,7 +104,7 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
             f"{path}: the C3D file has {n} points but {sum(bool(s) for s in labels)} labels "
             "(POINT:LABELS); unlabelled points cannot be matched to a rig"
         )
-    unit = units or str(z["units"])
+    unit = str(z["units"]).strip() or units  # units=: where the file has none
     if not unit:
         raise MissingInfoError(f"{path}: no POINT:UNITS; pass units='mm' (or cm, m)", "units")
     unit = normalize_unit(str(unit).strip(), f"{path}: POINT:UNITS")

@@ -32,6 +32,8 @@ from ..units import normalize_unit
 from .files import check_input, clean_coordinates, one_line, refuse_binary
 
 _AXIS = re.compile(r"^(.*?)[ _.:\-]?([XYZxyz])$")
+#: a unit after a column name: ``Chin_X (mm)`` or ``Chin_X [mm]`` (what write_csv writes)
+_UNIT = re.compile(r"^(.*?)\s*[(\[]\s*([A-Za-z]+)\s*[)\]]$")
 
 
 MISSING_TOKENS = {"", "na", "n/a", "nan", "null", "none", "-"}
@@ -122,11 +124,15 @@ def _read_wide(path, rows, units, fps):
     header = [h.strip() for h in rows[0]]
     frame_col = next((i for i, h in enumerate(header) if h.lower() in ("frame", "frame#")), None)
     time_col = next((i for i, h in enumerate(header)
-                     if h.lower() in ("time", "time (seconds)", "time_s", "t")), None)
-    names, cols, ignored = [], [], []
+                     if h.lower() in ("time", "time (seconds)", "time (s)", "time_s", "t")), None)
+    names, cols, ignored, said = [], [], [], set()
     for i, h in enumerate(header):
         if i in (frame_col, time_col):
             continue
+        u = _UNIT.match(h)
+        if u and _AXIS.match(u.group(1)):
+            h = u.group(1)
+            said.add(u.group(2))
         m = _AXIS.match(h)
         if not m or not m.group(1):
             ignored.append(h)
@@ -172,6 +178,11 @@ def _read_wide(path, rows, units, fps):
         else:
             raise MissingInfoError(f"{path}: no Time column to take the frame rate from; "
                                    "pass fps=", "fps")
+    if len(said) > 1:
+        raise FileFormatError(f"{path}:1: the columns give different units: "
+                              f"{', '.join(sorted(said))}")
+    if said:  # the file says; units= (the CLI's --units) then relabels, see io.takes.read_take
+        units = normalize_unit(said.pop(), f"{path}:1: column unit")
     if units is None:
         raise MissingInfoError(f"{path}: CSV has no units; pass units='mm' (or cm, m)", "units")
     units = normalize_unit(units, "units")
@@ -301,10 +312,12 @@ def _isnum(s):
 
 
 def write_csv(path, take: Take) -> None:
-    """Write the generic wide layout: Frame, Time, NAME_X, NAME_Y, NAME_Z ... (9 digits)."""
+    """Write the generic wide layout: ``Frame, Time (s), NAME_X (mm), NAME_Y (mm), ...`` with
+    the take's units in the header, frames numbered from 0 (9 significant digits; gaps empty)."""
+    u = take.units
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["Frame", "Time"] + [f"{n}_{a}" for n in take.names for a in "XYZ"])
+        w.writerow(["Frame", "Time (s)"] + [f"{n}_{a} ({u})" for n in take.names for a in "XYZ"])
         for t in range(take.n_frames):
             vals = ["" if np.isnan(v) else f"{v:.9g}" for v in take.markers[t].ravel()]
-            w.writerow([t + 1, f"{t / take.fps:.9g}"] + vals)
+            w.writerow([t, f"{t / take.fps:.9g}"] + vals)

@@ -59,6 +59,7 @@ class ResultWriter:
         chunk_frames: int | None = None,
         extra_bytes: int = 0,
     ):
+        from ..timing import phase
         from .files import check_output, partial_path, sweep_partials
 
         self.path = check_output(os.fspath(path))
@@ -66,9 +67,10 @@ class ResultWriter:
         self.f = None
         self.tmp = partial_path(self.path)
         try:
-            self._create(rest_vertices, faces, n_frames, units, fps, take, control_points,
-                         attrs, extra, chunk_frames)
-            self._reserve(extra_bytes)
+            with phase("write"):
+                self._create(rest_vertices, faces, n_frames, units, fps, take, control_points,
+                             attrs, extra, chunk_frames)
+                self._reserve(extra_bytes)
         except BaseException:  # an error or a signal while the partial is created
             self._discard()
             raise
@@ -154,6 +156,12 @@ class ResultWriter:
     def write(self, start: int, block: np.ndarray) -> None:
         """Write frames [start, start + len(block)). Blocks that are whole HDF5 chunks (or the
         last, partial one) go straight to the file (``write_direct_chunk``, no chunk cache)."""
+        from ..timing import phase
+
+        with phase("write"):
+            self._write(start, block)
+
+    def _write(self, start: int, block: np.ndarray) -> None:
         n = block.shape[0]
         cf = self.chunk_frames
         T = self.dset.shape[0]
@@ -196,6 +204,12 @@ class ResultWriter:
         if not ok:
             self._discard()
             return
+        from ..timing import phase
+
+        with phase("write"):
+            self._close()
+
+    def _close(self) -> None:
         from .files import one_line, raise_if_interrupted
 
         for step in ("flush", "close"):  # the metadata flushed while the file can be abandoned
@@ -465,6 +479,7 @@ def write_take(path, take: Take) -> None:
         f.attrs["version"] = VERSION
         f.attrs["units"] = take.units
         f.attrs["fps"] = take.fps
+        f.attrs["jaxface_version"] = _version()
         g = f.create_group("take")
         g.create_dataset("markers", data=take.markers)
         g.create_dataset("names", data=np.array(take.names, dtype=object), dtype=_STR)

@@ -52,6 +52,7 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=No
     motion into ``motion_out``; ``overlapped``: write in a second thread. With ``head`` (a
     stabilisation) the head motion, its residual and the stabilisers are stored under /take,
     and the mesh-space motion re-applied (``pt.head``) under /animation."""
+    from ..timing import phase
     from ..units import scale_factor
     from .h5 import ResultWriter
 
@@ -68,7 +69,7 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=No
     if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
         extra["animation/head_rotation"] = pt.head[0]
         extra["animation/head_translation"] = pt.head[1]
-    with ResultWriter(
+    with phase("apply"), ResultWriter(
         path, rest_vertices=op.mesh.vertices, faces=op.mesh.faces, n_frames=pt.n_frames,
         units=rig.units, fps=pt.fps, take=pt.take, control_points=op.control_points,
         attrs=attrs, chunk_frames=chunk_frames, extra=extra,
@@ -84,12 +85,13 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=No
                 w.write(s, block)
         # the linear structure of the result, for exact subspace exports (glTF morphs):
         # vertices = base + operator @ marker_motion (before any re-applied head motion)
-        g = w.f["animation"]
-        g.create_dataset("operator", data=op.W.astype(np.float32))
-        g.create_dataset("marker_motion", data=motion)
-        g.create_dataset("base", data=np.asarray(pt.base, np.float32))
-        w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
-        if head is not None:
-            w.f["take"].attrs["stabilizers"] = json.dumps(list(head.markers))
-        w.dset.attrs["apply_seconds"] = time.perf_counter() - started
+        with phase("write"):
+            g = w.f["animation"]
+            g.create_dataset("operator", data=op.W.astype(np.float32))
+            g.create_dataset("marker_motion", data=motion)
+            g.create_dataset("base", data=np.asarray(pt.base, np.float32))
+            w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
+            if head is not None:
+                w.f["take"].attrs["stabilizers"] = json.dumps(list(head.markers))
+            w.dset.attrs["apply_seconds"] = time.perf_counter() - started
     return os.fspath(path)

@@ -6,19 +6,9 @@ import importlib
 import os
 
 from ..errors import JaxfaceError
+from ..registry import TAKE_FORMATS as FORMATS  # extension -> (module, reader, writer, what)
+from ..registry import take_extensions
 from ..take import Take
-
-#: extension -> (module, reader, writer, description); the readers take ``units=`` (and CSV
-#: ``fps=``) for what a file lacks
-FORMATS = {
-    ".trc": ("trc", "read_trc", "write_trc", "TRC (OpenSim / Motion Analysis)"),
-    ".c3d": ("c3d", "read_c3d", "write_c3d", "C3D (ezc3d)"),
-    ".csv": ("csv", "read_csv", "write_csv",
-             "CSV (generic wide, OptiTrack Motive, Qualisys; , ; or tab separated)"),
-    ".tsv": ("csv", "read_csv", None, "TSV (as CSV)"),
-    ".h5": ("h5", "read_take", "write_take", "jaxface HDF5"),
-    ".hdf5": ("h5", "read_take", "write_take", "jaxface HDF5"),
-}
 
 
 def _fn(ext: str, which: int):
@@ -37,7 +27,7 @@ def load_take(path: str | os.PathLike, **kwargs) -> Take:
     ext = os.path.splitext(path)[1].lower()
     if ext not in FORMATS:
         raise JaxfaceError(f"take: unsupported extension {ext!r}; expected "
-                           f"{', '.join(e for e in FORMATS if e != '.hdf5')}")
+                           f"{take_extensions()}")
     if FORMATS[ext][0] == "h5":
         kwargs = {}  # the file says its units and rate
     return _fn(ext, 0)(path, **kwargs)
@@ -62,13 +52,14 @@ def read_take(path: str | os.PathLike, *, units: str | None = None, fps: float |
     take = load_take(path, **kw)
     what = []
     if units and take.units != units:
-        what.append(f"units {take.units} -> {units}")
+        what.append(f"units: the file says {take.units}, its numbers are read as {units} "
+                    "(not converted)")
     if fps is not None and take.fps != fps:
-        what.append(f"{take.fps:g} -> {fps:g} fps")
+        what.append(f"fps: the file says {take.fps:g}, replaced by {fps:g}")
     if not what:
         return take, None
     return (Take(take.markers, take.names, float(fps or take.fps), units or take.units,
-                 dict(take.meta)), f"{path}: {', '.join(what)} (overriding the file)")
+                 dict(take.meta)), f"{path}: {'; '.join(what)}")
 
 
 def save_take(path: str | os.PathLike, take: Take) -> None:
@@ -79,8 +70,8 @@ def save_take(path: str | os.PathLike, take: Take) -> None:
     ext = os.path.splitext(path)[1].lower()
     w = _fn(ext, 1) if ext in FORMATS else None
     if w is None:
-        raise JaxfaceError(f"output: unsupported extension {ext!r}; expected .trc, .c3d, .csv, "
-                           ".h5")
+        raise JaxfaceError(f"output: unsupported extension {ext!r}; expected "
+                           f"{take_extensions(writable=True)}")
     with atomic_output(path) as tmp:
         if ext == ".trc":
             w(tmp, take, name=os.path.basename(path))

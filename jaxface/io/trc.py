@@ -13,7 +13,8 @@ from .files import check_input, clean_coordinates, one_line, refuse_binary
 
 
 def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
-    """Read a TRC file. ``units`` overrides the header's Units entry."""
+    """Read a TRC file. ``units``: the units where the header has no Units entry (to read the
+    numbers as other units than the header's, see :func:`jaxface.io.takes.read_take`)."""
     path = os.fspath(path)
     check_input(path, "take")
     refuse_binary(path, "take", "a TRC file")
@@ -40,7 +41,7 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
         raise FileFormatError(
             f"{path}:2-3: header needs DataRate, NumFrames and NumMarkers, got {header}"
         ) from None
-    unit = units or header.get("Units", "")
+    unit = header.get("Units", "") or units
     if not unit:
         raise MissingInfoError(f"{path}: header has no Units; pass units='mm' (or cm, m)",
                                "units")
@@ -72,7 +73,11 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
                 "end (truncated file?)")
         parts = parts[:ncol] + [""] * (ncol - len(parts))
         try:
-            vals = np.array([float(p) if p.strip() else np.nan for p in parts[2:]], np.float64)
+            try:  # numpy parses a row of numbers in one call; empty cells (gaps) need the loop
+                vals = np.array(parts[2:], np.float64)
+            except ValueError:
+                vals = np.array([float(p) if p.strip() else np.nan for p in parts[2:]],
+                                np.float64)
         except ValueError:
             bad = next(p for p in parts[2:] if p.strip() and not _isfloat(p))
             raise FileFormatError(f"{path}:{lineno}: not a number: {bad!r}") from None

@@ -42,6 +42,11 @@ _BUILDERS: dict[str, Callable[..., MethodOperator]] = {}
 
 
 def register(name: str):
+    from ..registry import METHODS
+
+    if name not in METHODS:  # pragma: no cover - a method must be described for the help
+        raise RuntimeError(f"method {name!r} is missing from jaxface.registry.METHODS")
+
     def deco(fn):
         _BUILDERS[name] = fn
         return fn

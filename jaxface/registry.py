@@ -1,0 +1,63 @@
+"""What jaxface reads and writes, and the methods and kernels it has: plain data, no imports.
+
+The readers, writers, methods and kernels are registered here once; their modules look their
+names and descriptions up here, and the command line builds its help (choices, formats) from
+these tables without importing numpy, SciPy or JAX.
+"""
+
+#: take file extension -> (module in jaxface.io, reader, writer, description); the readers take
+#: ``units=`` (and CSV ``fps=``) for what a file lacks
+TAKE_FORMATS = {
+    ".trc": ("trc", "read_trc", "write_trc", "TRC (OpenSim / Motion Analysis)"),
+    ".c3d": ("c3d", "read_c3d", "write_c3d", "C3D (ezc3d)"),
+    ".csv": ("csv", "read_csv", "write_csv",
+             "CSV (generic wide, OptiTrack Motive, Qualisys; , ; or tab separated)"),
+    ".tsv": ("csv", "read_csv", None, "TSV (as CSV)"),
+    ".h5": ("h5", "read_take", "write_take", "jaxface HDF5"),
+    ".hdf5": ("h5", "read_take", "write_take", "jaxface HDF5"),
+}
+
+#: mesh file extensions (OBJ by jaxface's own reader, the others by VTK)
+MESH_FORMATS = (".obj", ".ply", ".vtk", ".vtp", ".vtu", ".stl")
+
+#: reconstruction method -> one line for the help
+METHODS = {
+    "rbf": "the paper's global RBF deformation from every control point (default)",
+    "regions": "the paper's model divisions: lower lip from the lower-lip markers only, "
+               "neutral-frame calibration",
+    "onering": "the paper's method without divisions: one-ring adjustment with Waters' "
+               "fall-off",
+    "surface": "interpolation over the mesh surface (thin plate in tension); most accurate "
+               "on the covered face",
+}
+
+#: RBF kernel -> its formula (r the distance; eps the shape parameter)
+KERNELS = {
+    "linear": "-r, the 3-D biharmonic (polyharmonic k=1)",
+    "thin_plate_spline": "r^2 log r",
+    "cubic": "r^3 (3-D triharmonic)",
+    "gaussian": "exp(-(eps r)^2)",
+    "multiquadric": "-sqrt(1 + (eps r)^2)",
+    "inverse_multiquadric": "1/sqrt(1 + (eps r)^2)",
+    "inverse_quadratic": "1/(1 + (eps r)^2)",
+    "wendland_c2": "(1-eps r)_+^4 (4 eps r + 1), support 1/eps",
+}
+
+#: export format -> (what it writes, the file extensions it takes; () for a folder)
+EXPORT_FORMATS = {
+    "pc2": ("point cache for Blender's Mesh Cache modifier", (".pc2",)),
+    "mdd": ("point cache (LightWave MDD) for Blender, Maya, Houdini", (".mdd",)),
+    "obj": ("one OBJ per frame, in a folder", ()),
+    "obj-mesh": ("the rest mesh as one OBJ", (".obj",)),
+    "vtk": ("one VTK PolyData file per frame and a .series index, in a folder", ()),
+    "gltf": ("binary glTF with morph targets and an animation", (".glb",)),
+}
+
+#: picture and movie extensions of ``jaxface render``
+RENDER_FORMATS = (".png", ".mp4", ".gif")
+
+
+def take_extensions(writable: bool = False) -> str:
+    """'.trc, .c3d, ...' for messages and help (each extension once; .hdf5 as .h5)."""
+    return ", ".join(e for e, f in TAKE_FORMATS.items()
+                     if e != ".hdf5" and (f[2] is not None or not writable))
