@@ -480,6 +480,7 @@ def _main(argv=None) -> int:
         a = ap.parse_args(args)
     except SystemExit as exc:  # --help, --version, a usage error: its exit status
         return exc.code if isinstance(exc.code, int) else 2
+    a.started = STARTED  # this module's stamp (python -m jaxface.cli imports it twice)
     if a.cmd is None or (a.cmd == "rig" and a.rig_cmd is None):  # a bare command: its help
         (ap if a.cmd is None else ap._subparsers._group_actions[0].choices["rig"]).print_help()
         return 0

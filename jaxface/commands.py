@@ -36,10 +36,9 @@ def read_take_args(path, a):
 
 
 def cmd_reconstruct(a) -> int:
-    from .cli import STARTED
     from .timing import Phases
 
-    with Phases(STARTED) as ph:
+    with Phases(getattr(a, "started", None)) as ph:
         code = _reconstruct(a, ph)
     if a.verbose:
         print("phases (seconds; 'start' is Python, JAX and jaxface imported):")
