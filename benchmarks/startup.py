@@ -87,7 +87,7 @@ def main(argv=None):
     recon = ["reconstruct", take, "--mesh", mesh, "--rig", rig, "-o", out, "--stabilize",
              "auto", "--no-progress"]
     versions = {"new": None} | ({"old": os.path.abspath(a.old)} if a.old else {})
-    for name, co in versions.items():  # warm the XLA cache and the native kernel's build
+    for co in versions.values():  # warm the XLA cache and the native kernel's build
         run(cli + recon, co)
         if co:
             _, txt = run([py, "-c", "import jaxface; print(jaxface.__file__)"], co)

@@ -131,8 +131,13 @@ def preset_curves(model: BlendshapeModel, preset: str, fps: float = 60.0,
                 W[s["peak"], model.index(n)] = 1.0
         return W, segs
     if preset == "performance":
-        T = int(round(6.0 * fps))
-        t = np.arange(T) / fps
+        # starts at rest, as a take does (frame 0 is the neutral frame): rest_s at 0, then the
+        # performance fades in over 0.5 s
+        rest = int(round(rest_s * fps))
+        T = rest + int(round(6.0 * fps))
+        t = np.maximum(np.arange(T) - rest, 0) / fps
+        fade = np.clip(t / 0.5, 0.0, 1.0)
+        fade = fade * fade * (3 - 2 * fade)
         W = np.zeros((T, K), np.float32)
         rng = np.random.default_rng(7)
         for i, (_g, ns) in enumerate(groups.items()):
@@ -140,7 +145,7 @@ def preset_curves(model: BlendshapeModel, preset: str, fps: float = 60.0,
             a = 0.8 * np.exp(-(((t - c) / 0.6) ** 2)) + 0.2 * rng.uniform() * (
                 1 + np.sin(2 * np.pi * 0.4 * t + i))
             for n in ns:
-                W[:, model.index(n)] = np.clip(a, 0, 1)
+                W[:, model.index(n)] = np.clip(a * fade, 0, 1)
         return W, [{"name": "performance", "start": 0, "peak": int(np.argmax(W.sum(1))),
                     "stop": T, "shapes": []}]
     raise JaxfaceError(f"curves: unknown preset {preset!r}; expected 'each' or 'performance'")

@@ -10,7 +10,8 @@ All exports write the same vertices in the same order: the vertices used by at l
   each frame (seconds), then float32 x, y, z per point per frame. Coordinates are written as
   stored (``--up y``: Y up, the ICT / Maya convention of jaxface meshes) or turned to Z up
   (``--up z``: (x, y, z) -> (x, -z, y), Blender's convention).
-* **OBJ** sequence (``NAME_0001.obj`` ...) and the mesh alone (``--format obj-mesh``).
+* **OBJ** sequence (``NAME_00000.obj`` = frame 0, ...) and the mesh alone (``--format obj-mesh``).
+* Every series is numbered from 0, as the frames of a result file are.
 * **VTK** series: one ``.vtp`` per frame and a ``.pvd`` collection for ParaView.
 * **glTF 2.0** binary (``.glb``): a base mesh, one morph target per basis vector of the
   take's displacement subspace, and the per-frame weights (all in [0, 1], so importers that
@@ -137,12 +138,21 @@ def read_mdd(path):
     return data.reshape(T, V, 3).astype(np.float32), times.astype(np.float32)
 
 
+def _obj_faces(faces) -> str:
+    """The ``f`` lines of an OBJ (1-based, -1 padding dropped), made once per export."""
+    f = np.asarray(faces, np.int64) + 1
+    if (f > 0).all():  # one polygon size: formatted in one call
+        return ("f" + " %d" * f.shape[1] + "\n") * f.shape[0] % tuple(f.ravel())
+    return "".join("f " + " ".join(map(str, row[row > 0])) + "\n" for row in f)
+
+
+def _obj_vertices(vertices) -> str:
+    v = np.asarray(vertices, np.float64)
+    return ("v %.9g %.9g %.9g\n" * v.shape[0]) % tuple(v.ravel())
+
+
 def _obj_text(vertices, faces):
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
-    for row in faces:
-        row = row[row >= 0] + 1
-        lines.append("f " + " ".join(map(str, row)))
-    return "\n".join(lines) + "\n"
+    return _obj_vertices(vertices) + _obj_faces(faces)
 
 
 def write_obj_mesh(src: _Source, path):
@@ -152,11 +162,16 @@ def write_obj_mesh(src: _Source, path):
 
 
 def write_obj_sequence(src: _Source, folder, stem="frame"):
+    """One OBJ per frame, ``NAME_00000.obj`` = take frame 0 (numbered from 0, as the VTK
+    series and the result file count frames)."""
     n = 0
+    ftext = _obj_faces(src.faces)
     for s, block in src.frames():
         for i, P in enumerate(block):
-            with open(os.path.join(folder, f"{stem}_{s + i + 1:05d}.obj"), "w") as fh:
-                fh.write(_obj_text(P, src.faces))
+            with open(os.path.join(folder, f"{stem}_{s + i:05d}.obj"), "w") as fh:
+                fh.write(f"# frame {s + i}, t = {(s + i) / src.fps:.6g} s\n")
+                fh.write(_obj_vertices(P))
+                fh.write(ftext)
             n += 1
     return n
 

@@ -96,8 +96,8 @@ def test_obj_vtk_series_and_unused_vertices(tmp_path):
     assert m.n_vertices == 4 and m.faces.tolist() == [[0, 1, 3, 2]]
     info = export(tmp_path / "r.h5", "obj", tmp_path / "seq")
     assert info["files"] == 2 and sorted(os.listdir(tmp_path / "seq")) == [
-        "frame_00001.obj", "frame_00002.obj"]
-    f2 = jaxface.load_mesh(tmp_path / "seq" / "frame_00002.obj")
+        "frame_00000.obj", "frame_00001.obj"]  # numbered from 0, like the VTK series
+    f2 = jaxface.load_mesh(tmp_path / "seq" / "frame_00001.obj")
     np.testing.assert_allclose(f2.vertices, anim[1, [0, 1, 2, 4]], atol=1e-7)
     info = export(tmp_path / "r.h5", "vtk", tmp_path / "vtk")
     assert info["files"] == 2
@@ -180,7 +180,7 @@ def test_failed_export_or_convert_leaves_no_file(result, tmp_path, monkeypatch):
     import jaxface.export as ex
 
     def broken(src, path, *a, **k):
-        target = os.path.join(path, "frame_00001.obj") if os.path.isdir(path) else path
+        target = os.path.join(path, "frame_00000.obj") if os.path.isdir(path) else path
         with open(target, "wb") as fh:
             fh.write(b"half")
         raise OSError("disk full (simulated)")

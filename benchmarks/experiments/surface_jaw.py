@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The jaw-skinned null-space experiment for ``method="surface"`` (docs/methods.md).
+"""The jaw-skinned null-space experiment for ``method="surface"`` (docs/research.md).
 
     python benchmarks/experiments/surface_jaw.py [--ict ../shared/data/ict]
         [--layout ict_landmarks66.json]
