@@ -367,6 +367,53 @@ def _cli_words(exc, parser=None) -> str:
     return msg
 
 
+H5 = (".h5", ".hdf5")
+
+
+def writes(a) -> tuple[list, list]:
+    """What a parsed command writes and reads: ``([(flag, path, extensions)], [(what, path)])``
+    for :func:`jaxface.io.files.check_writes` (run before the command: an output that is one of
+    the inputs, or whose extension does not fit, is refused before anything is read)."""
+    take_w = tuple(e for e, f in TAKE_FORMATS.items() if f[2] is not None)
+    g = lambda k: getattr(a, k, None)  # noqa: E731
+    cmd = a.cmd if a.cmd != "rig" else "rig_fit"
+    outs = {
+        "reconstruct": [("--output", g("output"), H5)],
+        "demo": [("--output", g("output"), H5),
+                 ("--out-dir", g("out_dir"),
+                  ("folder", r"mesh\.obj|rig\.json|take\.trc|truth\.h5"))],
+        "regions": [("--output", g("output"), (".json",)), ("--png", g("png"), (".png",))],
+        "synth": [("--output", g("output"), H5), ("--take-out", g("take_out"), take_w)],
+        "evaluate": [("--json", g("json"), (".json",)), ("--png", g("png"), (".png",))],
+        "convert": [("output", g("output"), take_w)],
+        "rig_fit": [("--output", g("output"), (".json",)), ("--png", g("png"), (".png",))],
+        "render": [("--output", g("output"), RENDER_FORMATS)],
+        "report": [("--output", g("output"), (".html", ".htm"))],
+        "export": [("--output", g("output"), _export_exts(a) if cmd == "export" else ())],
+        "batch": [("--output", g("output"),
+                   ("folder", r".*\.(h5|html|sha256)|batch_summary\.json"))],
+        "info": [],
+    }[cmd]
+    ins = [(what, g(k)) for what, k in (
+        ("take", "take"), ("mesh", "mesh"), ("rig", "rig"), ("result", "result"),
+        ("truth", "truth"), ("compare", "compare"), ("input", "input"), ("layout", "layout"),
+        ("blendshapes", "blendshapes"), ("landmarks", "landmarks"), ("manifest", "manifest"),
+        ("region mask", "region_mask"), ("curves", "curves"))]
+    if cmd == "rig_fit":
+        ins.append(("take", g("take")))
+    if cmd == "synth" and g("curves") and str(g("curves")).startswith("preset:"):
+        ins = [i for i in ins if i[0] != "curves"]
+    return outs, [(w, p) for w, p in ins if isinstance(p, str)]
+
+
+def _export_exts(a):
+    exts = EXPORT_FORMATS[a.format][1]
+    if exts:
+        return exts
+    return ("folder", {"obj": r"frame_\d+\.obj", "vtk": r"frame_\d+\.vtp|frame\.pvd"}
+            .get(a.format, ".*"))
+
+
 def take_writable() -> str:
     return ", ".join(e for e, f in TAKE_FORMATS.items() if f[2] is not None and e != ".hdf5")
 
@@ -487,7 +534,9 @@ def _main(argv=None) -> int:
     with _Signals() as sig:
         try:
             from . import commands
+            from .io.files import check_writes
 
+            check_writes(*writes(a))
             if argv is None and a.func in COMPUTES:  # the installed command (in-process
                 enable_compile_cache()               # callers keep their JAX settings)
             warnings.simplefilter("default")
@@ -502,9 +551,13 @@ def _main(argv=None) -> int:
             # after a signal, whatever surfaced (its KeyboardInterrupt may have been swallowed
             # or turned into another error inside a library) is the interruption
             if not sig.received:
-                return _failure(a.cmd, exc, _command_parser(ap, a))
-        print(f"jaxface {a.cmd}: interrupted", file=sys.stderr)
+                return _failure(_name(a), exc, _command_parser(ap, a))
+        print(f"jaxface {_name(a)}: interrupted", file=sys.stderr)
         return sig.code()
+
+
+def _name(a) -> str:
+    return f"{a.cmd} {a.rig_cmd}" if a.cmd == "rig" else a.cmd
 
 
 def _command_parser(ap, a):

@@ -195,8 +195,6 @@ def cmd_synth(a) -> int:
     from . import load_rig
     from .blendshapes import load_blendshapes, load_curves_arg, synthesize, write_truth
     from .errors import JaxfaceError
-    from .io.h5 import write_take
-    from .io.trc import write_trc
 
     model = load_blendshapes(a.blendshapes, full_mesh=a.full_mesh)
     if a.layout == "demo":
@@ -218,10 +216,9 @@ def cmd_synth(a) -> int:
                     drop=a.drop, seed=a.seed, segments=segs)
     write_truth(a.output, model, st, rig)
     if a.take_out:
-        if a.take_out.lower().endswith(".trc"):
-            write_trc(a.take_out, st.take)
-        else:
-            write_take(a.take_out, st.take)
+        from .io import save_take
+
+        save_take(a.take_out, st.take)  # by extension (.trc, .c3d, .csv, .h5), atomically
     print(f"{a.output}: {W.shape[0]} frames of dense truth, {model.mesh.n_vertices} vertices; "
           f"take {a.take_out or '(inside truth file)'}: {rig.n_markers} markers, noise "
           f"{a.noise_mm} mm, head motion {deg} deg / {mm} mm, drop {a.drop:.0%}")

@@ -350,6 +350,11 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> di
     if fmt not in FORMATS:
         raise JaxfaceError(f"format: unknown export format {fmt!r}; expected one of "
                            f"{', '.join(FORMATS)}")
+    from .io.files import same_file
+
+    if same_file(result, out):
+        raise JaxfaceError(f"out: {os.fspath(out)} is the result being exported; writing it "
+                           "would destroy it, choose another file name")
     src = _Source(result, up=up)
     try:
         info = {"format": fmt, "frames": src.T, "vertices": int(src.keep.size),

@@ -226,3 +226,56 @@ def test_verbose_prints_the_phases(tmp_path, capsys):
         assert name in rows, (name, out)
     parts = sum(v for k, v in rows.items() if k != "wall")
     assert abs(parts - rows["wall"]) < 0.01 + 0.01 * rows["wall"]  # the phases add up
+
+
+def test_no_command_overwrites_its_input_or_writes_the_wrong_extension(tmp_path, capsys):
+    """Every command that writes refuses an output that is one of its inputs (by inode: a hard
+    or symbolic link too) and an extension that does not fit; the input is left untouched."""
+    d = tmp_path / "in"
+    r = tmp_path / "r.h5"
+    assert main(["demo", "-o", str(r), "--frames", "30", "--out-dir", str(d), "--no-progress"
+                 ]) == 0
+    os.link(d / "take.trc", tmp_path / "hard.h5")
+    os.symlink(r, tmp_path / "soft.pc2")
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "frames" / "frame_00000.obj").write_bytes(r.read_bytes())  # a result named so
+    rig, mesh, take = str(d / "rig.json"), str(d / "mesh.obj"), str(d / "take.trc")
+    rec = ["reconstruct", take, "--mesh", mesh, "--rig", rig, "--no-progress", "-o"]
+    cases = [
+        (rec + [str(tmp_path / "hard.h5")], "is the take"),
+        (rec + [str(tmp_path / "o.trc")], "expected .h5 or .hdf5"),
+        (["export", str(r), "--format", "pc2", "-o", str(r)], "expected .pc2"),
+        (["export", str(r), "--format", "pc2", "-o", str(tmp_path / "soft.pc2")], "is the result"),
+        (["export", str(r), "--format", "gltf", "-o", str(tmp_path / "face.obj")],
+         "expected .glb"),
+        (["export", str(tmp_path / "frames" / "frame_00000.obj"), "--format", "obj", "-o",
+          str(tmp_path / "frames")], "under a name that is written there"),
+        (["convert", take, take], "is the input"),
+        (["convert", take, str(tmp_path / "x.obj")], "expected .trc or .c3d or .csv"),
+        (["render", str(r), "-o", str(r)], "expected .png or .mp4 or .gif"),
+        (["report", str(r), "-o", str(tmp_path / "r.png")], "expected .html"),
+        (["evaluate", str(r), "--truth", str(d / "truth.h5"), "--json", str(d / "truth.h5")],
+         "expected .json"),
+        (["rig", "fit", "--mesh", mesh, "--take", take, "--landmarks", rig, "-o", rig],
+         "is the landmarks"),
+        (["regions", "--mesh", mesh, "--rig", rig, "-o", rig], "is the rig"),
+        (["synth", "--blendshapes", "demo", "--layout", "demo", "-o", str(r)], None),
+        (["demo", "-o", str(tmp_path / "x.h5"), "--out-dir", str(tmp_path), "--frames", "5"],
+         None),
+    ]
+    before = {p: p.read_bytes() for p in (r, d / "take.trc", d / "rig.json", d / "truth.h5")}
+    for argv, msg in cases:
+        rc = main(argv)
+        err = capsys.readouterr().err
+        if msg is None:  # allowed: synth writes its own truth file, demo an unrelated folder
+            assert rc == 0, (argv, err)
+            continue
+        assert rc == 2 and msg in err, (argv, err)
+        assert err.count("\n") == 1, err
+    for p, data in before.items():
+        if p != r:  # synth was allowed to write r.h5 (an output, not its input)
+            assert p.read_bytes() == data, p
+    from jaxface.export import export
+
+    with pytest.raises(jaxface.JaxfaceError, match="is the result being exported"):
+        export(tmp_path / "soft.pc2", "pc2", r)

@@ -290,6 +290,49 @@ def check_output(path, *, folder: bool = False, what: str = "output") -> str:
     return path
 
 
+def same_file(a, b) -> bool:
+    """Whether two paths are one file (by device and inode: hard links, symbolic links and
+    other spellings of the same path count); False when either does not exist."""
+    try:
+        sa, sb = os.stat(a), os.stat(b)
+    except (OSError, ValueError):
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
+def check_writes(outputs, inputs) -> None:
+    """Refuse a command's outputs that would overwrite one of its inputs or whose extension does
+    not fit what is written.
+
+    ``outputs``: ``(what, path, extensions)`` with ``extensions`` a tuple of allowed endings
+    (lower case, with the dot), ``()`` for any, or ``("folder", NAMES)`` for a folder whose
+    files match the regular expression ``NAMES``; ``inputs``: ``(what, path)``. Nones are
+    skipped. Files are compared by device and inode, so a link to an input is refused too."""
+    ins = [(w, os.fspath(p)) for w, p in inputs if p]
+    for what, path, exts in outputs:
+        if not path:
+            continue
+        path = os.fspath(path)
+        if exts and exts[0] == "folder":
+            names = re.compile(exts[1])
+            real = os.path.realpath(path)
+            for w, p in ins:
+                rp = os.path.realpath(p)
+                if same_file(p, path) or (os.path.dirname(rp) == real and
+                                          names.fullmatch(os.path.basename(rp))):
+                    raise JaxfaceError(f"{what}: the {w} {p} is in {path} under a name that "
+                                       "is written there; choose another folder")
+            continue
+        ext = os.path.splitext(path)[1].lower()
+        if exts and ext not in exts:
+            raise JaxfaceError(f"{what}: {path!r} has the extension {ext or '(none)'!r}, "
+                               f"expected {' or '.join(exts)} for what is written there")
+        for w, p in ins:
+            if same_file(p, path):
+                raise JaxfaceError(f"{what}: {path} is the {w} ({p}); writing it would "
+                                   "destroy the input, choose another file name")
+
+
 @contextmanager
 def atomic_output(path, folder: bool = False):
     """Yield a temporary path beside ``path``; rename it to ``path`` when the block succeeds and
