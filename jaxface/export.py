@@ -53,6 +53,8 @@ def _axis(points: np.ndarray, up: str) -> np.ndarray:
 class _Source:
     """Frames of a result file restricted to the referenced vertices, read chunk by chunk."""
 
+    out_name = None  # the export's final path (a .gltf names its .bin after it)
+
     def __init__(self, path, up="y", chunk=256):
         self.r = open_result(path)
         try:
@@ -139,20 +141,25 @@ def read_mdd(path):
 
 
 def _obj_faces(faces) -> str:
-    """The ``f`` lines of an OBJ (1-based, -1 padding dropped), made once per export."""
+    """The ``f`` lines of an OBJ (1-based, -1 padding dropped), each corner with the normal of
+    its vertex (``v//v``), made once per export."""
     f = np.asarray(faces, np.int64) + 1
     if (f > 0).all():  # one polygon size: formatted in one call
-        return ("f" + " %d" * f.shape[1] + "\n") * f.shape[0] % tuple(f.ravel())
-    return "".join("f " + " ".join(map(str, row[row > 0])) + "\n" for row in f)
+        return ("f" + " %d//%d" * f.shape[1] + "\n") * f.shape[0] % tuple(np.repeat(f.ravel(), 2))
+    return "".join("f " + " ".join(f"{i}//{i}" for i in row[row > 0]) + "\n" for row in f)
 
 
-def _obj_vertices(vertices) -> str:
+def _obj_vertices(vertices, tris) -> str:
+    """``v`` and ``vn`` lines: the positions and their area-weighted vertex normals (so that
+    Blender and other viewers shade the face smooth)."""
     v = np.asarray(vertices, np.float64)
-    return ("v %.9g %.9g %.9g\n" * v.shape[0]) % tuple(v.ravel())
+    n = vertex_normals(v, tris)
+    return (("v %.9g %.9g %.9g\n" * v.shape[0]) % tuple(v.ravel())
+            + ("vn %.6f %.6f %.6f\n" * n.shape[0]) % tuple(n.ravel()))
 
 
 def _obj_text(vertices, faces):
-    return _obj_vertices(vertices) + _obj_faces(faces)
+    return _obj_vertices(vertices, _triangles(faces)) + _obj_faces(faces)
 
 
 def write_obj_mesh(src: _Source, path):
@@ -163,14 +170,15 @@ def write_obj_mesh(src: _Source, path):
 
 def write_obj_sequence(src: _Source, folder, stem="frame"):
     """One OBJ per frame, ``NAME_00000.obj`` = take frame 0 (numbered from 0, as the VTK
-    series and the result file count frames)."""
+    series and the result file count frames), each with its own vertex normals."""
     n = 0
     ftext = _obj_faces(src.faces)
+    tris = _triangles(src.faces)
     for s, block in src.frames():
         for i, P in enumerate(block):
             with open(os.path.join(folder, f"{stem}_{s + i:05d}.obj"), "w") as fh:
                 fh.write(f"# frame {s + i}, t = {(s + i) / src.fps:.6g} s\n")
-                fh.write(_obj_vertices(P))
+                fh.write(_obj_vertices(P, tris))
                 fh.write(ftext)
             n += 1
     return n
@@ -215,8 +223,10 @@ def gltf_basis(src: _Source, tol: float = 1e-6, max_rank: int | None = None):
         targets[-1] = base - src.r.rest_vertices[keep]
         weights = np.concatenate([D[:, :, 0], D[:, :, 1], D[:, :, 2], np.ones((T, 1))], 1)
         targets = _axis(targets, src.up)
+        markers = _marker_names(src, M)
+        names = [f"{n}.{ax}" for ax in "xyz" for n in markers] + ["calibration"]
         return targets.astype(np.float32), weights.astype(np.float32), {
-            "basis": "operator", "targets": 3 * M + 1}
+            "basis": "operator", "targets": 3 * M + 1, "names": names}
     # truncated SVD of the displacements through the (T x T) Gram matrix
     rest = src.rest.astype(np.float64).reshape(-1)
     T = src.T
@@ -237,35 +247,87 @@ def gltf_basis(src: _Source, tol: float = 1e-6, max_rank: int | None = None):
     B = (U[:, :K] / sv[:K]).T @ Y  # (K, 3V) orthonormal rows
     Wt = Y @ B.T
     return (B.reshape(K, -1, 3).astype(np.float32), Wt.astype(np.float32),
-            {"basis": "svd", "targets": K, "singular_values": sv[: K + 1].tolist()})
+            {"basis": "svd", "targets": K, "singular_values": sv[: K + 1].tolist(),
+             "names": [f"mode_{k:03d}" for k in range(K)]})
 
 
-def unit_weights(targets, weights, rest):
-    """Rescale a morph basis so that every weight lies in [0, 1] over the take.
+def _marker_names(src: _Source, M: int) -> list[str]:
+    """The markers of the operator's columns: the stored take's names (in the rig's order)."""
+    f = src.r.file
+    if "take/names" in f and f["take/names"].shape == (M,):
+        return [n.decode() if isinstance(n, bytes) else str(n) for n in f["take/names"][()]]
+    return [f"marker_{m:03d}" for m in range(M)]
+
+
+def unit_weights(targets, weights, names=None):
+    """A morph basis whose weights all lie in [0, 1] over the take, on the rest mesh as base.
 
     Importers such as Blender 3.4's clamp shape-key values to [0, 1] (its glTF add-on widens
-    the slider range from the first keyframe only), so signed weights would be cut off.
-    ``w = lo + (hi - lo) u`` with ``u`` in [0, 1]: the targets are scaled by ``hi - lo`` and the
-    offset ``sum lo_k target_k`` moves into the base positions. Targets whose weight never
-    changes fold into the base entirely and are dropped."""
+    the slider range from the first keyframe only), so signed weights would be cut off, and a
+    viewer without morph targets shows the base alone, which must be the rest (neutral) face.
+    Each target is scaled by its largest weight; a target whose weight changes sign over the
+    take is split in two (``NAME+`` and ``NAME-``, the second the negated target) with the
+    positive and negative parts of its weight. Targets whose weight is 0 throughout are
+    dropped. Returns (targets, weights, names)."""
     t = targets.astype(np.float64)
     w = weights.astype(np.float64)
-    lo, hi = w.min(0), w.max(0)
-    span = hi - lo
-    live = span > 1e-12 * max(float(np.abs(w).max()), 1e-30)
-    base = rest.astype(np.float64) + np.einsum("k,kvd->vd", np.where(live, lo, w[0]), t)
-    u = (w[:, live] - lo[live]) / span[live]
-    return t[live] * span[live][:, None, None], u, base
+    names = list(names) if names is not None else [f"target_{k:03d}" for k in range(len(t))]
+    tiny = 1e-12 * max(float(np.abs(w).max()), 1e-30)
+    out_t, out_w, out_n = [], [], []
+    for k in range(t.shape[0]):
+        if not np.abs(t[k]).max() > 0:  # a zero target (a calibration that leaves the rest)
+            continue
+        hi, lo = float(w[:, k].max()), float(w[:, k].min())
+        parts = [(+1.0, hi, "")] if lo >= -tiny else [(-1.0, -lo, "")] if hi <= tiny else \
+            [(+1.0, hi, "+"), (-1.0, -lo, "-")]
+        for sign, top, suffix in parts:
+            if top <= tiny:
+                continue
+            out_t.append(t[k] * (sign * top))
+            out_w.append(np.clip(sign * w[:, k], 0.0, None) / top)
+            out_n.append(names[k] + suffix)
+    if not out_t:  # a take that never moves: one zero target keeps the file valid
+        return np.zeros((1,) + t.shape[1:]), np.zeros((w.shape[0], 1)), ["rest"]
+    return np.stack(out_t), np.stack(out_w, 1), out_n
+
+
+def vertex_normals(vertices, tris) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) float64 of a triangle mesh (a vertex that no
+    triangle uses gets +Y)."""
+    P = np.asarray(vertices, np.float64)
+    t = np.asarray(tris, np.int64)
+    fn = np.cross(P[t[:, 1]] - P[t[:, 0]], P[t[:, 2]] - P[t[:, 0]])
+    n = np.zeros_like(P)
+    for j in range(3):  # bincount: what np.add.at does, 10x faster
+        for c in range(3):
+            n[:, c] += np.bincount(t[:, j], weights=fn[:, c], minlength=len(P))
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), np.array([0.0, 1.0, 0.0]))
+    return out
 
 
 def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None) -> dict:
+    """glTF 2.0 of the take: the rest mesh in metres with vertex normals as the base, one morph
+    target per (signed part of a) basis vector with its normal deltas, and the weights as a
+    LINEAR animation keyed in seconds. ``path`` ending in ``.gltf`` writes the JSON and a
+    ``NAME.bin`` beside it; otherwise one binary ``.glb``."""
+    from .units import scale_factor
+
+    if src.up != "y":
+        raise JaxfaceError("up: glTF is Y up by its specification; export glTF with --up y "
+                           "(importers turn it to their own convention)")
     targets, weights, info = gltf_basis(src, tol, max_rank)
-    targets, weights, base = unit_weights(targets, weights, src.rest)
-    targets = targets.astype(np.float32)
+    targets, weights, names = unit_weights(targets, weights, info.pop("names"))
+    to_m = scale_factor(src.r.units, "m")  # glTF's unit is the metre
+    rest64 = src.rest.astype(np.float64)
+    tris = _triangles(src.faces).astype(np.uint32)
+    n0 = vertex_normals(rest64, tris)
+    # each target's normal delta: the normals of the target at weight 1 less the rest normals
+    ndelta = np.stack([vertex_normals(rest64 + t, tris) - n0 for t in targets])
+    rest = (rest64 * to_m).astype(np.float32)
+    targets = (targets * to_m).astype(np.float32)
     weights = weights.astype(np.float32)
     K = targets.shape[0]
-    rest = base.astype(np.float32)
-    tris = _triangles(src.faces).astype(np.uint32)
     T = weights.shape[0]
     times = (np.arange(T) / src.fps).astype(np.float32)
     chunks, views, accessors = [], [], []
@@ -289,40 +351,59 @@ def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None
         return len(accessors) - 1
 
     pos = add(rest, 34962, minmax=True)
+    nrm = add(n0.astype(np.float32), 34962)
     idx = add(tris.reshape(-1), 34963, comp=5125, typ="SCALAR")
-    tgt = [add(targets[k], 34962, minmax=True) for k in range(K)]
+    tgt = [{"POSITION": add(targets[k], 34962, minmax=True),
+            "NORMAL": add(ndelta[k].astype(np.float32), 34962)} for k in range(K)]
     tin = add(times, typ="SCALAR", minmax=True)
     wout = add(weights.reshape(-1), typ="SCALAR")
+    binary = b"".join(chunks)
+    gltf_json = str(path).lower().endswith(".gltf")
+    buffer = {"byteLength": offset}
+    if gltf_json:
+        bin_name = os.path.splitext(os.path.basename(os.fspath(src.out_name or path)))[0]
+        buffer["uri"] = bin_name + ".bin"
+    extras = {"targetNames": names}
     gl = {
-        "asset": {"version": "2.0", "generator": "jaxface"},
+        "asset": {"version": "2.0", "generator": "jaxface",
+                  "extras": {"fps": float(src.fps), "frames": int(T), "first_frame": 0,
+                             "source_units": src.r.units}},
         "scene": 0, "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0, "name": "face"}],
-        "meshes": [{"name": "face", "weights": weights[0].astype(float).tolist(),
-                    "extras": {"targetNames": [f"basis_{k:03d}" for k in range(K)]},
-                    "primitives": [{"attributes": {"POSITION": pos}, "indices": idx,
-                                    "mode": 4, "targets": [{"POSITION": t} for t in tgt]}]}],
+        "meshes": [{"name": "face", "weights": [0.0] * K, "extras": extras,
+                    "primitives": [{"attributes": {"POSITION": pos, "NORMAL": nrm},
+                                    "indices": idx, "mode": 4, "targets": tgt}]}],
         "animations": [{"name": "take", "samplers": [{"input": tin, "output": wout,
                                                       "interpolation": "LINEAR"}],
                         "channels": [{"sampler": 0, "target": {"node": 0,
                                                                "path": "weights"}}]}],
-        "buffers": [{"byteLength": offset}],
+        "buffers": [buffer],
         "bufferViews": views, "accessors": accessors,
     }
     js = json.dumps(gl, separators=(",", ":")).encode()
-    js += b" " * ((-len(js)) % 4)
-    binary = b"".join(chunks)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    with open(path, "wb") as fh:
-        fh.write(struct.pack("<4sII", b"glTF", 2, total))
-        fh.write(struct.pack("<I4s", len(js), b"JSON") + js)
-        fh.write(struct.pack("<I4s", len(binary), b"BIN\0") + binary)
-    # exactness against the stored frames
+    if gltf_json:
+        final_bin = os.path.join(os.path.dirname(os.path.abspath(os.fspath(src.out_name))),
+                                 buffer["uri"])
+        with atomic_output(final_bin) as tmp_bin, open(tmp_bin, "wb") as fh:
+            fh.write(binary)
+        with open(path, "wb") as fh:
+            fh.write(js)
+        total = len(js) + len(binary)
+    else:
+        js += b" " * ((-len(js)) % 4)
+        total = 12 + 8 + len(js) + 8 + len(binary)
+        with open(path, "wb") as fh:
+            fh.write(struct.pack("<4sII", b"glTF", 2, total))
+            fh.write(struct.pack("<I4s", len(js), b"JSON") + js)
+            fh.write(struct.pack("<I4s", len(binary), b"BIN\0") + binary)
+    # exactness against the stored frames (in the result's units)
     err = 0.0
     for s, block in src.frames():
         w = weights[s : s + block.shape[0]].astype(np.float64)
         rec = rest[None].astype(np.float64) + np.einsum("tk,kvd->tvd", w, targets)
-        err = max(err, float(np.abs(rec - block).max()))
-    info.update({"bytes": total, "max_abs_error": err, "frames": T,
+        err = max(err, float(np.abs(rec / to_m - block).max()))
+    info.update({"bytes": total, "max_abs_error": err, "frames": T, "targets": K,
+                 "target_names": names, "metres_per_unit": to_m,
                  "pc2_bytes": 32 + T * rest.shape[0] * 12})
     return info
 
@@ -356,6 +437,7 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> di
         raise JaxfaceError(f"out: {os.fspath(out)} is the result being exported; writing it "
                            "would destroy it, choose another file name")
     src = _Source(result, up=up)
+    src.out_name = os.fspath(out)
     try:
         info = {"format": fmt, "frames": src.T, "vertices": int(src.keep.size),
                 "dropped_unused_vertices": int(src.vset.shape[1] - src.keep.size), "up": up}

@@ -50,7 +50,8 @@ EXPORT_FORMATS = {
     "obj": ("one OBJ per frame, in a folder", ()),
     "obj-mesh": ("the rest mesh as one OBJ", (".obj",)),
     "vtk": ("one VTK PolyData file per frame and a .series index, in a folder", ()),
-    "gltf": ("binary glTF with morph targets and an animation", (".glb",)),
+    "gltf": ("glTF 2.0 in metres with normals, morph targets and an animation: .glb, or .gltf "
+             "with a .bin beside it", (".glb", ".gltf")),
 }
 
 #: picture and movie extensions of ``jaxface render``

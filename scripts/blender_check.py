@@ -2,14 +2,16 @@
 
     env -i PATH=/usr/bin:/bin HOME="$HOME" blender -b --factory-startup --python-exit-code 1 \\
         --python scripts/blender_check.py -- MESH.obj CACHE.pc2 CACHE.mdd TAKE.glb EXPECTED.npy \\
-        FRAMES FPS
+        FRAMES FPS METRES_PER_UNIT
 
 EXPECTED.f32: raw little-endian float32 (K, V, 3), the result's vertices at the frames FRAMES
 (comma-separated 0-based frame indices), in the exported vertex order and axis convention (Y up
 as stored). Pure Python (Blender's bundled Python may lack numpy).
 Imports the OBJ with axes kept, reads the PC2 then the MDD through a Mesh Cache modifier, and
-imports the glTF with its shape-key animation; compares every vertex at every sampled frame and
-exits non-zero when any differs by more than 1e-5 mesh units.
+imports the glTF (in metres: METRES_PER_UNIT of the result's units) with its shape-key animation;
+compares every vertex at every sampled frame and exits non-zero when any differs by more than
+1e-5 mesh units, or when the glTF face's size in Blender is not the mesh's in metres (1 %), or
+its shading is flat.
 """
 
 import sys
@@ -18,7 +20,8 @@ from array import array
 import bpy
 
 argv = sys.argv[sys.argv.index("--") + 1 :]
-obj_path, pc2_path, mdd_path, glb_path, exp_path, frames_s, fps_s = argv
+obj_path, pc2_path, mdd_path, glb_path, exp_path, frames_s, fps_s, m_s = argv
+to_m = float(m_s)
 frames = [int(f) for f in frames_s.split(",")]
 fps = float(fps_s)
 raw = array("f")
@@ -111,11 +114,25 @@ for offset in (0, 1):  # the importer may start the animation at frame 0 or 1
         if len(got) != len(expected[k]):
             worst = float("inf")
             break
-        # glTF is Y up, Blender Z up: the importer maps (x, y, z) -> (x, -z, y)
-        worst = max(worst, maxdiff(yup(got), expected[k]))
+        # glTF is Y up, Blender Z up: the importer maps (x, y, z) -> (x, -z, y); metres
+        worst = max(worst, maxdiff(array("f", [c / to_m for c in yup(got)]), expected[k]))
     if best is None or worst < best[0]:
         best = (worst, offset)
 print(f"glTF shape keys: max |blender - jaxface| = {best[0]:.3g} (frame offset {best[1]})")
+# the face's size in Blender (metres) against the mesh's own (its units times METRES_PER_UNIT)
+rest_g = [v.co[:] for v in g.data.vertices]
+size_b = [max(p[i] for p in rest_g) - min(p[i] for p in rest_g) for i in range(3)]
+e0 = expected[0]
+size_m = [(max(e0[i::3]) - min(e0[i::3])) * to_m for i in range(3)]
+size_m = [size_m[0], size_m[2], size_m[1]]  # Y up -> Blender's Z up
+print(f"glTF size in Blender: {size_b[0]:.4f} x {size_b[1]:.4f} x {size_b[2]:.4f} m "
+      f"(mesh: {size_m[0]:.4f} x {size_m[1]:.4f} x {size_m[2]:.4f} m)")
+if any(abs(a - b) > 0.01 * max(b, 1e-9) for a, b in zip(size_b, size_m, strict=True)):
+    failures.append(f"glTF: size {size_b} m in Blender, expected {size_m} m")
+smooth = sum(p.use_smooth for p in g.data.polygons) / max(1, len(g.data.polygons))
+print(f"glTF shading: {smooth:.0%} of the polygons smooth")
+if smooth < 0.99:
+    failures.append(f"glTF: only {smooth:.0%} of the polygons smooth-shaded (normals lost?)")
 if best[0] > TOL_GLTF:
     failures.append(f"glTF: max error {best[0]:.3g} > {TOL_GLTF}")
 

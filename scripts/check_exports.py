@@ -36,9 +36,12 @@ def main(argv=None):
     os.makedirs(a.outdir, exist_ok=True)
     out = {f: os.path.join(a.outdir, f"take.{e}") for f, e in
            [("pc2", "pc2"), ("mdd", "mdd"), ("obj-mesh", "obj"), ("gltf", "glb")]}
+    to_m = 1.0
     for fmt, path in out.items():
         info = export(a.result, fmt, path)
-        print(json.dumps({k: v for k, v in info.items() if k != "singular_values"}))
+        to_m = info.get("metres_per_unit", to_m)
+        print(json.dumps({k: v for k, v in info.items()
+                          if k not in ("singular_values", "target_names")}))
     src = _Source(a.result)
     T = src.T
     frames = sorted(set(np.linspace(0, T - 1, a.frames).astype(int).tolist()))
@@ -64,7 +67,7 @@ def main(argv=None):
              a.blender, "-b", "--factory-startup", "--python-exit-code", "1", "--python",
              os.path.join(HERE, "blender_check.py"), "--", out["obj-mesh"], out["pc2"],
              out["mdd"], out["gltf"], os.path.join(a.outdir, "expected.f32"),
-             ",".join(map(str, frames)), str(fps)],
+             ",".join(map(str, frames)), str(fps), repr(to_m)],
             keep=("OBJ", "PC2", "MDD", "glTF", "BLENDER"))
     else:
         print(f"blender not found at {a.blender}")

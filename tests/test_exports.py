@@ -1,5 +1,6 @@
 import json
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -53,11 +54,7 @@ def test_pc2_mdd_layout_and_round_trip(result, tmp_path):
     np.testing.assert_array_equal(gz[..., 2], P[..., 1])
 
 
-def test_gltf_subspace_export_is_exact(result, tmp_path):
-    P, fps = _frames(result)
-    info = export(result, "gltf", tmp_path / "a.glb")
-    assert info["basis"] == "operator" and info["max_abs_error"] < 1e-5
-    gl, b = read_glb(tmp_path / "a.glb")
+def _gltf_arrays(gl, b, T, V):
     acc, views = gl["accessors"], gl["bufferViews"]
 
     def arr(i, dt, shape):
@@ -66,19 +63,58 @@ def test_gltf_subspace_export_is_exact(result, tmp_path):
             shape)
 
     prim = gl["meshes"][0]["primitives"][0]
-    V = P.shape[1]
-    base = arr(prim["attributes"]["POSITION"], "<f4", (V, 3))
     K = len(prim["targets"])
-    targets = np.stack([arr(t["POSITION"], "<f4", (V, 3)) for t in prim["targets"]])
     smp = gl["animations"][0]["samplers"][0]
-    times = arr(smp["input"], "<f4", (P.shape[0],))
-    w = arr(smp["output"], "<f4", (P.shape[0], K))
+    return {"base": arr(prim["attributes"]["POSITION"], "<f4", (V, 3)),
+            "normals": arr(prim["attributes"]["NORMAL"], "<f4", (V, 3)),
+            "targets": np.stack([arr(t["POSITION"], "<f4", (V, 3)) for t in prim["targets"]]),
+            "dnormals": np.stack([arr(t["NORMAL"], "<f4", (V, 3)) for t in prim["targets"]]),
+            "times": arr(smp["input"], "<f4", (T,)), "w": arr(smp["output"], "<f4", (T, K))}
+
+
+@pytest.mark.parametrize("ext", [".glb", ".gltf"])
+def test_gltf_subspace_export_is_exact(result, tmp_path, ext):
+    """glTF in metres on the rest mesh, with normals and named targets, exact to float32."""
+    P, fps = _frames(result)
+    info = export(result, "gltf", tmp_path / f"a{ext}")
+    assert info["basis"] == "operator" and info["max_abs_error"] < 1e-5
+    if ext == ".glb":
+        gl, b = read_glb(tmp_path / "a.glb")
+    else:
+        gl = json.loads((tmp_path / "a.gltf").read_text())
+        assert gl["buffers"][0]["uri"] == "a.bin"
+        b = (tmp_path / "a.bin").read_bytes()
+        assert len(b) == gl["buffers"][0]["byteLength"]
+    T, V = P.shape[:2]
+    g = _gltf_arrays(gl, b, T, V)
+    with jaxface.open_result(result) as r:
+        rest, units = r.rest_vertices[()], r.units
+    to_m = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}[units]
+    # the base is the rest (neutral) face, in metres
+    np.testing.assert_allclose(g["base"], rest * to_m, rtol=1e-6, atol=1e-9)
+    ext_m = np.ptp(g["base"], axis=0)
+    np.testing.assert_allclose(ext_m, np.ptp(rest, axis=0) * to_m, rtol=1e-5)
+    assert 0.05 < ext_m.max() < 0.5  # a face, not a building
+    # smooth shading: unit vertex normals, pointing out of the face (+Z) on average
+    np.testing.assert_allclose(np.linalg.norm(g["normals"], axis=1), 1.0, atol=1e-5)
+    assert g["normals"][:, 2].mean() > 0.5
+    w = g["w"]
     assert w.min() >= 0 and w.max() <= 1  # importers that clamp shape keys read it right
-    np.testing.assert_allclose(times, np.arange(P.shape[0]) / fps, rtol=1e-6)
-    rec = base[None] + np.einsum("tk,kvd->tvd", w.astype(np.float64), targets)
-    np.testing.assert_allclose(rec, P, atol=1e-5)
-    assert K <= 3 * 60 + 1
-    assert info["bytes"] < 0.5 * info["pc2_bytes"] or P.shape[0] < 3 * 60
+    np.testing.assert_allclose(g["times"], np.arange(T) / fps, rtol=1e-6)
+    rec = g["base"][None] + np.einsum("tk,kvd->tvd", w.astype(np.float64), g["targets"])
+    np.testing.assert_allclose(rec / to_m, P, atol=1e-5)
+    K = g["targets"].shape[0]
+    assert K <= 2 * (3 * 60 + 1) and K == info["targets"]
+    names = gl["meshes"][0]["extras"]["targetNames"]
+    assert len(names) == K and len(set(names)) == K
+    assert all(re.fullmatch(r"\w+\.[xyz][+-]?|calibration[+-]?", n) for n in names), names[:5]
+    assert gl["meshes"][0]["weights"] == [0.0] * K  # a still viewer shows the neutral face
+    # a normal delta is what the target does to the normals at weight 1
+    k = int(np.argmax(np.abs(g["targets"]).max(axis=(1, 2))))
+    assert np.abs(g["dnormals"][k]).max() > 1e-4
+    with pytest.raises(jaxface.JaxfaceError, match="glTF is Y up"):
+        export(result, "gltf", tmp_path / "z.glb", up="z")
+
 
 
 def test_obj_vtk_series_and_unused_vertices(tmp_path):
@@ -94,6 +130,11 @@ def test_obj_vtk_series_and_unused_vertices(tmp_path):
     export(tmp_path / "r.h5", "obj-mesh", tmp_path / "m.obj")
     m = jaxface.load_mesh(tmp_path / "m.obj")
     assert m.n_vertices == 4 and m.faces.tolist() == [[0, 1, 3, 2]]
+    lines = (tmp_path / "m.obj").read_text().splitlines()
+    vn = np.array([[float(x) for x in ln.split()[1:]] for ln in lines if ln.startswith("vn ")])
+    assert vn.shape == (4, 3)  # one normal per vertex: smooth shading, no split vertices
+    np.testing.assert_allclose(np.linalg.norm(vn, axis=1), 1.0, atol=1e-5)
+    assert [ln for ln in lines if ln.startswith("f ")] == ["f 1//1 2//2 4//4 3//3"]
     info = export(tmp_path / "r.h5", "obj", tmp_path / "seq")
     assert info["files"] == 2 and sorted(os.listdir(tmp_path / "seq")) == [
         "frame_00000.obj", "frame_00001.obj"]  # numbered from 0, like the VTK series
