@@ -152,7 +152,7 @@ def synthetic_head_check(shared, seed=1):
         still = synthesize(model, rig, W, **kw).take
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            st, _, notes, _ = preprocess(moved, rig=rig, stabilize="auto")
+            st, _, notes, _, _ = preprocess(moved, rig=rig, stabilize="auto")
         a, b = st.markers.astype(np.float64), still.markers.astype(np.float64)
         ok = np.isfinite(a).all(-1) & np.isfinite(b).all(-1)
         R, t = kabsch_batch(np.nan_to_num(b), np.nan_to_num(a), ok.astype(float))

@@ -267,9 +267,10 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                                        "stabilize_smooth_hz")}
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            take, head, notes, nf = preprocess(take, rig=st["rig"], neutral_frame=nf, **steps)
+            take, head, notes, nf, raw = preprocess(take, rig=st["rig"], neutral_frame=nf,
+                                                    **steps)
             rec = st["rec"].with_neutral_frame(nf)
-            rec.reconstruct_to_h5(take, out, head=head,
+            rec.reconstruct_to_h5(take, out, head=head, raw=raw,
                                   extra_attrs={"input_sha256": checksum,
                                                "source": os.path.abspath(job.path),
                                                "notes": json.dumps(notes)})

@@ -317,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _sub(sub, "export", "export a result for Blender, Maya, ParaView and glTF viewers",
              "jaxface export out.h5 --format pc2 -o out.pc2\n"
+             "jaxface export out.h5 --format gltf -o out.glb\n"
              "jaxface export out.h5 --format obj -o frames/")
     p.add_argument("result", help="result file (.h5)")
     p.add_argument("--format", required=True, choices=list(EXPORT_FORMATS), metavar="FORMAT",
@@ -324,10 +325,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True,
                    help="file, or folder for the obj and vtk series (frames numbered from 0)")
     p.add_argument("--up", choices=["y", "z"], default="y",
-                   help="axis convention written: y (as stored, default) or z ((x, y, z) -> "
-                        "(x, -z, y))")
+                   help="axis convention of pc2, mdd, obj and vtk: y (as stored, default; "
+                        "Blender's OBJ import turns Y up to its Z up itself) or z ((x, y, z) -> "
+                        "(x, -z, y)); glTF and USD are always Y up, as their files say")
     p.add_argument("--start-frame", type=NONNEG_FLOAT, default=0.0,
-                   help="pc2: the start frame written in the header (default 0)")
+                   help="pc2: the start frame written in the header (default 0; Blender's "
+                        "Mesh Cache ignores it, scripts/blender_import.py sets the scene)")
     p.set_defaults(func="export")
 
     p = _sub(sub, "batch", "reconstruct every take of a manifest (resumable)",

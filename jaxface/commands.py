@@ -59,7 +59,7 @@ def _reconstruct(a, ph) -> int:
         rig = load_rig(a.rig, mesh)
         take = read_take_args(a.take, a)
     with phase("preprocess"):
-        take, head, notes, nf = preprocess(
+        take, head, notes, nf, raw = preprocess(
             take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
             filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
             neutral_frame=a.neutral_frame, frames=a.frames,
@@ -70,7 +70,7 @@ def _reconstruct(a, ph) -> int:
     with phase("build"):
         rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
     t1 = time.perf_counter()
-    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head,
+    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head, raw=raw,
                           extra_attrs={"build_seconds": t1 - t0, "notes": json.dumps(notes)})
     t2 = time.perf_counter()
     print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "
@@ -328,9 +328,11 @@ def cmd_export(a) -> int:
     info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame)
     extra = ""
     if a.format == "gltf":
-        extra = (f"; {info['targets']} morph targets ({info['basis']} basis), "
+        extra = (f"; in metres; {info['targets']} morph targets ({info['basis']} basis), "
                  f"{info['bytes'] / 1e6:.1f} MB vs {info['pc2_bytes'] / 1e6:.1f} MB as PC2, "
                  f"max error {info['max_abs_error']:.2e} mesh units")
+    elif a.format == "usd":
+        extra = f"; {info['metres_per_unit']:g} m per unit, {info['bytes'] / 1e6:.1f} MB"
     print(f"{a.output}: {a.format}, {info['frames']} frames x {info['vertices']} vertices "
           f"({info['dropped_unused_vertices']} unused vertices left out), up {a.up}{extra}")
     return 0

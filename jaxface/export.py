@@ -165,6 +165,7 @@ def _obj_text(vertices, faces):
 def write_obj_mesh(src: _Source, path):
     with open(path, "w") as fh:
         fh.write("# jaxface rest mesh (the vertex order of the exported caches)\n")
+        fh.write(f"# units {src.r.units}\n")  # scripts/blender_import.py scales by it
         fh.write(_obj_text(src.rest, src.faces))
 
 
@@ -177,7 +178,7 @@ def write_obj_sequence(src: _Source, folder, stem="frame"):
     for s, block in src.frames():
         for i, P in enumerate(block):
             with open(os.path.join(folder, f"{stem}_{s + i:05d}.obj"), "w") as fh:
-                fh.write(f"# frame {s + i}, t = {(s + i) / src.fps:.6g} s\n")
+                fh.write(f"# frame {s + i}, t = {(s + i) / src.fps:.6g} s\n# units {src.r.units}\n")
                 fh.write(_obj_vertices(P, tris))
                 fh.write(ftext)
             n += 1
@@ -265,10 +266,10 @@ def unit_weights(targets, weights, names=None):
     Importers such as Blender 3.4's clamp shape-key values to [0, 1] (its glTF add-on widens
     the slider range from the first keyframe only), so signed weights would be cut off, and a
     viewer without morph targets shows the base alone, which must be the rest (neutral) face.
-    Each target is scaled by its largest weight; a target whose weight changes sign over the
-    take is split in two (``NAME+`` and ``NAME-``, the second the negated target) with the
-    positive and negative parts of its weight. Targets whose weight is 0 throughout are
-    dropped. Returns (targets, weights, names)."""
+    Each target is split into its positive and negative parts (``NAME+``, and ``NAME-`` the
+    negated target), each scaled by the largest weight of its part; a part whose weight is 0
+    throughout (a marker that moves only one way along an axis) is dropped. Returns (targets,
+    weights, names)."""
     t = targets.astype(np.float64)
     w = weights.astype(np.float64)
     names = list(names) if names is not None else [f"target_{k:03d}" for k in range(len(t))]
@@ -278,8 +279,7 @@ def unit_weights(targets, weights, names=None):
         if not np.abs(t[k]).max() > 0:  # a zero target (a calibration that leaves the rest)
             continue
         hi, lo = float(w[:, k].max()), float(w[:, k].min())
-        parts = [(+1.0, hi, "")] if lo >= -tiny else [(-1.0, -lo, "")] if hi <= tiny else \
-            [(+1.0, hi, "+"), (-1.0, -lo, "-")]
+        parts = [(+1.0, hi, "+"), (-1.0, -lo, "-")]  # empty parts are skipped below
         for sign, top, suffix in parts:
             if top <= tiny:
                 continue
@@ -408,6 +408,66 @@ def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None
     return info
 
 
+# -------------------------------------------------------------------------------------- USD
+
+
+def write_usd(src: _Source, path) -> dict:
+    """OpenUSD (``.usd`` binary crate, ``.usda`` text or ``.usdc``): one ``UsdGeomMesh`` with the
+    rest mesh's topology, time-sampled points and normals at every frame (time code = frame
+    number, from 0), ``timeCodesPerSecond`` and ``framesPerSecond`` = the take's rate,
+    ``startTimeCode`` 0 and ``endTimeCode`` T - 1, ``metersPerUnit`` from the mesh units and
+    ``upAxis`` Y. Needs ``usd-core`` (``pip install usd-core``)."""
+    try:
+        from pxr import Sdf, Usd, UsdGeom, Vt
+    except ImportError:
+        raise JaxfaceError("format: USD export needs the usd-core package (pip install "
+                           "usd-core)") from None
+    from .units import scale_factor
+
+    if src.up != "y":
+        raise JaxfaceError("up: the USD export is Y up (its upAxis says so); use --up y")
+    faces = np.asarray(src.faces, np.int64)
+    counts = (faces >= 0).sum(axis=1).astype(np.int32)
+    indices = faces[faces >= 0].astype(np.int32)
+    tris = _triangles(src.faces)
+    stage = Usd.Stage.CreateNew(os.fspath(path))
+    if stage is None:  # pragma: no cover - the extension decides the format
+        raise JaxfaceError(f"out: USD cannot create {path}")
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, scale_factor(src.r.units, "m"))
+    stage.SetTimeCodesPerSecond(float(src.fps))
+    stage.SetFramesPerSecond(float(src.fps))
+    stage.SetStartTimeCode(0.0)
+    stage.SetEndTimeCode(float(max(src.T - 1, 0)))
+    root = UsdGeom.Xform.Define(stage, "/jaxface")
+    stage.SetDefaultPrim(root.GetPrim())
+    mesh = UsdGeom.Mesh.Define(stage, "/jaxface/face")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(indices))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # the polygons as they are
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    pts = mesh.CreatePointsAttr()
+    nrm = mesh.CreateNormalsAttr()
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    rest = src.rest.astype(np.float32)
+    pts.Set(Vt.Vec3fArray.FromNumpy(rest))  # the default (untimed) value: the rest mesh
+    nrm.Set(Vt.Vec3fArray.FromNumpy(vertex_normals(rest, tris).astype(np.float32)))
+    lo, hi = rest.min(0), rest.max(0)
+    for s, block in src.frames():
+        for i, P in enumerate(block):
+            t = Usd.TimeCode(float(s + i))
+            pts.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(P, np.float32)), t)
+            nrm.Set(Vt.Vec3fArray.FromNumpy(vertex_normals(P, tris).astype(np.float32)), t)
+            lo, hi = np.minimum(lo, P.min(0)), np.maximum(hi, P.max(0))
+    mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+    mesh.GetPrim().SetCustomDataByKey("jaxface:source_units", src.r.units)
+    stage.GetRootLayer().customLayerData = {"jaxface": {"frames": int(src.T),
+                                                        "fps": float(src.fps)}}
+    stage.GetRootLayer().Save()
+    del Sdf
+    return {"metres_per_unit": scale_factor(src.r.units, "m"), "bytes": os.path.getsize(path)}
+
+
 def _triangles(faces):
     from .mesh import triangulate
 
@@ -454,6 +514,8 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> di
                 info["files"] = write_obj_sequence(src, tmp)
             elif fmt == "vtk":
                 info["files"] = write_vtk_series(src, tmp)
+            elif fmt == "usd":
+                info.update(write_usd(src, tmp))
             else:
                 info.update(write_glb(src, tmp))
         return info

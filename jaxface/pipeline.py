@@ -260,11 +260,14 @@ class Reconstructor:
         self._engine.free()
 
     def reconstruct_to_h5(self, take: Take, path: str | os.PathLike, progress=None,
-                          extra_attrs: dict | None = None, head=None) -> str:
+                          extra_attrs: dict | None = None, head=None, raw: Take | None = None
+                          ) -> str:
         """Stream the reconstruction into a jaxface HDF5 file (layout v1); returns the path.
 
         With ``head`` (a stabilisation) the per-frame head rotation (T,3,3) and translation
-        (T,3) are stored under /take, and re-applied to the mesh when ``head.keep``."""
+        (T,3) are stored under /take, and re-applied to the mesh when ``head.keep``. ``raw``:
+        the take as read before preprocessing (same frames), stored as /take/raw_markers when
+        it differs from ``take`` (see docs/hdf5-layout.md)."""
         from .io.stream import stream_to_h5
         from .timing import phase
 
@@ -275,5 +278,5 @@ class Reconstructor:
         attrs.update(extra_attrs or {})
         return stream_to_h5(
             path, self.op, pt, lambda motion: self._iter_blocks(pt, progress, motion),
-            head=head, attrs=attrs, chunk_frames=self.chunk_frames,
+            head=head, raw=raw, attrs=attrs, chunk_frames=self.chunk_frames,
             overlapped=self._engine.overlap_writes, started=started)

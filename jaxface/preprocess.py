@@ -32,6 +32,7 @@ class Preprocessed(NamedTuple):
     head: object  # the Stabilization, or None
     notes: list  # what was done, one line each
     neutral_frame: int  # the neutral frame (resolved when "auto")
+    raw: object = None  # the take as read, on the output's frames (after --frames and the trim)
 
 
 def trim_empty(take):
@@ -115,6 +116,7 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
         if lead or tail:
             notes.append(f"trimmed {lead} leading and {tail} trailing frame(s) where every "
                          f"marker is missing: output frame 0 is input frame {lead}")
+    raw = take
     if stabilize_smooth_hz and not stabilize:
         raise JaxfaceError("stabilize_smooth_hz: smooths a stabilisation; give stabilize too "
                            "(--stabilize-smooth needs --stabilize)")
@@ -175,5 +177,5 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
     if missing:
         notes.append(f"neutral frame {nf}: {missing} marker(s) missing; their neutral "
                      "positions come from the nearest frames where they are present")
-    return Preprocessed(take, head, notes, nf)
+    return Preprocessed(take, head, notes, nf, raw)
 

@@ -49,9 +49,11 @@ EXPORT_FORMATS = {
     "mdd": ("point cache (LightWave MDD) for Blender, Maya, Houdini", (".mdd",)),
     "obj": ("one OBJ per frame, in a folder", ()),
     "obj-mesh": ("the rest mesh as one OBJ", (".obj",)),
-    "vtk": ("one VTK PolyData file per frame and a .series index, in a folder", ()),
+    "vtk": ("one VTK PolyData file per frame and a .pvd index for ParaView, in a folder", ()),
     "gltf": ("glTF 2.0 in metres with normals, morph targets and an animation: .glb, or .gltf "
              "with a .bin beside it", (".glb", ".gltf")),
+    "usd": ("OpenUSD mesh with time-sampled points and normals, its own rate, scale and up "
+            "axis (needs usd-core)", (".usd", ".usda", ".usdc")),
 }
 
 #: picture and movie extensions of ``jaxface render``

@@ -14,6 +14,7 @@ compares every vertex at every sampled frame and exits non-zero when any differs
 its shading is flat.
 """
 
+import os
 import sys
 from array import array
 
@@ -135,6 +136,63 @@ if smooth < 0.99:
     failures.append(f"glTF: only {smooth:.0%} of the polygons smooth-shaded (normals lost?)")
 if best[0] > TOL_GLTF:
     failures.append(f"glTF: max error {best[0]:.3g} > {TOL_GLTF}")
+
+# ------------------------------------------------------------------ scripts/blender_import.py
+# what a user runs: the mesh with Blender's default axes and scaled to metres, the cache or the
+# glTF at the take's rate over scene frames 0 .. T-1; positions checked in world space
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import blender_import  # noqa: E402
+
+T = max(frames) + 1
+units_m = blender_import.UNIT_M.get(blender_import.obj_units(obj_path) or "", None)
+if units_m is None or abs(units_m - to_m) > 1e-12:
+    failures.append(f"OBJ: the export records units worth {units_m} m, the result {to_m} m")
+
+
+def world(obj):
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = obj.evaluated_get(dg)
+    me = ev.to_mesh()
+    M = obj.matrix_world
+    out = array("f", [0.0]) * (len(me.vertices) * 3)
+    for i, v in enumerate(me.vertices):
+        w = M @ v.co
+        out[3 * i : 3 * i + 3] = array("f", (w.x, w.y, w.z))
+    ev.to_mesh_clear()
+    return out
+
+
+def zup_m(a):
+    """jaxface (Y up, mesh units) -> Blender world (Z up, metres): (x, y, z) -> (x, -z, y)."""
+    out = array("f", [c * to_m for c in a])
+    y = out[1::3]
+    out[1::3], out[2::3] = array("f", (-v for v in out[2::3])), y
+    return out
+
+
+picks = [0, len(frames) // 2, len(frames) - 1]  # frames 0, middle and last
+for label, setup in (
+        ("PC2 via blender_import", lambda: blender_import.import_cache(obj_path, pc2_path, fps)),
+        ("MDD via blender_import", lambda: blender_import.import_cache(obj_path, mdd_path)),
+        ("glTF via blender_import", lambda: blender_import.import_gltf(glb_path))):
+    for o in list(bpy.data.objects):
+        bpy.data.objects.remove(o, do_unlink=True)
+    o, n_frames, got_fps = setup()
+    sc = bpy.context.scene
+    timing = (f"scene {blender_import.scene_fps(sc):.6g} fps, frames {sc.frame_start}-"
+              f"{sc.frame_end}")
+    if abs(blender_import.scene_fps(sc) - fps) > 1e-6 * fps or sc.frame_start != 0 or \
+            sc.frame_end != T - 1 or n_frames != T:
+        failures.append(f"{label}: {timing}, expected {fps:g} fps, frames 0-{T - 1}")
+    worst = 0.0
+    for k in picks:
+        sc.frame_set(frames[k])
+        worst = max(worst, maxdiff(world(o), zup_m(expected[k])))
+    size = tuple(o.dimensions)
+    print(f"{label}: {timing}; frames {[frames[k] for k in picks]}: max |world - expected| = "
+          f"{worst:.3g} m; size {size[0]:.4f} x {size[1]:.4f} x {size[2]:.4f} m")
+    if worst > 5 * TOL_GLTF * to_m:
+        failures.append(f"{label}: positions off by {worst:.3g} m")
 
 if failures:
     print("BLENDER CHECK FAILED: " + "; ".join(failures))

@@ -2,10 +2,13 @@
 """Export a result in every format and have the real consumers check them.
 
     python scripts/check_exports.py RESULT.h5 OUTDIR [--blender blender] [--validator NODE_DIR]
+        [--bpy PYTHON]
 
-Writes PC2, MDD, OBJ mesh and GLB into OUTDIR, then runs Blender headless (scripts/blender_check.py,
-clean environment, --python-exit-code 1) and the Khronos glTF validator (npm gltf-validator, via
-scripts/validate_gltf.js). Exits non-zero when either finds a problem. Tools that are not
+Writes PC2, MDD, OBJ mesh, GLB and USD into OUTDIR, then runs Blender headless
+(scripts/blender_check.py, clean environment, --python-exit-code 1: the caches and the glTF,
+read back and set up by scripts/blender_import.py), Blender 4.2's USD importer through the PyPI
+bpy module (scripts/usd_check.py) and the Khronos glTF validator (npm gltf-validator, via
+scripts/validate_gltf.js). Exits non-zero when any finds a problem. Tools that are not
 installed are reported and counted as failures unless --allow-missing is given.
 """
 
@@ -20,7 +23,7 @@ import numpy as np
 
 from jaxface.export import _Source, export
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+HERE = os.path.dirname(os.path.realpath(__file__))
 
 
 def main(argv=None):
@@ -31,11 +34,15 @@ def main(argv=None):
     ap.add_argument("--blender", default=shutil.which("blender") or "/usr/bin/blender")
     ap.add_argument("--validator", default=os.path.join(HERE, "..", ".ci", "node"))
     ap.add_argument("--frames", type=int, default=6, help="frames sampled")
+    ap.add_argument("--bpy", default=os.path.join(HERE, "..", ".ci", "bpy", "bin", "python"),
+                    help="a Python with the PyPI bpy (Blender 4.2) and usd-core, for the USD "
+                         "check (.ci/run makes one in .ci/bpy)")
     ap.add_argument("--allow-missing", action="store_true")
     a = ap.parse_args(argv)
     os.makedirs(a.outdir, exist_ok=True)
     out = {f: os.path.join(a.outdir, f"take.{e}") for f, e in
-           [("pc2", "pc2"), ("mdd", "mdd"), ("obj-mesh", "obj"), ("gltf", "glb")]}
+           [("pc2", "pc2"), ("mdd", "mdd"), ("obj-mesh", "obj"), ("gltf", "glb"),
+            ("usd", "usd")]}
     to_m = 1.0
     for fmt, path in out.items():
         info = export(a.result, fmt, path)
@@ -71,6 +78,13 @@ def main(argv=None):
             keep=("OBJ", "PC2", "MDD", "glTF", "BLENDER"))
     else:
         print(f"blender not found at {a.blender}")
+        rc = rc if a.allow_missing else 1
+    if os.path.exists(a.bpy):
+        rc |= consumer([a.bpy, os.path.join(HERE, "usd_check.py"), out["usd"],
+                        os.path.join(a.outdir, "expected.f32"), ",".join(map(str, frames)),
+                        str(fps), repr(to_m)], keep=("USD",))
+    else:
+        print(f"no bpy at {a.bpy}: the USD import is not checked")
         rc = rc if a.allow_missing else 1
     node = shutil.which("node")
     modules = os.path.join(a.validator, "node_modules")

@@ -279,3 +279,42 @@ def test_no_command_overwrites_its_input_or_writes_the_wrong_extension(tmp_path,
 
     with pytest.raises(jaxface.JaxfaceError, match="is the result being exported"):
         export(tmp_path / "soft.pc2", "pc2", r)
+
+
+def test_hdf5_stores_raw_and_stabilised_markers_as_documented(tmp_path):
+    """docs/hdf5-layout.md, read with plain h5py: /take/markers is the stabilised take,
+    /take/raw_markers the take as read, and raw = markers R^T + t."""
+    from jaxface.io.trc import write_trc
+
+    d = tmp_path / "in"
+    assert main(["demo", "-o", str(tmp_path / "d.h5"), "--frames", "60", "--out-dir", str(d),
+                 "--no-progress"]) == 0
+    take = jaxface.load_take(d / "take.trc")
+    rng = np.random.default_rng(3)
+    ang = np.radians(4.0) * np.sin(np.linspace(0, 3, take.n_frames))
+    R = np.stack([[[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+                  for a in ang])
+    tr = rng.normal(0, 5.0, (take.n_frames, 3)).cumsum(0) * 0.2
+    moved = np.einsum("tij,tmj->tmi", R, take.markers.astype(np.float64)) + tr[:, None]
+    write_trc(tmp_path / "moved.trc", jaxface.Take(moved.astype(np.float32), take.names,
+                                                   take.fps, take.units))
+    out = tmp_path / "o.h5"
+    assert main(["reconstruct", str(tmp_path / "moved.trc"), "--mesh", str(d / "mesh.obj"),
+                 "--rig", str(d / "rig.json"), "-o", str(out), "--stabilize",
+                 "ForeHead_L,ForeHead_R,ForeHead_M,Temple_L,Temple_R", "--no-progress"]) == 0
+    with h5py.File(out) as f:
+        g = f["take"]
+        assert g.attrs["units"] == f.attrs["units"] == "cm"
+        raw, stab = g["raw_markers"][()].astype(np.float64), g["markers"][()].astype(np.float64)
+        Rf, tf = g["head_rotation"][()].astype(np.float64), g["head_translation"][()]
+    # the raw markers are the file's, in mesh units (cm) and rig order
+    np.testing.assert_allclose(raw, moved / 10.0, atol=2e-5)
+    np.testing.assert_allclose(np.einsum("tmj,tij->tmi", stab, Rf) + tf[:, None], raw,
+                               atol=1e-4)
+    assert np.abs(raw - stab).max() > 0.5  # stabilisation changed them
+    # without preprocessing nothing is stored twice
+    plain = tmp_path / "p.h5"
+    assert main(["reconstruct", str(d / "take.trc"), "--mesh", str(d / "mesh.obj"), "--rig",
+                 str(d / "rig.json"), "-o", str(plain), "--no-progress"]) == 0
+    with h5py.File(plain) as f:
+        assert "take/raw_markers" not in f and "take/head_rotation" not in f

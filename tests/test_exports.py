@@ -176,6 +176,26 @@ def _have_consumers():
     return shutil.which("blender") is not None and node is not None and os.path.isdir(val)
 
 
+def test_usd_import_in_blender_4(result, tmp_path):
+    """Blender 4.2's USD importer (the PyPI bpy that .ci/run installs in .ci/bpy), set up by
+    scripts/blender_import.py: the take's rate and range, metres, every sampled vertex."""
+    bpy = os.path.join(ROOT, ".ci", "bpy", "bin", "python")
+    if not os.path.exists(bpy):
+        pytest.skip("no .ci/bpy (the PyPI bpy module; .ci/run installs it)")
+    P, fps = _frames(result)
+    usd = tmp_path / "t.usd"
+    export(result, "usd", usd)
+    frames = [0, P.shape[0] // 2, P.shape[0] - 1]
+    P[frames].astype("<f4").tofile(tmp_path / "e.f32")
+    with jaxface.open_result(result) as r:
+        to_m = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}[r.units]
+    p = subprocess.run([bpy, os.path.join(ROOT, "scripts", "usd_check.py"), str(usd),
+                        str(tmp_path / "e.f32"), ",".join(map(str, frames)), str(fps),
+                        repr(to_m)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and "USD CHECK OK" in p.stdout, p.stdout + p.stderr[-2000:]
+    assert f"scene {fps:g} fps, frames 0-{P.shape[0] - 1}" in p.stdout
+
+
 @pytest.mark.skipif(not _have_consumers(),
                     reason="Blender and npm gltf-validator not installed (.ci/run installs them)")
 def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
@@ -187,10 +207,20 @@ def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
     assert p.returncode == 0, out[-3000:]
     assert "PC2: max |blender - jaxface| over" in out and "BLENDER CHECK OK" in out
     assert "0 errors" in out
-    lines = [ln for ln in out.splitlines() if ln.startswith(("PC2", "MDD"))]
+    lines = [ln for ln in out.splitlines() if ln.startswith(("PC2:", "MDD:"))]
     for ln in lines:
         assert float(ln.rsplit("=", 1)[1]) < 1e-5
-    json.dumps(lines)
+    # what scripts/blender_import.py sets up: the take's rate over frames 0..T-1, in metres
+    with jaxface.open_result(result) as r:
+        T, fps = r.vertices.shape[0], r.fps
+    for fmt in ("PC2", "MDD", "glTF"):
+        ln = next(ln for ln in out.splitlines() if ln.startswith(f"{fmt} via blender_import"))
+        assert f"scene {fps:g} fps, frames 0-{T - 1}" in ln, ln
+    assert "glTF shading: 100% of the polygons smooth" in out
+    if os.path.exists(os.path.join(ROOT, ".ci", "bpy", "bin", "python")):
+        assert "USD CHECK OK" in out, out[-3000:]
+        ln = next(ln for ln in out.splitlines() if ln.startswith("USD: Blender"))
+        assert f"scene {fps:g} fps, frames 0-{T - 1}" in ln, ln
 
 
 def test_inspection_scripts(tmp_path):
@@ -243,3 +273,35 @@ def test_failed_export_or_convert_leaves_no_file(result, tmp_path, monkeypatch):
         jaxface.io.save_take(tmp_path / "t.trc", take)
     leftovers = [p.name for p in tmp_path.iterdir() if p.name != "seq" or any(p.iterdir())]
     assert leftovers == [], leftovers
+
+
+@pytest.mark.parametrize("ext", [".usd", ".usda"])
+def test_usd_carries_its_own_speed_scale_and_axis(result, tmp_path, ext):
+    """The USD export read back with usd-core: every frame a time sample (time code = frame),
+    the take's rate, metres per mesh unit, Y up, normals, the rest mesh's topology."""
+    pxr = pytest.importorskip("pxr", reason="usd-core not installed")
+    from pxr import Usd, UsdGeom
+
+    P, fps = _frames(result)
+    out = tmp_path / f"take{ext}"
+    assert main(["export", str(result), "--format", "usd", "-o", str(out)]) == 0
+    st = Usd.Stage.Open(str(out))
+    assert st.GetTimeCodesPerSecond() == fps and st.GetFramesPerSecond() == fps
+    assert (st.GetStartTimeCode(), st.GetEndTimeCode()) == (0.0, P.shape[0] - 1)
+    assert UsdGeom.GetStageUpAxis(st) == "Y"
+    with jaxface.open_result(result) as r:
+        units, faces = r.units, r.faces[()]
+    assert UsdGeom.GetStageMetersPerUnit(st) == {"mm": 1e-3, "cm": 1e-2, "m": 1.0}[units]
+    m = UsdGeom.Mesh(st.GetPrimAtPath("/jaxface/face"))
+    pts = m.GetPointsAttr()
+    assert pts.GetTimeSamples() == [float(t) for t in range(P.shape[0])]
+    for t in (0, P.shape[0] // 2, P.shape[0] - 1):
+        np.testing.assert_array_equal(np.array(pts.Get(t), np.float32), P[t])
+        n = np.array(m.GetNormalsAttr().Get(t))
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    assert m.GetNormalsInterpolation() == "vertex"
+    counts = np.array(m.GetFaceVertexCountsAttr().Get())
+    np.testing.assert_array_equal(counts, (faces >= 0).sum(1))
+    np.testing.assert_array_equal(np.array(m.GetFaceVertexIndicesAttr().Get()),
+                                  faces[faces >= 0])
+    del pxr

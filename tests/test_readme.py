@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 SHARED_FILES = {"ict_face_neutral.obj": "ict/ict_face_neutral.obj",
                 "ict_face.npz": "ict/ict_face.npz", "JawMoCap.trc": "animface/JawMoCap.trc"}
-NEEDS_TOOLS = ("scripts/check_exports.py",)
+NEEDS_TOOLS = ("scripts/check_exports.py", "scripts/blender_import.py")
 
 
 def blocks() -> list[tuple[str, str, str]]:

@@ -44,7 +44,7 @@ def write_overlapped(writer, chunks, depth: int = 4) -> None:
         raise failure[0]
 
 
-def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=None,
+def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk_frames=None,
                  overlapped: bool = False, started: float | None = None) -> str:
     """Write a prepared take's result into a jaxface HDF5 file (layout v1).
 
@@ -66,6 +66,16 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, attrs=None, chunk_frames=No
         extra["take/head_rotation"] = np.asarray(head.rotation, np.float32)
         extra["take/head_translation"] = (np.asarray(head.translation) * f).astype(np.float32)
         extra["take/head_residual"] = (np.asarray(head.rms) * f).astype(np.float32)
+    if raw is not None:  # the take as read, where preprocessing changed it
+        from ..take import match_rig
+
+        r = match_rig(raw.to_units(rig.units), pt.take.names, warn=False).markers.astype(
+            np.float32)
+        m = np.asarray(pt.take.markers, np.float32)
+        if r.shape != m.shape:
+            raise ValueError(f"raw: {r.shape} markers for a take of {m.shape}")
+        if not np.array_equal(r, m, equal_nan=True):
+            extra["take/raw_markers"] = r
     if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
         extra["animation/head_rotation"] = pt.head[0]
         extra["animation/head_translation"] = pt.head[1]
