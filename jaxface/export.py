@@ -398,10 +398,11 @@ def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None
             fh.write(struct.pack("<I4s", len(binary), b"BIN\0") + binary)
     # exactness against the stored frames (in the result's units)
     err = 0.0
+    flat = targets.reshape(K, -1).astype(np.float64)
     for s, block in src.frames():
         w = weights[s : s + block.shape[0]].astype(np.float64)
-        rec = rest[None].astype(np.float64) + np.einsum("tk,kvd->tvd", w, targets)
-        err = max(err, float(np.abs(rec / to_m - block).max()))
+        rec = rest.astype(np.float64).reshape(1, -1) + w @ flat  # one GEMM, not an einsum
+        err = max(err, float(np.abs(rec / to_m - block.reshape(len(w), -1)).max()))
     info.update({"bytes": total, "max_abs_error": err, "frames": T, "targets": K,
                  "target_names": names, "metres_per_unit": to_m,
                  "pc2_bytes": 32 + T * rest.shape[0] * 12})

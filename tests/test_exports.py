@@ -206,7 +206,7 @@ def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
     out = p.stdout + p.stderr
     assert p.returncode == 0, out[-3000:]
     assert "PC2: max |blender - jaxface| over" in out and "BLENDER CHECK OK" in out
-    assert "0 errors" in out
+    assert "0 errors, 0 warnings" in out  # the Khronos validator
     lines = [ln for ln in out.splitlines() if ln.startswith(("PC2:", "MDD:"))]
     for ln in lines:
         assert float(ln.rsplit("=", 1)[1]) < 1e-5
