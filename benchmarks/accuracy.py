@@ -84,12 +84,17 @@ def main(argv=None):
     ap.add_argument("--json", default="benchmarks/results/accuracy.json")
     ap.add_argument("--quick", action="store_true", help="68 landmarks, noise 0, few methods")
     ap.add_argument("--only", default=None, help="comma-separated method labels")
+    ap.add_argument("--full-mesh", action="store_true",
+                    help="the whole ICT head (11,248 vertices: scalp, ears, neck), not only its "
+                         "face region, with a far-field table (vertices > --far-mm from every "
+                         "marker)")
+    ap.add_argument("--far-mm", type=float, default=30.0)
     a = ap.parse_args(argv)
     npz = pathlib.Path(a.ict) / "ict_face.npz"
     if not npz.exists():
         print(f"accuracy: {npz} not found (pass --ict)", file=sys.stderr)
         return 2
-    model = load_blendshapes(npz)
+    model = load_blendshapes(npz, full_mesh=a.full_mesh)
     mesh = model.mesh
     W, segs = preset_curves(model, "each")
     peaks = [s["peak"] for s in segs]
@@ -140,7 +145,7 @@ def main(argv=None):
                     vs_rbf = paired(rbf_run, lambda rec=rec, P=P, tk=st.take: rec.reconstruct(
                         tk, out=P), n=5, gap=0.1)
                 cp = rec.control_points
-                r_all = evaluate_arrays(P, truth, mesh, cp, "cm")
+                r_all = evaluate_arrays(P, truth, mesh, cp, "cm", far_mm=a.far_mm)
                 seam = None
                 if kw["method"] == "regions":
                     # the largest step across each of the method's own region borders,
@@ -161,7 +166,7 @@ def main(argv=None):
                 pf = r_all["per_frame_mm"]
                 for s, p in zip(segs, peaks, strict=True):
                     per[s["name"]] = {k: {q: pf[k][q][p] for q in ("mean", "rms", "p95", "max")}
-                                      for k in ("covered", "all")}
+                                      for k in ("covered", "all", "far") if pf[k]["mean"]}
                 results.append({
                     "layout": lay, "noise_mm": noise, "method": label, "params": {
                         k: v for k, v in kw.items() if k != "regions"},
@@ -174,6 +179,7 @@ def main(argv=None):
                     "border_step_mm": r_all["border_step_mm"],
                     "region_seam_step_mm": seam,
                     "covered_vertices": r_all["mask_sizes"]["covered"],
+                    "far_vertices": r_all["mask_sizes"]["far"],
                 })
                 e = per
                 print(f"  {lay} noise {noise}: {label:40s} jawOpen "
@@ -205,6 +211,16 @@ def main(argv=None):
                       f" | {f(r['upper_lip_drag_mm'])} | {f(r['lower_lip_follow_mm'])} | "
                       f"{f(g['mean'] if g else None)} | {st:.2f} | "
                       f"{f(r['apply_vs_rbf'])}x |")
+            if rows[0]["far_vertices"]:
+                print(f"\n### {lay}, noise {noise} mm — far field ({rows[0]['far_vertices']} "
+                      f"vertices > {a.far_mm:g} mm from every marker), mean / max mm at each "
+                      "expression's peak\n")
+                print("| method | " + " | ".join(exprs) + " |")
+                print("|---|" + "---|" * len(exprs))
+                for r in rows:
+                    cells = [f"{r['expressions'][x]['far']['mean']:.2f} / "
+                             f"{r['expressions'][x]['far']['max']:.2f}" for x in exprs]
+                    print(f"| {r['method']} | " + " | ".join(cells) + " |")
     seams = [r for r in results if r.get("region_seam_step_mm")]
     if seams:
         print("\n### regions: largest step across each region border (mm, relative to plain "

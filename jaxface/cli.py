@@ -236,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--covered-mm", type=POS_FLOAT, default=15.0,
                    help="the covered face: vertices within this distance of a marker "
                         "(default 15)")
+    p.add_argument("--far-mm", type=POS_FLOAT, default=30.0,
+                   help="the far field: vertices farther than this from every marker (scalp, "
+                        "neck, back of the head; default 30)")
     p.add_argument("--json", default=None, help="write the figures into this JSON file")
     p.add_argument("--png", default=None, help="heat map of the worst frame")
     p.set_defaults(func="evaluate")

@@ -230,7 +230,7 @@ def cmd_evaluate(a) -> int:
     from .evaluate import evaluate, format_summary, heatmap, load_region_masks
 
     masks = load_region_masks(a.region_mask) if a.region_mask else None
-    r = evaluate(a.result, a.truth, masks, covered_mm=a.covered_mm)
+    r = evaluate(a.result, a.truth, masks, covered_mm=a.covered_mm, far_mm=a.far_mm)
     print(format_summary(r))
     if a.json:
         from .io import atomic_output

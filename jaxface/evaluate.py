@@ -75,8 +75,12 @@ def _stats(e):
 
 
 def evaluate(result_path, truth_path, region_masks: dict | None = None,
-             covered_mm: float = 15.0, chunk: int = 64, frames=None) -> dict:
-    """Metrics of a result file against a truth file (both jaxface HDF5)."""
+             covered_mm: float = 15.0, chunk: int = 64, frames=None,
+             far_mm: float = 30.0) -> dict:
+    """Metrics of a result file against a truth file (both jaxface HDF5). Masks: ``all``,
+    ``covered`` (vertices within ``covered_mm`` of a marker's control point), ``far`` (farther
+    than ``far_mm`` from every one: scalp, neck, back of the head, where a face mesh should
+    hold still), the lips and eyes found on the mesh, and ``region_masks``."""
     with open_result(result_path) as R, open_result(truth_path) as G:
         Rv, Gv = R.vertices, G.vertices
         if "rig/control_points" in R.file:
@@ -86,14 +90,14 @@ def evaluate(result_path, truth_path, region_masks: dict | None = None,
         else:
             raise JaxfaceError(f"{result_path}: no /rig/control_points for the covered face")
         out = evaluate_arrays(Rv, Gv, Mesh(R.rest_vertices, R.faces), cp, R.units, G.units,
-                              region_masks, covered_mm, chunk, frames)
+                              region_masks, covered_mm, chunk, frames, far_mm)
         out["result"], out["truth"] = str(result_path), str(truth_path)
         return out
 
 
 def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str | None = None,
                     region_masks: dict | None = None, covered_mm: float = 15.0, chunk: int = 64,
-                    frames=None) -> dict:
+                    frames=None, far_mm: float = 30.0) -> dict:
     """Metrics of result frames ``Rv`` against truth ``Gv`` ((T,V,3) arrays or h5py datasets)."""
     if True:
         if Rv.shape[1] != Gv.shape[1]:
@@ -107,8 +111,12 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
             )
         s_mm = scale_factor(units, "mm")
         g_scale = scale_factor(truth_units or units, units)
+        if not far_mm > covered_mm:
+            raise JaxfaceError(f"far_mm: expected more than covered_mm ({covered_mm:g}), got "
+                               f"{far_mm:g}")
         masks = {"all": np.ones(mesh.n_vertices, bool),
-                 "covered": covered_mask(mesh.vertices, cp, covered_mm, units)}
+                 "covered": covered_mask(mesh.vertices, cp, covered_mm, units),
+                 "far": ~covered_mask(mesh.vertices, cp, far_mm, units)}
         auto = auto_regions(mesh, 12.0 * scale_factor("mm", units))
         pairs = auto.pop("lip_pairs", None)
         if region_masks:
@@ -181,7 +189,7 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
             "lower_lip_follow_mm": float(np.mean(drag_lo)) if drag_lo else None,
             "lip_only_frames": len(drag_up),
             "lip_gap_error_mm": _stats(np.concatenate(gap_err).ravel()) if gap_err else None,
-            "border_step_mm": step,
+            "border_step_mm": step, "covered_mm": float(covered_mm), "far_mm": float(far_mm),
         }
         return out
 
@@ -206,11 +214,13 @@ def format_summary(r: dict) -> str:
     lines = [f"{r['result']} vs {r['truth']}: {r['frames']} frames, {r['vertices']} vertices"]
     lines.append("| mask | vertices | mean | RMS | p95 | max (mm) |")
     lines.append("|---|---|---|---|---|---|")
+    label = {"covered": f"covered (<= {r.get('covered_mm', 15):g} mm from a marker)",
+             "far": f"far (> {r.get('far_mm', 30):g} mm from every marker)"}
     for k, s in r["summary_mm"].items():
         if s["mean"] is None:
             continue
-        lines.append(f"| {k} | {r['mask_sizes'][k]} | {s['mean']:.3f} | {s['rms']:.3f} | "
-                     f"{s['p95']:.3f} | {s['max']:.3f} |")
+        lines.append(f"| {label.get(k, k)} | {r['mask_sizes'][k]} | {s['mean']:.3f} | "
+                     f"{s['rms']:.3f} | {s['p95']:.3f} | {s['max']:.3f} |")
     f = lambda v: "n/a" if v is None else f"{v:.3f} mm"  # noqa: E731
     lines.append(f"upper-lip drag {f(r['upper_lip_drag_mm'])}, lower-lip follow "
                  f"{f(r['lower_lip_follow_mm'])} ({r['lip_only_frames']} lower-lip-only frames)")

@@ -208,7 +208,7 @@ def test_demo_out_dir_gives_inputs_for_every_command(tmp_path, capsys):
                                    atol=2e-4)
     capsys.readouterr()
     assert main(["evaluate", str(d / "again.h5"), "--truth", str(d / "truth.h5")]) == 0
-    assert "| covered |" in capsys.readouterr().out
+    assert "| covered (<= 15 mm from a marker) |" in capsys.readouterr().out
 
 
 def test_verbose_prints_the_phases(tmp_path, capsys):

@@ -161,3 +161,32 @@ def test_write_truth_roundtrip(model, rig, tmp_path):
                                    model.frames(W[segs[0]["peak"]][None])[0])
         assert r.attrs["method"] == "truth"
         np.testing.assert_allclose(r.file["truth/weights"][()], W)
+
+
+def test_far_field_row_measures_the_vertices_away_from_every_marker():
+    """evaluate's 'far' mask: vertices farther than far_mm from every control point; an error
+    put only there shows in the far row and nowhere in the covered face."""
+    from jaxface.evaluate import evaluate_arrays, format_summary
+
+    xs = np.arange(0.0, 20.01, 0.5)  # a 20 x 20 cm sheet of quads, cm
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    V = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
+    n = xs.size
+    idx = np.arange(n * n).reshape(n, n)
+    F = np.stack([idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(),
+                  idx[:-1, 1:].ravel()], 1)
+    mesh = jaxface.Mesh(V, F)
+    cp = np.array([[1.0, 1.0, 0.0], [4.0, 1.0, 0.0], [1.0, 4.0, 0.0], [4.0, 4.0, 0.0]])
+    d = np.min(np.linalg.norm(V[:, None] - cp[None], axis=-1), axis=1)
+    truth = np.repeat(V[None], 3, 0).astype(np.float32)
+    result = truth.copy()
+    result[:, d > 3.0, 2] += 0.1  # 1 mm, only beyond 30 mm of every marker
+    r = evaluate_arrays(result, truth, mesh, cp, "cm", far_mm=30.0)
+    assert r["mask_sizes"]["far"] == int((d > 3.0).sum()) > 0
+    np.testing.assert_allclose(r["summary_mm"]["far"]["mean"], 1.0, rtol=1e-5)
+    np.testing.assert_allclose(r["summary_mm"]["far"]["max"], 1.0, rtol=1e-5)
+    assert r["summary_mm"]["covered"]["max"] == 0.0
+    r["result"], r["truth"] = "r.h5", "t.h5"
+    assert "| far (> 30 mm from every marker) |" in format_summary(r)
+    with pytest.raises(jaxface.JaxfaceError, match="far_mm: expected more than covered_mm"):
+        evaluate_arrays(result, truth, mesh, cp, "cm", far_mm=10.0)
