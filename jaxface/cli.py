@@ -119,6 +119,13 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
     def __init__(self, prog):
         super().__init__(prog, max_help_position=30, width=min(100, _columns()))
 
+    def add_argument(self, action):
+        super().add_argument(action)
+        if isinstance(action, argparse._SubParsersAction):  # argparse leaves out the commands'
+            for sub in action._get_subactions():          # own indent: "reconstruct" wrapped
+                self._action_max_length = max(self._action_max_length,
+                                              len(sub.dest) + self._current_indent + 4)
+
 
 def _columns() -> int:
     try:
