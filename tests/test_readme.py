@@ -65,9 +65,13 @@ def _folder(tmp: Path) -> Path:
     return tmp
 
 
-def _run_bash(text: str, cwd: Path, skip_lines=()) -> None:
+def _run_bash(text: str, cwd: Path, skip_lines=(), activated=True) -> None:
+    """Run lines in bash; ``activated``: in the shell the walkthrough left, with the venv
+    activated (every block after the walkthrough reads so)."""
     script = "\n".join(ln for ln in text.replace("\\\n", " ").splitlines()
                        if not any(s in ln for s in skip_lines))
+    if activated:
+        script = "source .venv/bin/activate\n" + script
     env = {**os.environ, "JAXFACE_XLA_CACHE": "0", "MPLBACKEND": "Agg"}
     env.pop("VIRTUAL_ENV", None)
     p = subprocess.run(["bash", "-e", "-c", script], cwd=cwd, capture_output=True, text=True,
@@ -100,7 +104,7 @@ def _run_block(lang: str, text: str, cwd: Path, skip_lines=(), shell=True) -> No
     if lang == "bash" and not shell:
         _run_in_process(text, cwd, skip_lines)
     elif lang == "bash":
-        _run_bash(text, cwd, skip_lines)
+        _run_bash(text, cwd, skip_lines, activated=False)  # the walkthrough activates itself
     elif lang == "python":
         p = subprocess.run([sys.executable, "-c", text], cwd=cwd, capture_output=True,
                            text=True, timeout=600)
