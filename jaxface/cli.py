@@ -67,6 +67,16 @@ def _neutral_arg(v: str):
     return n
 
 
+def _kernel_arg(v: str) -> str:
+    from .registry import KERNEL_ALIASES
+
+    key = v.strip().lower()
+    if key in KERNELS or key in KERNEL_ALIASES:
+        return v
+    raise argparse.ArgumentTypeError(f"unknown kernel {v!r}; expected one of "
+                                     f"{', '.join(KERNELS)}")
+
+
 def _listing(table: dict) -> str:
     return "; ".join(f"{k}: {v if isinstance(v, str) else v[0]}" for k, v in table.items())
 
@@ -79,7 +89,7 @@ def _add_rbf_args(p):
     g = p.add_argument_group("method")
     g.add_argument("--method", default="rbf", choices=list(METHODS), metavar="METHOD",
                    help="reconstruction method, one of " + _listing(METHODS))
-    g.add_argument("--kernel", default="linear", metavar="KERNEL",
+    g.add_argument("--kernel", default="linear", metavar="KERNEL", type=_kernel_arg,
                    help="RBF kernel of the rbf, regions and onering methods (default linear): "
                         + ", ".join(KERNELS))
     g.add_argument("--epsilon", type=POS_FLOAT, default=None,

@@ -99,99 +99,98 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
                     region_masks: dict | None = None, covered_mm: float = 15.0, chunk: int = 64,
                     frames=None, far_mm: float = 30.0) -> dict:
     """Metrics of result frames ``Rv`` against truth ``Gv`` ((T,V,3) arrays or h5py datasets)."""
-    if True:
-        if Rv.shape[1] != Gv.shape[1]:
-            raise JaxfaceError(
-                f"truth: the result has {Rv.shape[1]} vertices, the truth {Gv.shape[1]}; "
-                "they must be the same mesh"
-            )
-        if Rv.shape[0] != Gv.shape[0]:
-            raise JaxfaceError(
-                f"truth: the result has {Rv.shape[0]} frames, the truth {Gv.shape[0]}"
-            )
-        s_mm = scale_factor(units, "mm")
-        g_scale = scale_factor(truth_units or units, units)
-        if not far_mm > covered_mm:
-            raise JaxfaceError(f"far_mm: expected more than covered_mm ({covered_mm:g}), got "
-                               f"{far_mm:g}")
-        masks = {"all": np.ones(mesh.n_vertices, bool),
-                 "covered": covered_mask(mesh.vertices, cp, covered_mm, units),
-                 "far": ~covered_mask(mesh.vertices, cp, far_mm, units)}
-        auto = auto_regions(mesh, 12.0 * scale_factor("mm", units))
-        pairs = auto.pop("lip_pairs", None)
-        if region_masks:
-            for name, idx in region_masks.items():
-                m = np.zeros(mesh.n_vertices, bool)
-                idx = np.asarray(idx, np.int64)
-                if idx.size and (idx.min() < 0 or idx.max() >= mesh.n_vertices):
-                    raise JaxfaceError(f"region-mask {name!r}: vertex index out of range")
-                m[idx] = True
-                auto[name] = m
-        masks.update(auto)
-        T = Rv.shape[0]
-        sel = np.arange(T) if frames is None else np.asarray(frames)
-        per_frame = {k: {"mean": [], "rms": [], "p95": [], "max": []} for k in masks}
-        pooled = {k: [] for k in masks}
-        drag_up, drag_lo, gap_err = [], [], []
-        worst = (-1.0, 0)
-        step = {}
-        X = mesh.vertices
-        lab = None
-        if "eyes" in masks and "lips" in masks:
-            edges = edge_list(mesh.adjacency)  # once, not per chunk
-            lab = np.zeros(mesh.n_vertices, np.int64)
-            lab[masks["eyes"]] = 1
-            lab[masks["lips"]] = 2
-        for s in range(0, sel.size, chunk):
-            fr = sel[s : s + chunk]
-            P = finite_frames(Rv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
-                              "result")
-            Q = finite_frames(Gv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
-                              "truth") * g_scale
-            e = np.linalg.norm(P - Q, axis=-1) * s_mm  # (n, V)
-            for k, m in masks.items():
-                em = e[:, m]
-                pooled[k].append(em.astype(np.float32))
-                if em.shape[1]:
-                    per_frame[k]["mean"] += em.mean(1).tolist()
-                    per_frame[k]["rms"] += np.sqrt((em**2).mean(1)).tolist()
-                    per_frame[k]["p95"] += np.percentile(em, 95, axis=1).tolist()
-                    per_frame[k]["max"] += em.max(1).tolist()
-            cov = e[:, masks["covered"]].mean(1)
-            j = int(np.argmax(cov))
-            if cov[j] > worst[0]:
-                worst = (float(cov[j]), int(fr[j]))
-            if "upper_lip" in masks:
-                mu = np.linalg.norm(Q[:, masks["upper_lip"]] - X[masks["upper_lip"]], axis=-1)
-                ml = np.linalg.norm(Q[:, masks["lower_lip"]] - X[masks["lower_lip"]], axis=-1)
-                only_lower = (mu.mean(1) < 0.5 * ml.mean(1)) & (ml.mean(1) * s_mm > 1.0)
-                if only_lower.any():
-                    drag_up += e[only_lower][:, masks["upper_lip"]].mean(1).tolist()
-                    drag_lo += e[only_lower][:, masks["lower_lip"]].mean(1).tolist()
-            if pairs is not None and len(pairs):
-                gp = np.linalg.norm(P[:, pairs[:, 0]] - P[:, pairs[:, 1]], axis=-1)
-                gq = np.linalg.norm(Q[:, pairs[:, 0]] - Q[:, pairs[:, 1]], axis=-1)
-                gap_err.append(np.abs(gp - gq) * s_mm)
-            if lab is not None:
-                st = border_steps(edges, lab, P - X, ["rest", "eyes", "lips"],
-                                  reference=Q - X)
-                for k, v in st.items():
-                    if k != "interior" and "lips" not in k:
-                        step[k] = max(step.get(k, 0.0), v * s_mm)
-        summary = {k: _stats(np.concatenate([p.ravel() for p in v])) for k, v in pooled.items()}
-        out = {
-            "result": "", "truth": "", "units": units,
-            "frames": int(sel.size), "vertices": int(mesh.n_vertices),
-            "mask_sizes": {k: int(m.sum()) for k, m in masks.items()},
-            "summary_mm": summary, "per_frame_mm": per_frame,
-            "worst_frame": worst[1], "worst_frame_covered_mean_mm": worst[0],
-            "upper_lip_drag_mm": float(np.mean(drag_up)) if drag_up else None,
-            "lower_lip_follow_mm": float(np.mean(drag_lo)) if drag_lo else None,
-            "lip_only_frames": len(drag_up),
-            "lip_gap_error_mm": _stats(np.concatenate(gap_err).ravel()) if gap_err else None,
-            "border_step_mm": step, "covered_mm": float(covered_mm), "far_mm": float(far_mm),
-        }
-        return out
+    if Rv.shape[1] != Gv.shape[1]:
+        raise JaxfaceError(
+            f"truth: the result has {Rv.shape[1]} vertices, the truth {Gv.shape[1]}; "
+            "they must be the same mesh"
+        )
+    if Rv.shape[0] != Gv.shape[0]:
+        raise JaxfaceError(
+            f"truth: the result has {Rv.shape[0]} frames, the truth {Gv.shape[0]}"
+        )
+    s_mm = scale_factor(units, "mm")
+    g_scale = scale_factor(truth_units or units, units)
+    if not far_mm > covered_mm:
+        raise JaxfaceError(f"far_mm: expected more than covered_mm ({covered_mm:g}), got "
+                           f"{far_mm:g}")
+    masks = {"all": np.ones(mesh.n_vertices, bool),
+             "covered": covered_mask(mesh.vertices, cp, covered_mm, units),
+             "far": ~covered_mask(mesh.vertices, cp, far_mm, units)}
+    auto = auto_regions(mesh, 12.0 * scale_factor("mm", units))
+    pairs = auto.pop("lip_pairs", None)
+    if region_masks:
+        for name, idx in region_masks.items():
+            m = np.zeros(mesh.n_vertices, bool)
+            idx = np.asarray(idx, np.int64)
+            if idx.size and (idx.min() < 0 or idx.max() >= mesh.n_vertices):
+                raise JaxfaceError(f"region-mask {name!r}: vertex index out of range")
+            m[idx] = True
+            auto[name] = m
+    masks.update(auto)
+    T = Rv.shape[0]
+    sel = np.arange(T) if frames is None else np.asarray(frames)
+    per_frame = {k: {"mean": [], "rms": [], "p95": [], "max": []} for k in masks}
+    pooled = {k: [] for k in masks}
+    drag_up, drag_lo, gap_err = [], [], []
+    worst = (-1.0, 0)
+    step = {}
+    X = mesh.vertices
+    lab = None
+    if "eyes" in masks and "lips" in masks:
+        edges = edge_list(mesh.adjacency)  # once, not per chunk
+        lab = np.zeros(mesh.n_vertices, np.int64)
+        lab[masks["eyes"]] = 1
+        lab[masks["lips"]] = 2
+    for s in range(0, sel.size, chunk):
+        fr = sel[s : s + chunk]
+        P = finite_frames(Rv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
+                          "result")
+        Q = finite_frames(Gv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,
+                          "truth") * g_scale
+        e = np.linalg.norm(P - Q, axis=-1) * s_mm  # (n, V)
+        for k, m in masks.items():
+            em = e[:, m]
+            pooled[k].append(em.astype(np.float32))
+            if em.shape[1]:
+                per_frame[k]["mean"] += em.mean(1).tolist()
+                per_frame[k]["rms"] += np.sqrt((em**2).mean(1)).tolist()
+                per_frame[k]["p95"] += np.percentile(em, 95, axis=1).tolist()
+                per_frame[k]["max"] += em.max(1).tolist()
+        cov = e[:, masks["covered"]].mean(1)
+        j = int(np.argmax(cov))
+        if cov[j] > worst[0]:
+            worst = (float(cov[j]), int(fr[j]))
+        if "upper_lip" in masks:
+            mu = np.linalg.norm(Q[:, masks["upper_lip"]] - X[masks["upper_lip"]], axis=-1)
+            ml = np.linalg.norm(Q[:, masks["lower_lip"]] - X[masks["lower_lip"]], axis=-1)
+            only_lower = (mu.mean(1) < 0.5 * ml.mean(1)) & (ml.mean(1) * s_mm > 1.0)
+            if only_lower.any():
+                drag_up += e[only_lower][:, masks["upper_lip"]].mean(1).tolist()
+                drag_lo += e[only_lower][:, masks["lower_lip"]].mean(1).tolist()
+        if pairs is not None and len(pairs):
+            gp = np.linalg.norm(P[:, pairs[:, 0]] - P[:, pairs[:, 1]], axis=-1)
+            gq = np.linalg.norm(Q[:, pairs[:, 0]] - Q[:, pairs[:, 1]], axis=-1)
+            gap_err.append(np.abs(gp - gq) * s_mm)
+        if lab is not None:
+            st = border_steps(edges, lab, P - X, ["rest", "eyes", "lips"],
+                              reference=Q - X)
+            for k, v in st.items():
+                if k != "interior" and "lips" not in k:
+                    step[k] = max(step.get(k, 0.0), v * s_mm)
+    summary = {k: _stats(np.concatenate([p.ravel() for p in v])) for k, v in pooled.items()}
+    out = {
+        "result": "", "truth": "", "units": units,
+        "frames": int(sel.size), "vertices": int(mesh.n_vertices),
+        "mask_sizes": {k: int(m.sum()) for k, m in masks.items()},
+        "summary_mm": summary, "per_frame_mm": per_frame,
+        "worst_frame": worst[1], "worst_frame_covered_mean_mm": worst[0],
+        "upper_lip_drag_mm": float(np.mean(drag_up)) if drag_up else None,
+        "lower_lip_follow_mm": float(np.mean(drag_lo)) if drag_lo else None,
+        "lip_only_frames": len(drag_up),
+        "lip_gap_error_mm": _stats(np.concatenate(gap_err).ravel()) if gap_err else None,
+        "border_step_mm": step, "covered_mm": float(covered_mm), "far_mm": float(far_mm),
+    }
+    return out
 
 
 def heatmap(result_path, truth_path, frame: int, png: str, covered_mm: float = 15.0):

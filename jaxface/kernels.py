@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import JaxfaceError
+from .registry import KERNEL_ALIASES as _ALIASES
 from .registry import KERNELS as _DOC
 
 
@@ -88,20 +89,6 @@ KERNELS: dict[str, Kernel] = {
         Kernel("inverse_quadratic", _iq, -1, True, _DOC["inverse_quadratic"]),
         Kernel("wendland_c2", _wendland, -1, True, _DOC["wendland_c2"]),
     ]
-}
-_ALIASES = {
-    "r": "linear",
-    "biharmonic": "linear",
-    "tps": "thin_plate_spline",
-    "thin_plate": "thin_plate_spline",
-    "thin-plate": "thin_plate_spline",
-    "thinplate": "thin_plate_spline",
-    "triharmonic": "cubic",
-    "mq": "multiquadric",
-    "imq": "inverse_multiquadric",
-    "inverse-multiquadric": "inverse_multiquadric",
-    "wendland": "wendland_c2",
-    "wendland-c2": "wendland_c2",
 }
 
 

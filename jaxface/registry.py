@@ -43,6 +43,15 @@ KERNELS = {
     "wendland_c2": "(1-eps r)_+^4 (4 eps r + 1), support 1/eps",
 }
 
+#: other names the kernels answer to
+KERNEL_ALIASES = {
+    "r": "linear", "biharmonic": "linear", "tps": "thin_plate_spline",
+    "thin_plate": "thin_plate_spline", "thin-plate": "thin_plate_spline",
+    "thinplate": "thin_plate_spline", "triharmonic": "cubic", "mq": "multiquadric",
+    "imq": "inverse_multiquadric", "inverse-multiquadric": "inverse_multiquadric",
+    "wendland": "wendland_c2", "wendland-c2": "wendland_c2",
+}
+
 #: export format -> (what it writes, the file extensions it takes; () for a folder)
 EXPORT_FORMATS = {
     "pc2": ("point cache for Blender's Mesh Cache modifier", (".pc2",)),

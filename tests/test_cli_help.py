@@ -116,6 +116,18 @@ def test_unknown_method_lists_the_choices(capsys):
     assert "invalid choice: 'magic'" in err and "surface" in err
 
 
+def test_unknown_kernel_is_refused_before_anything_is_read(capsys):
+    assert main(["reconstruct", "t.trc", "--mesh", "m.obj", "--rig", "r.json", "-o", "o.h5",
+                 "--kernel", "magic"]) == 2
+    err = capsys.readouterr().err
+    assert "argument --kernel: unknown kernel 'magic'" in err and "wendland_c2" in err
+    from jaxface.kernels import get_kernel
+    from jaxface.registry import KERNEL_ALIASES
+
+    for alias, name in KERNEL_ALIASES.items():  # every alias the parser lets through builds
+        assert get_kernel(alias).name == name
+
+
 def test_messages_name_the_flags():
     p = dict(_parsers())["jaxface reconstruct"]
     assert _cli_words(ValueError("smoothing: expected >= 0"), p) == "--smoothing: expected >= 0"
