@@ -22,6 +22,7 @@ from .registry import (  # noqa: E402 - after the start stamp
     METHODS,
     RENDER_FORMATS,
     TAKE_FORMATS,
+    take_extensions,
 )
 
 OVERVIEW = """\
@@ -79,10 +80,6 @@ def _kernel_arg(v: str) -> str:
 
 def _listing(table: dict) -> str:
     return "; ".join(f"{k}: {v if isinstance(v, str) else v[0]}" for k, v in table.items())
-
-
-def _take_formats() -> str:
-    return ", ".join(e for e in TAKE_FORMATS if e != ".hdf5")
 
 
 def _add_rbf_args(p):
@@ -165,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _sub(sub, "reconstruct", "reconstruct a take on a mesh, streamed to HDF5",
              "jaxface reconstruct take.trc --mesh face.obj --rig rig.json -o out.h5 "
              "--stabilize auto")
-    p.add_argument("take", help=f"take file ({_take_formats()})")
+    p.add_argument("take", help=f"take file ({take_extensions()})")
     p.add_argument("--mesh", required=True, help=f"mesh file ({', '.join(MESH_FORMATS)})")
     p.add_argument("--rig", required=True, help="rig JSON file (markers and their mesh vertices)")
     p.add_argument("-o", "--output", required=True, help="result file (.h5)")
@@ -230,8 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="LAYOUT.json (marker name -> vertex), or 'demo' with --blendshapes demo")
     p.add_argument("-o", "--output", required=True, help="truth file (.h5)")
     p.add_argument("--take-out", default=None,
-                   help=f"also write the take ({take_writable()}); else it sits in the truth "
-                        "file")
+                   help=f"also write the take ({take_extensions(writable=True)}); else it "
+                        "sits in the truth file")
     p.add_argument("--noise-mm", type=NONNEG_FLOAT, default=0.0,
                    help="marker noise in mm (default 0)")
     p.add_argument("--head-motion", default=None, metavar="DEG,MM",
@@ -263,8 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _sub(sub, "convert", "convert a take between TRC, C3D, CSV and HDF5",
              "jaxface convert take.c3d take.trc\n"
              "jaxface convert glue_dots.csv take.h5 --fps 50 --units mm")
-    p.add_argument("input", help=f"take file ({_take_formats()})")
-    p.add_argument("output", help=f"take file ({take_writable()}), chosen by extension")
+    p.add_argument("input", help=f"take file ({take_extensions()})")
+    p.add_argument("output",
+                   help=f"take file ({take_extensions(writable=True)}), chosen by extension")
     _take_args(p, "input")
     p.add_argument("--frames", default=None, metavar="START:END",
                    help="keep frames [START, END) of the input, counted from 0")
@@ -281,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
              "jaxface rig fit --mesh face.obj --take take.trc "
              "--landmarks landmarks.json -o rig.json --png fit.png")
     q.add_argument("--mesh", required=True, help=f"mesh file ({', '.join(MESH_FORMATS)})")
-    q.add_argument("--take", required=True, help=f"take file ({_take_formats()})")
+    q.add_argument("--take", required=True, help=f"take file ({take_extensions()})")
     q.add_argument("--landmarks", required=True,
                    help="JSON: marker name -> vertex index, for a few markers")
     q.add_argument("-o", "--output", required=True, help="rig JSON file written")
@@ -435,10 +433,6 @@ def _export_exts(a):
         return exts
     return ("folder", {"obj": r"frame_\d+\.obj", "vtk": r"frame_\d+\.vtp|frame\.pvd"}
             .get(a.format, ".*"))
-
-
-def take_writable() -> str:
-    return ", ".join(e for e, f in TAKE_FORMATS.items() if f[2] is not None and e != ".hdf5")
 
 
 #: the commands that compute (and import JAX); the others read and write files only

@@ -136,7 +136,7 @@ def write_demo_inputs(folder, sc, truth, control_points) -> list[str]:
     import os
 
     from .io import atomic_output, save_take
-    from .io.h5 import ResultWriter
+    from .io.h5 import write_arrays
     from .mesh import save_obj
 
     os.makedirs(folder, exist_ok=True)
@@ -148,11 +148,10 @@ def write_demo_inputs(folder, sc, truth, control_points) -> list[str]:
     sc.rig.save(paths["rig"])
     save_take(paths["take"], sc.take)
     T = truth.shape[0]
-    with ResultWriter(paths["truth"], rest_vertices=sc.mesh.vertices, faces=sc.mesh.faces,
-                      n_frames=T, units=sc.rig.units, fps=sc.take.fps, take=sc.take,
-                      control_points=control_points,
-                      attrs={"method": "truth", "kernel": "", "params": {"source": "demo"}}) as w:
-        w.write(0, truth)
+    write_arrays(paths["truth"], vertices=truth, rest_vertices=sc.mesh.vertices,
+                 faces=sc.mesh.faces, units=sc.rig.units, fps=sc.take.fps, take=sc.take,
+                 control_points=control_points,
+                 attrs={"method": "truth", "kernel": "", "params": {"source": "demo"}})
     return [f"{paths['mesh']}: the mesh ({sc.mesh.n_vertices} vertices, {sc.rig.units})",
             f"{paths['rig']}: the rig ({sc.rig.n_markers} markers)",
             f"{paths['take']}: the take ({T} frames, {sc.take.units}, {sc.take.fps:g} fps)",

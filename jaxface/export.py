@@ -33,6 +33,7 @@ import numpy as np
 from .errors import FileFormatError, JaxfaceError
 from .io import atomic_output
 from .io.h5 import open_result
+from .mesh import vertex_normals
 from .registry import EXPORT_FORMATS
 
 FORMATS = tuple(EXPORT_FORMATS)
@@ -53,7 +54,6 @@ def _axis(points: np.ndarray, up: str) -> np.ndarray:
 class _Source:
     """Frames of a result file restricted to the referenced vertices, read chunk by chunk."""
 
-    out_name = None  # the export's final path (a .gltf names its .bin after it)
 
     def __init__(self, path, up="y", chunk=256):
         self.r = open_result(path)
@@ -291,26 +291,13 @@ def unit_weights(targets, weights, names=None):
     return np.stack(out_t), np.stack(out_w, 1), out_n
 
 
-def vertex_normals(vertices, tris) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) float64 of a triangle mesh (a vertex that no
-    triangle uses gets +Y)."""
-    P = np.asarray(vertices, np.float64)
-    t = np.asarray(tris, np.int64)
-    fn = np.cross(P[t[:, 1]] - P[t[:, 0]], P[t[:, 2]] - P[t[:, 0]])
-    n = np.zeros_like(P)
-    for j in range(3):  # bincount: what np.add.at does, 10x faster
-        for c in range(3):
-            n[:, c] += np.bincount(t[:, j], weights=fn[:, c], minlength=len(P))
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
-    out = np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), np.array([0.0, 1.0, 0.0]))
-    return out
-
-
-def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None) -> dict:
+def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None,
+              bin_path=None, bin_uri: str | None = None) -> dict:
     """glTF 2.0 of the take: the rest mesh in metres with vertex normals as the base, one morph
     target per (signed part of a) basis vector with its normal deltas, and the weights as a
-    LINEAR animation keyed in seconds. ``path`` ending in ``.gltf`` writes the JSON and a
-    ``NAME.bin`` beside it; otherwise one binary ``.glb``."""
+    LINEAR animation keyed in seconds. With ``bin_path`` the JSON goes to ``path`` and the
+    buffer to ``bin_path``, referred to as ``bin_uri`` (a ``.gltf`` and its ``.bin``);
+    otherwise one binary ``.glb``."""
     from .units import scale_factor
 
     if src.up != "y":
@@ -358,11 +345,7 @@ def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None
     tin = add(times, typ="SCALAR", minmax=True)
     wout = add(weights.reshape(-1), typ="SCALAR")
     binary = b"".join(chunks)
-    gltf_json = str(path).lower().endswith(".gltf")
-    buffer = {"byteLength": offset}
-    if gltf_json:
-        bin_name = os.path.splitext(os.path.basename(os.fspath(src.out_name or path)))[0]
-        buffer["uri"] = bin_name + ".bin"
+    buffer = {"byteLength": offset, **({"uri": bin_uri} if bin_path else {})}
     extras = {"targetNames": names}
     gl = {
         "asset": {"version": "2.0", "generator": "jaxface",
@@ -381,10 +364,8 @@ def write_glb(src: _Source, path, tol: float = 1e-6, max_rank: int | None = None
         "bufferViews": views, "accessors": accessors,
     }
     js = json.dumps(gl, separators=(",", ":")).encode()
-    if gltf_json:
-        final_bin = os.path.join(os.path.dirname(os.path.abspath(os.fspath(src.out_name))),
-                                 buffer["uri"])
-        with atomic_output(final_bin) as tmp_bin, open(tmp_bin, "wb") as fh:
+    if bin_path:
+        with open(bin_path, "wb") as fh:
             fh.write(binary)
         with open(path, "wb") as fh:
             fh.write(js)
@@ -419,7 +400,7 @@ def write_usd(src: _Source, path) -> dict:
     ``startTimeCode`` 0 and ``endTimeCode`` T - 1, ``metersPerUnit`` from the mesh units and
     ``upAxis`` Y. Needs ``usd-core`` (``pip install usd-core``)."""
     try:
-        from pxr import Sdf, Usd, UsdGeom, Vt
+        from pxr import Usd, UsdGeom, Vt
     except ImportError:
         raise JaxfaceError("format: USD export needs the usd-core package (pip install "
                            "usd-core)") from None
@@ -465,7 +446,6 @@ def write_usd(src: _Source, path) -> dict:
     stage.GetRootLayer().customLayerData = {"jaxface": {"frames": int(src.T),
                                                         "fps": float(src.fps)}}
     stage.GetRootLayer().Save()
-    del Sdf
     return {"metres_per_unit": scale_factor(src.r.units, "m"), "bytes": os.path.getsize(path)}
 
 
@@ -498,7 +478,6 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> di
         raise JaxfaceError(f"out: {os.fspath(out)} is the result being exported; writing it "
                            "would destroy it, choose another file name")
     src = _Source(result, up=up)
-    src.out_name = os.fspath(out)
     try:
         info = {"format": fmt, "frames": src.T, "vertices": int(src.keep.size),
                 "dropped_unused_vertices": int(src.vset.shape[1] - src.keep.size), "up": up}
@@ -517,6 +496,11 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0) -> di
                 info["files"] = write_vtk_series(src, tmp)
             elif fmt == "usd":
                 info.update(write_usd(src, tmp))
+            elif os.fspath(out).lower().endswith(".gltf"):  # JSON and its .bin, both atomic
+                bin_out = os.path.splitext(os.fspath(out))[0] + ".bin"
+                with atomic_output(bin_out) as tmp_bin:
+                    info.update(write_glb(src, tmp, bin_path=tmp_bin,
+                                          bin_uri=os.path.basename(bin_out)))
             else:
                 info.update(write_glb(src, tmp))
         return info

@@ -129,6 +129,21 @@ def triangulate(faces: Faces) -> tuple[np.ndarray, np.ndarray]:
     return t[order], s[order]
 
 
+def vertex_normals(vertices, tris) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) float64 of a triangle mesh (a vertex that no
+    triangle uses gets +Y)."""
+    P = np.asarray(vertices, np.float64)
+    t = np.asarray(tris, np.int64)
+    fn = np.cross(P[t[:, 1]] - P[t[:, 0]], P[t[:, 2]] - P[t[:, 0]])
+    n = np.zeros_like(P)
+    for j in range(3):  # bincount: what np.add.at does, 10x faster
+        for c in range(3):
+            n[:, c] += np.bincount(t[:, j], weights=fn[:, c], minlength=len(P))
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), np.array([0.0, 1.0, 0.0]))
+    return out
+
+
 def face_edges(faces: Faces) -> np.ndarray:
     """Directed edges (E,2) of every polygon (corner j -> corner j+1, the last back to 0)."""
     f = np.asarray(faces, dtype=np.int64)

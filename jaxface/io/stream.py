@@ -73,7 +73,9 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
             np.float32)
         m = np.asarray(pt.take.markers, np.float32)
         if r.shape != m.shape:
-            raise ValueError(f"raw: {r.shape} markers for a take of {m.shape}")
+            from ..errors import JaxfaceError
+
+            raise JaxfaceError(f"raw: {r.shape} markers for a take of {m.shape}")
         if not np.array_equal(r, m, equal_nan=True):
             extra["take/raw_markers"] = r
     if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
