@@ -4,7 +4,7 @@
     mesh = jaxface.load_mesh("face.obj")
     rig  = jaxface.load_rig("rig.json")
     take = jaxface.load_take("take.trc")
-    rec  = jaxface.Reconstructor(mesh, rig, method="rbf", kernel="linear")
+    rec  = jaxface.Reconstructor(mesh, rig)   # method="surface"; method="rbf": the paper's
     P    = rec.reconstruct(take)              # (T, V, 3) float32, mesh units
     rec.reconstruct_to_h5(take, "out.h5")     # streamed, same numbers
 

@@ -4,10 +4,11 @@ Manifest (TOML or JSON)::
 
     mesh = "face.obj"
     rig = "rig.json"
-    method = "rbf"                      # and any Reconstructor parameter under [params]
+    method = "surface"                  # (the default) and any Reconstructor parameter
+                                        # under [params]
     takes = ["day1/*.c3d", "extra/t7.trc"]
     [params]
-    kernel = "linear"
+    far_field_mm = 60.0
     [defaults]                          # preprocessing for every take
     stabilize = "auto"
     [overrides."t7"]                    # per take (by file stem)
@@ -108,8 +109,9 @@ def load_manifest(path) -> Manifest:
         if not os.path.exists(p):
             raise JaxfaceError(f"manifest: {what} file not found: {p}")
     from .methods import available
+    from .registry import DEFAULT_METHOD
 
-    method = d.get("method", "rbf")
+    method = d.get("method", DEFAULT_METHOD)
     if method not in available():
         raise JaxfaceError(f"manifest: unknown method {method!r}; expected one of "
                            f"{', '.join(available())}")
@@ -151,6 +153,8 @@ def load_manifest(path) -> Manifest:
         raise JaxfaceError(f"manifest: overrides for unknown take(s) {sorted(extra)}")
     cache = rel(d.get("cache_dir", ".jaxface-cache"))
     params = dict(d.get("params", {}))
+    if params.get("far_field_mm") == "off":  # TOML has no null
+        params["far_field_mm"] = None
     shared = hashlib.sha256(json.dumps([_sha(mesh), _sha(rig), method, params],
                                        sort_keys=True).encode()).hexdigest()
     report = d.get("report", True)

@@ -16,7 +16,9 @@ import warnings
 STARTED = time.perf_counter()
 
 from .registry import (  # noqa: E402 - after the start stamp
+    DEFAULT_METHOD,
     EXPORT_FORMATS,
+    FAR_FIELD_MM,
     KERNELS,
     MESH_FORMATS,
     METHODS,
@@ -56,6 +58,18 @@ POS_INT = _number(int, 0, True)
 NONNEG_INT = _number(int, 0, False)
 
 
+def _far_arg(v: str):
+    if v == "off":
+        return None
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a distance in mm or 'off', got {v!r}") from None
+    if not (x > 0 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a distance in mm > 0 or 'off', got {v!r}")
+    return x
+
+
 def _neutral_arg(v: str):
     if v == "auto":
         return v
@@ -84,7 +98,7 @@ def _listing(table: dict) -> str:
 
 def _add_rbf_args(p):
     g = p.add_argument_group("method")
-    g.add_argument("--method", default="rbf", choices=list(METHODS), metavar="METHOD",
+    g.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS), metavar="METHOD",
                    help="reconstruction method, one of " + _listing(METHODS))
     g.add_argument("--kernel", default="linear", metavar="KERNEL", type=_kernel_arg,
                    help="RBF kernel of the rbf, regions and onering methods (default linear): "
@@ -99,6 +113,10 @@ def _add_rbf_args(p):
                         "the take's rest shape, reported)")
     g.add_argument("--no-cross-map", action="store_true",
                    help="the markers are already in mesh space: skip the cross-mapping RBF")
+    g.add_argument("--far-field", type=_far_arg, default=FAR_FIELD_MM, metavar="MM|off",
+                   help=f"beyond this distance from every marker the head holds still (default "
+                        f"{FAR_FIELD_MM:g} mm; in the head frame, so stabilise a take whose head "
+                        "moves); off: every vertex follows the interpolation")
     g.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
                    help="onering: which motion V_j the one-ring adjustment subtracts "
                         "(default neutral)")

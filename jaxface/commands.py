@@ -21,7 +21,7 @@ def _method_options(a) -> dict:
 def _rec_kwargs(a):
     return dict(method=a.method, kernel=a.kernel, epsilon=a.epsilon, smoothing=a.smoothing,
                 neutral_frame=a.neutral_frame, cross_map=not a.no_cross_map,
-                **_method_options(a))
+                far_field_mm=a.far_field, **_method_options(a))
 
 
 def read_take_args(path, a):
@@ -96,7 +96,8 @@ def cmd_demo(a) -> int:
     sc = synth.demo_scene(n_frames=a.frames, noise_mm=a.noise_mm, seed=a.seed)
     rec = Reconstructor(sc.mesh, sc.rig, method=a.method, kernel=a.kernel, epsilon=a.epsilon,
                         smoothing=a.smoothing, neutral_frame=_demo_neutral(a),
-                        cross_map=not a.no_cross_map, **_method_options(a))
+                        cross_map=not a.no_cross_map, far_field_mm=a.far_field,
+                        **_method_options(a))
     t1 = time.perf_counter()
     rec.reconstruct_to_h5(sc.take, a.output, progress=not a.no_progress)
     t2 = time.perf_counter()

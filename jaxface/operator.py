@@ -20,6 +20,7 @@ from .kernels import get_kernel
 from .mesh import Mesh
 from .methods import BuildContext, MethodOperator, build_method
 from .rbf import RBFSystem, build_rbf, poly_matrix
+from .registry import DEFAULT_METHOD, FAR_FIELD_MM
 from .rig import Rig
 
 
@@ -61,11 +62,12 @@ class Operator:
         return self.rig.n_markers
 
 
-def build_operator(mesh: Mesh, rig: Rig, method: str = "rbf", kernel: str = "linear", *,
+def build_operator(mesh: Mesh, rig: Rig, method: str = DEFAULT_METHOD, kernel: str = "linear", *,
                    epsilon: float | None = None, smoothing: float = 0.0, degree: int = 1,
                    cross_map: bool = True, cross_kernel: str | None = None,
                    cross_epsilon: float | None = None, cross_smoothing: float = 0.0,
                    neutral_frame: int = 0, calibrate: bool = True,
+                   far_field_mm: float | None = FAR_FIELD_MM,
                    cache_dir: str | os.PathLike | None = None, **method_options) -> Operator:
     """Check the arguments and build the :class:`Operator` (see :class:`Reconstructor` for
     their meaning)."""
@@ -86,23 +88,32 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = "rbf", kernel: str = "lin
     params = dict(epsilon=epsilon, smoothing=smoothing, degree=degree, cross_map=cross_map,
                   cross_kernel=cross_kernel, cross_epsilon=cross_epsilon,
                   cross_smoothing=float(cross_smoothing), neutral_frame=int(neutral_frame),
-                  calibrate=bool(calibrate), **method_options)
+                  calibrate=bool(calibrate),
+                  far_field_mm=None if far_field_mm is None else float(far_field_mm),
+                  **method_options)
     control_points = rig.control_points(mesh.vertices)
     adjacency = mesh.adjacency  # one-ring CSR, built once (used by the methods)
     rbf = build_rbf(control_points, kernel, epsilon=epsilon, smoothing=smoothing,
                     degree=degree, labels=rig.marker_names, what="deformation RBF")
     if cross_map and get_kernel(cross_kernel).needs_epsilon and cross_epsilon is None:
         raise JaxfaceError(f"cross_epsilon: kernel {cross_kernel!r} needs a shape parameter")
+    from .farfield import plan
+
+    far = plan(mesh, rig, control_points, far_field_mm)
     ctx = BuildContext(mesh, rig, control_points, rbf, kernel,
-                       dict(epsilon=epsilon, smoothing=smoothing, degree=degree))
+                       dict(epsilon=epsilon, smoothing=smoothing, degree=degree), far)
     key, hit, op = None, False, None
     if cache_dir is not None:
         key = operator_key(mesh, rig, method, kernel, epsilon, smoothing, degree,
-                           method_options)
+                           {**method_options, "far_field_mm": far.far_mm})
         op = load_cached(cache_dir, key)
         hit = op is not None
     if op is None:
         op = build_method(method, ctx, **method_options)
+        if op.W.shape == (mesh.n_vertices, rig.n_markers) and "far_field" not in op.info:
+            op = _far_field(op, far)
+        else:
+            op = MethodOperator(op.W, op.W0, {**op.info, **far.report()}, op.sparse)
         if cache_dir is not None:
             save_cached(cache_dir, key, op)
     if op.W.shape != (mesh.n_vertices, rig.n_markers):
@@ -123,6 +134,18 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = "rbf", kernel: str = "lin
         cross_smoothing=float(cross_smoothing), calibrate=bool(calibrate),
         build_seconds=time.perf_counter() - t0, cache_key=key, cache_hit=hit,
         options=dict(method_options))
+
+
+def _far_field(op: MethodOperator, far) -> MethodOperator:
+    """An interpolating method's operator with the far field: rows faded with distance from
+    the markers, held and rigid rows prescribed (the calibration operator alike)."""
+    import dataclasses
+
+    if op.sparse is not None:  # pragma: no cover - such a method applies it itself (onering)
+        raise AssertionError("a method with a sparse per-frame operator applies the far field")
+    return dataclasses.replace(
+        op, W=far.apply(op.W), W0=None if op.W0 is None else far.apply(op.W0),
+        info={**op.info, "far_field": "faded", **far.report()})
 
 
 # ------------------------------------------------------------------ the on-disk cache

@@ -44,6 +44,7 @@ from .mesh import Mesh
 from .operator import build_operator, operator_key  # noqa: F401 - re-exported
 from .prepare import MIN_SPREAD, PreparedTake, prepare_take, well_spread, with_head  # noqa: F401
 from .prepare import head_transforms as _head_transforms
+from .registry import DEFAULT_METHOD, FAR_FIELD_MM
 from .rig import Rig
 from .take import Take
 
@@ -54,13 +55,17 @@ class Reconstructor:
     Parameters
     ----------
     mesh, rig : the face mesh and the marker rig (rig units = mesh units).
-    method : ``"rbf"`` (more in :func:`jaxface.methods.available`).
+    method : ``"surface"`` (default), ``"rbf"`` (the paper's), ``"regions"``, ``"onering"``
+        (:func:`jaxface.methods.available`; docs/methods.md compares them).
     kernel, epsilon, smoothing, degree : the deformation RBF from control points to vertices.
     cross_map : fit the cross-mapping RBF from the neutral markers to the control points
         (set ``False`` when the markers are already in mesh space).
     cross_kernel, cross_epsilon, cross_smoothing : the cross-mapping RBF (default: linear).
     neutral_frame : frame of each take whose markers define the neutral pose.
     calibrate : subtract the neutral-frame deformation (paper Eq. 1).
+    far_field_mm : beyond this distance (mm) from every marker the head holds still (in the
+        head frame: stabilise takes whose head moves); ``None`` for no hold. See
+        :mod:`jaxface.farfield`.
     chunk_bytes : memory budget of one output chunk (frames x V x 3 float32); a block is 16
         chunks, and up to ``blocks_in_flight + 2`` block buffers are kept on the device between
         takes (see :meth:`free_buffers`).
@@ -77,7 +82,7 @@ class Reconstructor:
         self,
         mesh: Mesh,
         rig: Rig,
-        method: str = "rbf",
+        method: str = DEFAULT_METHOD,
         kernel: str = "linear",
         *,
         epsilon: float | None = None,
@@ -89,6 +94,7 @@ class Reconstructor:
         cross_smoothing: float = 0.0,
         neutral_frame: int = 0,
         calibrate: bool = True,
+        far_field_mm: float | None = FAR_FIELD_MM,
         chunk_bytes: int = 4 << 20,
         cache_dir: str | os.PathLike | None = None,
         devices: int | str | None = "auto",
@@ -101,7 +107,7 @@ class Reconstructor:
             mesh, rig, method, kernel, epsilon=epsilon, smoothing=smoothing, degree=degree,
             cross_map=cross_map, cross_kernel=cross_kernel, cross_epsilon=cross_epsilon,
             cross_smoothing=cross_smoothing, neutral_frame=neutral_frame, calibrate=calibrate,
-            cache_dir=cache_dir, **method_options)
+            far_field_mm=far_field_mm, cache_dir=cache_dir, **method_options)
         self.neutral_frame = int(neutral_frame)
         self.params = dict(op.params)
         self.chunk_bytes = int(chunk_bytes)

@@ -20,15 +20,22 @@ TAKE_FORMATS = {
 #: mesh file extensions (OBJ by jaxface's own reader, the others by VTK)
 MESH_FORMATS = (".obj", ".ply", ".vtk", ".vtp", ".vtu", ".stl")
 
+#: default distance (mm) from every marker beyond which the head holds still (jaxface.farfield)
+FAR_FIELD_MM = 60.0
+
+#: the method jaxface reconstructs with unless told otherwise (chosen by measurement:
+#: docs/methods.md, "Choosing the default")
+DEFAULT_METHOD = "surface"
+
 #: reconstruction method -> one line for the help
 METHODS = {
-    "rbf": "the paper's global RBF deformation from every control point (default)",
+    "rbf": "the paper's global RBF deformation from every control point",
     "regions": "the paper's model divisions: lower lip from the lower-lip markers only, "
                "neutral-frame calibration",
     "onering": "the paper's method without divisions: one-ring adjustment with Waters' "
                "fall-off",
-    "surface": "interpolation over the mesh surface (thin plate in tension); most accurate "
-               "on the covered face",
+    "surface": "interpolation over the mesh surface (thin plate in tension); the most "
+               "accurate on the face and the far field (default)",
 }
 
 #: RBF kernel -> its formula (r the distance; eps the shape parameter)

@@ -43,6 +43,8 @@ class Rig:
     regions: dict[str, Any] | None = None
     stabilize: list[str] | None = None
     pinned: dict[str, Any] | None = None
+    #: rigid parts {name: {"vertices": [...], "follow": "head" | [marker names]}} (far field)
+    rigid: dict[str, Any] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
     #: face anchors {name: (face, bary)} not yet resolved against a mesh (see :meth:`resolve`)
     face_anchors: dict[str, tuple[int, list[float]]] = field(default_factory=dict)
@@ -125,7 +127,8 @@ class Rig:
                 rows.append((list(idx), list(w)))
         idx, w = _pack(rows)
         return Rig(self.marker_names, idx, w, units=self.units, regions=self.regions,
-                   stabilize=self.stabilize, pinned=self.pinned, extra=self.extra)
+                   stabilize=self.stabilize, pinned=self.pinned, rigid=self.rigid,
+                   extra=self.extra)
 
     def check_mesh(self, n_vertices: int) -> None:
         """Raise when an anchor vertex is out of range for a mesh of ``n_vertices``."""
@@ -159,6 +162,7 @@ class Rig:
             regions=self.regions,
             stabilize=self.stabilize,
             pinned=self.pinned,
+            rigid=self.rigid,
             extra=self.extra,
             face_anchors={n: self.face_anchors[n] for n in names if n in self.face_anchors},
         )
@@ -190,6 +194,8 @@ class Rig:
             d["stabilize"] = list(self.stabilize)
         if self.pinned is not None:
             d["pinned"] = self.pinned
+        if self.rigid is not None:
+            d["rigid"] = self.rigid
         d.update(self.extra)
         return d
 
@@ -269,8 +275,12 @@ def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig")
                            f"{_short(still)}")
         for i in still:
             _index(i, source, "pinned.still", "vertex index")
+    rigid = d.get("rigid")
+    if rigid is not None:
+        _check_rigid(rigid, source)
     idx, w = _pack(rows)
-    known = {"format", "version", "units", "markers", "regions", "stabilize", "pinned", "mesh"}
+    known = {"format", "version", "units", "markers", "regions", "stabilize", "pinned", "mesh",
+             "rigid"}
     return Rig(
         tuple(names),
         idx,
@@ -279,9 +289,35 @@ def rig_from_dict(d: dict, faces: np.ndarray | None = None, source: str = "rig")
         regions=regions,
         stabilize=stab,
         pinned=pinned,
+        rigid=rigid,
         extra={k_: v for k_, v in d.items() if k_ not in known},
         face_anchors=pending,
     )
+
+
+def _check_rigid(rigid, source) -> None:
+    example = '{"lower_teeth": {"vertices": [...], "follow": ["Chin", ...]}}'
+    if not isinstance(rigid, dict):
+        raise RigError(f"{source}: 'rigid' must be an object such as {example}, got "
+                       f"{_short(rigid)}")
+    for name, part in rigid.items():
+        if not isinstance(part, dict) or "vertices" not in part:
+            raise RigError(f"{source}: rigid part {name!r} must be an object with 'vertices' "
+                           f"(and 'follow'), got {_short(part)}")
+        vs = part["vertices"]
+        if not isinstance(vs, list) or not vs:
+            raise RigError(f"{source}: rigid part {name!r}: 'vertices' must be a non-empty "
+                           f"list of vertex indices, got {_short(vs)}")
+        for i in vs:
+            _index(i, source, f"rigid.{name}", "vertex index")
+        fol = part.get("follow", "head")
+        if fol != "head" and not (isinstance(fol, list) and fol
+                                  and all(isinstance(n, str) for n in fol)):
+            raise RigError(f"{source}: rigid part {name!r}: 'follow' must be \"head\" or a "
+                           f"list of marker names, got {_short(fol)}")
+        unknown = sorted(set(part) - {"vertices", "follow"})
+        if unknown:
+            raise RigError(f"{source}: rigid part {name!r}: unknown key(s) {unknown}")
 
 
 def _short(v) -> str:

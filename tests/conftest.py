@@ -33,7 +33,7 @@ def demo():
 def demo_rec(demo):
     import jaxface
 
-    return jaxface.Reconstructor(demo.mesh, demo.rig)
+    return jaxface.Reconstructor(demo.mesh, demo.rig, method="rbf")
 
 
 @pytest.fixture(scope="session")

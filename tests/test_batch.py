@@ -58,7 +58,8 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
     with jaxface.open_result(out / "t1.h5") as r:
         assert r.vertices.shape[0] == 30 and r.attrs["params"]["neutral_frame"] == 3
     with jaxface.open_result(out / "t0.h5") as r:
-        ref = jaxface.Reconstructor(demo.mesh, demo.rig).reconstruct(demo.take.frames(0, 40))
+        ref = jaxface.Reconstructor(demo.mesh, demo.rig,
+                                    method="rbf").reconstruct(demo.take.frames(0, 40))
         np.testing.assert_allclose(r.vertices[()], ref, atol=1e-5)
     # one HTML report per take and an index linking them (a report needs off-screen GL)
     index = (out / "index.html").read_text()
@@ -131,9 +132,9 @@ def test_sharded_equals_unsharded_on_two_cpu_devices():
         "import numpy as np, jax, jaxface\n"
         "sc = jaxface.synth.demo_scene(n_frames=70)\n"
         # the single-device XLA path (the native kernel sums in another order)
-        "a = jaxface.Reconstructor(sc.mesh, sc.rig, devices=1, native=False)"
+        "a = jaxface.Reconstructor(sc.mesh, sc.rig, devices=1, native=False, method='rbf')"
         ".reconstruct(sc.take)\n"
-        "rec = jaxface.Reconstructor(sc.mesh, sc.rig)\n"
+        "rec = jaxface.Reconstructor(sc.mesh, sc.rig, method='rbf')\n"
         "b = rec.reconstruct(sc.take)\n"
         "assert len(jax.devices()) == 2 and rec.n_devices == 2, jax.devices()\n"
         "print('maxdiff', float(np.abs(a - b).max()))\n"

@@ -236,7 +236,7 @@ def test_keep_head_motion_reapplies_rigid_motion(demo):
     stab_names = ["Temple_L", "Temple_R", "NoseBridge", "NoseTip", "EyeDown_L", "EyeDown_R",
                   "Cheekbone_L", "Cheekbone_R", "ForeHead_M"]
     st = stabilize(take, stab_names)
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, method="rbf")
     still = rec.reconstruct(demo.take)
     P = rec.reconstruct(st.take, head=st.keeping(True))
     Q = rec.reconstruct(st.take)
@@ -394,7 +394,7 @@ def test_real_animface_take_end_to_end():
     assert rep["mean_distance_mm"] < 5.0 and 0.08 < rep["scale"] < 0.11
     st = stabilize(take, auto_stabilizers(take))
     assert np.nanmean(st.rms) < 1.0  # mm
-    P = jaxface.Reconstructor(mesh, rig).reconstruct(st.take)
+    P = jaxface.Reconstructor(mesh, rig, method="rbf").reconstruct(st.take)
     assert np.isfinite(P).all()
     # the mouth opens: lower-lip markers move down in mesh space by centimetres
     i = rig.index("Mouth_Down")

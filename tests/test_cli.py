@@ -19,7 +19,8 @@ def test_demo_runs(tmp_path, capsys):
     assert "/animation/vertices: (90," in capsys.readouterr().out
 
 
-def test_reconstruct_cli_matches_api(tmp_path, demo, demo_rec, capsys):
+def test_reconstruct_cli_matches_api(tmp_path, demo, capsys):
+    """The command's defaults are the API's (the surface method, the far field)."""
     save_obj(tmp_path / "face.obj", demo.mesh.vertices, demo.mesh.faces)
     (tmp_path / "rig.json").write_text(json.dumps(demo.rig.to_dict()))
     write_trc(tmp_path / "take.trc", demo.take)
@@ -27,9 +28,11 @@ def test_reconstruct_cli_matches_api(tmp_path, demo, demo_rec, capsys):
     rc = main(["reconstruct", str(tmp_path / "take.trc"), "--mesh", str(tmp_path / "face.obj"),
                "--rig", str(tmp_path / "rig.json"), "-o", str(out), "--no-progress"])
     assert rc == 0
-    assert "120 frames x 3054 vertices" in capsys.readouterr().out
+    assert "120 frames x 3054 vertices, method surface" in capsys.readouterr().out
+    api = jaxface.Reconstructor(demo.mesh, demo.rig)
+    assert api.op.method == "surface" and api.params["far_field_mm"] == 60.0
     with jaxface.open_result(out) as r:
-        np.testing.assert_allclose(r.vertices[()], demo_rec.reconstruct(demo.take), atol=1e-5)
+        np.testing.assert_allclose(r.vertices[()], api.reconstruct(demo.take), atol=1e-5)
 
 
 def test_cli_errors_are_clear(tmp_path, capsys):

@@ -34,7 +34,7 @@ def test_ict_exact_at_landmarks_and_bounded_error(face):
     # capture space: mm, rotated and offset
     cap = jaxface.synth.to_capture(frames[:, idx].reshape(-1, 3)).reshape(3, 68, 3)
     take = jaxface.Take(cap.astype(np.float32), rig.marker_names, 60.0, "mm")
-    rec = jaxface.Reconstructor(mesh, rig)
+    rec = jaxface.Reconstructor(mesh, rig, method="rbf")
     P = rec.reconstruct(take)
     np.testing.assert_allclose(P[:, idx], frames[:, idx], atol=2e-4)  # 2 micrometres
     err = vertex_errors(P, frames, "cm")

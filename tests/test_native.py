@@ -34,7 +34,7 @@ def test_default_uses_native_where_it_can(demo, demo_rec):
         jaxface.Reconstructor(demo.mesh, demo.rig, method="onering", reading="smooth",
                               iterations=2, apply="sparse", native=True)
     with pytest.raises(ValueError, match=r"native: expected None, True or False, got 'yes'"):
-        jaxface.Reconstructor(demo.mesh, demo.rig, native="yes")
+        jaxface.Reconstructor(demo.mesh, demo.rig, native="yes", method="rbf")
 
 
 def test_native_equals_xla_every_entry_point(tmp_path, demo, recs):
@@ -114,7 +114,7 @@ def test_kernel_checks_its_operands(demo, recs):
 def test_native_can_be_switched_off():
     code = ("import jaxface, jaxface.native as n\n"
             "sc = jaxface.synth.demo_scene(n_frames=5)\n"
-            "print(n.status(), jaxface.Reconstructor(sc.mesh, sc.rig).native)\n")
+            "print(n.status(), jaxface.Reconstructor(sc.mesh, sc.rig, method='rbf').native)\n")
     env = {**os.environ, "JAXFACE_NATIVE": "0"}
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                        timeout=300)
@@ -138,7 +138,8 @@ def test_streamed_blocks_survive_an_early_stop(demo):
     import threading
 
     nat = jaxface.Reconstructor(demo.mesh, demo.rig, native=True,
-                                chunk_bytes=2 * demo.mesh.n_vertices * 12)  # 4 blocks of 32
+                                chunk_bytes=2 * demo.mesh.n_vertices * 12,
+                                method="rbf")  # 4 blocks of 32
     pt = nat.prepare(demo.take)
     it = nat._iter_blocks(pt)
     s, first = next(it)

@@ -81,7 +81,7 @@ def small():
                                         ("smooth", 3)])
 def test_readings_match_direct_loop(small, reading, k):
     sc = small
-    rbf = jaxface.Reconstructor(sc.mesh, sc.rig, calibrate=False)
+    rbf = jaxface.Reconstructor(sc.mesh, sc.rig, calibrate=False, method="rbf")
     P = rbf.reconstruct(sc.take).astype(np.float64)
     rec = jaxface.Reconstructor(sc.mesh, sc.rig, method="onering", reading=reading,
                                 iterations=k, calibrate=(reading == "neutral"))
@@ -107,7 +107,7 @@ def test_onering_errors(small):
     with pytest.raises(ValueError, match="iterations must be an int >= 1"):
         jaxface.Reconstructor(small.mesh, small.rig, method="onering", iterations=0)
     with pytest.raises(ValueError, match=r"method 'rbf': unknown option\(s\) \['reading'\]"):
-        jaxface.Reconstructor(small.mesh, small.rig, reading="neutral")
+        jaxface.Reconstructor(small.mesh, small.rig, reading="neutral", method="rbf")
 
 
 def test_waters_muscle():

@@ -21,7 +21,7 @@ def _mesh_space_take(demo, frames):
 @pytest.mark.parametrize("kernel", list(KERNELS))
 def test_exact_at_control_points_every_kernel(demo, kernel):
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, kernel=kernel, epsilon=EPS.get(kernel),
-                                cross_map=False)
+                                cross_map=False, method="rbf")
     idx = demo.rig.marker_vertices[:, 0]
     # the float64 operator interpolates: rows at control vertices are unit vectors
     np.testing.assert_allclose(rec.W[idx], np.eye(len(idx)), atol=1e-6)
@@ -33,8 +33,10 @@ def test_exact_at_control_points_every_kernel(demo, kernel):
 @pytest.mark.parametrize("kernel", ["linear", "thin_plate_spline", "cubic", "multiquadric"])
 def test_affine_motion_reproduced(demo, kernel):
     rng = np.random.default_rng(3)
+    # the interpolant itself (far_field_mm=None): the held far field does not follow a motion
+    # of the head that a take has not had removed (see the stabilised test below)
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, kernel=kernel, epsilon=EPS.get(kernel),
-                                cross_map=False)
+                                cross_map=False, far_field_mm=None, method="rbf")
     X = demo.mesh.vertices
     frames = [X]  # neutral frame: the rest pose
     for _ in range(5):
@@ -49,7 +51,8 @@ def test_affine_motion_reproduced(demo, kernel):
 def test_rigid_motion_of_markers_moves_mesh_rigidly(demo, demo_rec):
     from scipy.spatial.transform import Rotation
 
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, far_field_mm=None,
+                                method="rbf")
     X = demo.mesh.vertices
     R = Rotation.from_euler("xyz", [10, -25, 5], degrees=True).as_matrix()
     frames = np.stack([X, X @ R.T + [1.0, -2.0, 0.5]])
@@ -63,7 +66,7 @@ def test_cross_map_absorbs_capture_transform(demo, demo_rec):
     cross = demo_rec.reconstruct(jaxface.Take(
         jaxface.synth.to_capture(truth[:, demo.rig.marker_vertices[:, 0]].reshape(-1, 3))
         .reshape(30, -1, 3).astype(np.float32), demo.rig.marker_names, 60.0, "mm"))
-    direct = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False).reconstruct(
+    direct = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, method="rbf").reconstruct(
         _mesh_space_take(demo, truth))
     np.testing.assert_allclose(cross, direct, atol=1e-4)
 
@@ -71,7 +74,7 @@ def test_cross_map_absorbs_capture_transform(demo, demo_rec):
 def test_neutral_frame_reproduces_rest_mesh(demo, demo_rec):
     P = demo_rec.reconstruct(demo.take)
     np.testing.assert_array_equal(P[0], demo_rec._rest)
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, neutral_frame=50)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, neutral_frame=50, method="rbf")
     P = rec.reconstruct(demo.take)
     np.testing.assert_array_equal(P[50], rec._rest)
 
@@ -80,10 +83,11 @@ def test_calibration_removes_smoothing_offset(demo):
     # noisy markers: the capture-to-mesh map is no longer exactly affine, so smoothing matters
     noisy = np.random.default_rng(0).normal(0, 0.5, demo.take.markers.shape)
     take = jaxface.Take(demo.take.markers + noisy, demo.take.names, 60.0, "mm")
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_smoothing=0.05)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_smoothing=0.05, method="rbf")
     P = rec.reconstruct(take)
     np.testing.assert_array_equal(P[0], rec._rest)
-    raw = jaxface.Reconstructor(demo.mesh, demo.rig, cross_smoothing=0.05, calibrate=False)
+    raw = jaxface.Reconstructor(demo.mesh, demo.rig, cross_smoothing=0.05, calibrate=False,
+                                method="rbf")
     Praw = raw.reconstruct(take)
     assert np.abs(Praw[0] - rec._rest).max() > 1e-4  # V_i != 0 with smoothing
     # P' = P - V_i with V_i = P_neutral - X  (Eq. 1)
@@ -91,8 +95,9 @@ def test_calibration_removes_smoothing_offset(demo):
 
 
 def test_chunked_equals_unchunked(demo):
-    big = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=1 << 30)
-    small = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=7 * demo.mesh.n_vertices * 12)
+    big = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=1 << 30, method="rbf")
+    small = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=7 * demo.mesh.n_vertices * 12,
+                                  method="rbf")
     assert small.chunk_frames == 4
     # float32 GEMMs of other shapes round differently: agree to 0.5 micrometre (cm units)
     np.testing.assert_allclose(small.reconstruct(demo.take), big.reconstruct(demo.take),
@@ -108,6 +113,11 @@ def _reference_f64(demo, rec, take):
     coef = cm.solve(C)
     g = np.stack([cm.evaluate(a, coef) for a in A])
     W = build_rbf(C, "linear").operator(demo.mesh.vertices)
+    # the far field, computed here from its definition: rows faded by a raised cosine of the
+    # distance to the nearest control point, from 30 to 60 mm (3 to 6 cm), zero beyond
+    d = np.sqrt(((demo.mesh.vertices[:, None] - C[None]) ** 2).sum(-1)).min(1)
+    t = np.clip((d - 3.0) / 3.0, 0.0, 1.0)
+    W = W * (0.5 * (1.0 + np.cos(np.pi * t)))[:, None]
     return demo.mesh.vertices[None] + np.einsum("vm,tmk->tvk", W, g - g[0:1])
 
 
@@ -120,7 +130,8 @@ def test_float32_agrees_with_float64(demo, demo_rec):
 
 
 def test_no_recompile_for_second_take_of_other_length(demo):
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12,
+                                method="rbf")
     from jaxface.pipeline import deform_take
 
     def compiled():
@@ -133,7 +144,8 @@ def test_no_recompile_for_second_take_of_other_length(demo):
     rec.reconstruct(demo.take.frames(0, 101))
     assert compiled() == n
     # a second reconstructor on the same mesh and rig shares the compiled function too
-    rec2 = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    rec2 = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12,
+                                 method="rbf")
     rec2.reconstruct(demo.take.frames(0, 55))
     assert compiled() == n
 
@@ -177,7 +189,7 @@ def test_unit_conversion_of_take(demo, demo_rec):
     np.testing.assert_allclose(demo_rec.reconstruct(t_m), P_mm, atol=5e-5)
     # markers in mesh space given in mm map to the same mesh as in cm
     truth = demo.truth(0, 10)
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, method="rbf")
     t_cm = _mesh_space_take(demo, truth)
     t_mm = jaxface.Take(t_cm.markers * 10, t_cm.names, 60.0, "mm")
     np.testing.assert_allclose(rec.reconstruct(t_mm), rec.reconstruct(t_cm), atol=2e-5)
@@ -193,25 +205,26 @@ def test_singular_rig_errors(demo):
     mesh = jaxface.Mesh(Xp, demo.mesh.faces)
     rig = jaxface.Rig(tuple("abcd"), plane)
     with pytest.raises(jaxface.SingularSystemError, match="lie on a plane.*rank of the polynomial"):
-        jaxface.Reconstructor(mesh, rig)
+        jaxface.Reconstructor(mesh, rig, method="rbf")
     del flat
     rig = jaxface.Rig(("a", "b", "c", "d", "e"), [0, 10, 200, 900, 0])
     with pytest.raises(jaxface.SingularSystemError, match="'a' and 'e' coincide"):
-        jaxface.Reconstructor(demo.mesh, rig)
+        jaxface.Reconstructor(demo.mesh, rig, method="rbf")
     rig = jaxface.Rig(("a", "b", "c"), [0, 10, 200])
     with pytest.raises(jaxface.SingularSystemError, match="need at least 4 points not in a common"):
-        jaxface.Reconstructor(demo.mesh, rig)
+        jaxface.Reconstructor(demo.mesh, rig, method="rbf")
 
 
 def test_kernel_parameter_errors(demo):
     with pytest.raises(ValueError, match="kernel 'gaussian' needs a shape parameter epsilon"):
-        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="gaussian")
+        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="gaussian", method="rbf")
     with pytest.raises(ValueError, match="unknown kernel 'spline'"):
-        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="spline")
+        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="spline", method="rbf")
     with pytest.raises(ValueError, match="needs a polynomial of degree >= 1"):
-        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="thin_plate_spline", degree=0)
+        jaxface.Reconstructor(demo.mesh, demo.rig, kernel="thin_plate_spline", degree=0,
+                              method="rbf")
     with pytest.raises(ValueError, match="smoothing must be finite and >= 0"):
-        jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=-1)
+        jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=-1, method="rbf")
     with pytest.raises(ValueError, match="unknown method 'magic'"):
         jaxface.Reconstructor(demo.mesh, demo.rig, method="magic")
 
@@ -227,7 +240,8 @@ def test_take_rig_mismatch(demo, demo_rec):
         P = demo_rec.reconstruct(extra)
     np.testing.assert_array_equal(P, demo_rec.reconstruct(demo.take))
     with pytest.raises(ValueError, match="neutral_frame: frame 500 requested but the take has"):
-        jaxface.Reconstructor(demo.mesh, demo.rig, neutral_frame=500).reconstruct(demo.take)
+        jaxface.Reconstructor(demo.mesh, demo.rig, neutral_frame=500,
+                              method="rbf").reconstruct(demo.take)
 
 
 def test_missing_markers_equal_fresh_fit_on_present(demo):
@@ -238,11 +252,14 @@ def test_missing_markers_equal_fresh_fit_on_present(demo):
     drop = [3, 17, 42]
     m[5:9, drop] = np.nan
     gap = jaxface.Take(m, take.names, 60.0, "cm")
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False)
+    # the interpolant (far_field_mm=None): the held far field is set by the whole rig
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, far_field_mm=None,
+                                method="rbf")
     P = rec.reconstruct(gap)
     keep = [i for i in range(demo.rig.n_markers) if i not in drop]
     sub = jaxface.Reconstructor(demo.mesh, demo.rig.subset([demo.rig.marker_names[i]
-                                                             for i in keep]), cross_map=False)
+                                                             for i in keep]), cross_map=False,
+                                far_field_mm=None, method="rbf")
     Psub = sub.reconstruct(take.select([take.names[i] for i in keep]))
     np.testing.assert_allclose(P[5:9], Psub[5:9], atol=2e-4)
     np.testing.assert_allclose(P[:5], rec.reconstruct(take)[:5], atol=1e-6)
@@ -295,7 +312,8 @@ def test_reconstruct_device_equals_reconstruct_and_reuses_buffer(demo):
 
     from jaxface.pipeline import deform_take
 
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12,
+                                method="rbf")
     full = rec.reconstruct(demo.take)
     P = rec.reconstruct_device(demo.take)  # fresh (T, V, 3) buffer
     assert isinstance(P, jax.Array) and P.shape == full.shape
@@ -318,7 +336,7 @@ def test_reconstruct_device_equals_reconstruct_and_reuses_buffer(demo):
 
 def test_reconstruct_device_head_motion_and_post_operator(demo, demo_head):
     head = demo_head
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, method="rbf")
     np.testing.assert_allclose(np.asarray(rec.reconstruct_device(demo.take, head=head)),
                                rec.reconstruct(demo.take, head=head), atol=5e-6)
     ring = jaxface.Reconstructor(demo.mesh, demo.rig, method="onering")
@@ -345,7 +363,8 @@ def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
     from jaxface.pipeline import deform_take
 
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=2 * demo.mesh.n_vertices * 12,
-                                native=False)  # the XLA block path (native: test_native.py)
+                                native=False,
+                                method="rbf")  # the XLA block path (native: test_native.py)
     assert (rec.chunk_frames, rec.block_frames) == (2, 32)  # 120 frames: 4 blocks, last of 24
     ref = np.concatenate([b for _, b in rec.iter_chunks(demo.take)])
     P = rec.reconstruct(demo.take)

@@ -197,7 +197,8 @@ def test_gap_fill_equals_a_fresh_fit_with_the_rigs_normalisation(demo):
     m[4:8, drop] = np.nan
     gap = jaxface.Take(m, take.names, 60.0, "cm")
     for sm in (0.0, 0.1):
-        rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, smoothing=sm)
+        rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, smoothing=sm,
+                                    far_field_mm=None, method="rbf")  # the interpolant itself
         P = rec.reconstruct(gap)
         base = rec.reconstruct(take.frames(0, 1))[0]  # frame 0 is the neutral frame: D = 0
         rbf = rec.op.rbf
@@ -215,8 +216,8 @@ def test_reconstruction_with_smoothing_is_rotation_invariant(demo):
     rot_mesh = jaxface.Mesh(demo.mesh.vertices @ R.T, demo.mesh.faces)
     rot_take = jaxface.Take(take.markers @ R.T, take.names, 60.0, "cm")
     for kernel in ("linear", "thin_plate_spline", "cubic"):
-        a = jaxface.Reconstructor(demo.mesh, demo.rig, kernel=kernel, smoothing=0.1)
-        b = jaxface.Reconstructor(rot_mesh, demo.rig, kernel=kernel, smoothing=0.1)
+        a = jaxface.Reconstructor(demo.mesh, demo.rig, kernel=kernel, smoothing=0.1, method="rbf")
+        b = jaxface.Reconstructor(rot_mesh, demo.rig, kernel=kernel, smoothing=0.1, method="rbf")
         Pa, Pb = a.reconstruct(take), b.reconstruct(rot_take)
         # float32 apply: agreement to 2e-5 of a 16 cm face
         np.testing.assert_allclose(Pa @ R.T, Pb, atol=5e-4)
@@ -225,7 +226,8 @@ def test_reconstruction_with_smoothing_is_rotation_invariant(demo):
 @pytest.mark.parametrize("native", [False, None])
 def test_float32_apply_equals_the_float64_operator_any_length_or_chunk(demo, native):
     take = _mesh_space(demo, T=77)
-    ref_rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, smoothing=0.05)
+    ref_rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, smoothing=0.05,
+                                    method="rbf")
     W = ref_rec.op.W  # float64 (V, M)
     base = ref_rec.reconstruct(take.frames(0, 1))[0].astype(np.float64)
     D = (take.markers - take.markers[0]).astype(np.float64)
@@ -233,7 +235,7 @@ def test_float32_apply_equals_the_float64_operator_any_length_or_chunk(demo, nat
     for chunk in (16, 64, 1024):
         rec = jaxface.Reconstructor(demo.mesh, demo.rig, cross_map=False, smoothing=0.05,
                                     native=native,
-                                    chunk_bytes=chunk * demo.mesh.n_vertices * 12)
+                                    chunk_bytes=chunk * demo.mesh.n_vertices * 12, method="rbf")
         for T in (77, 5, 33):
             got = rec.reconstruct(take.frames(0, T))
             np.testing.assert_allclose(got, want[:T], atol=1e-4)
@@ -242,11 +244,11 @@ def test_float32_apply_equals_the_float64_operator_any_length_or_chunk(demo, nat
 def test_degree_0_fills_a_frame_with_one_marker_present(demo):
     from jaxface.prepare import sparse_frames
 
-    rec = jaxface.Reconstructor(demo.mesh, demo.rig, degree=0)
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, degree=0, method="rbf")
     present = np.ones((4, demo.rig.n_markers), bool)
     present[2] = False
     present[2, 5] = True  # one marker: a constant fit, solvable with degree 0
     present[3] = False  # none: rebuilt from the neighbours
     assert sparse_frames(rec.op, present) == [3]
-    rec1 = jaxface.Reconstructor(demo.mesh, demo.rig, degree=1)
+    rec1 = jaxface.Reconstructor(demo.mesh, demo.rig, degree=1, method="rbf")
     assert sparse_frames(rec1.op, present) == [2, 3]

@@ -49,7 +49,7 @@ def test_auto_lower_lip_never_crosses_the_slit(scene):
 
 def test_lower_lip_exact_at_its_markers_and_upper_lip_drags_less(scene):
     take, truth = _jaw_take(scene)
-    rbf = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False)
+    rbf = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False, method="rbf")
     reg = jaxface.Reconstructor(scene.mesh, scene.rig, method="regions", cross_map=False)
     P = reg.reconstruct(take)
     for m in LOWER_LIP_MARKERS:
@@ -83,7 +83,8 @@ def test_folded_operator_equals_per_region_evaluation(scene):
     P = reg.reconstruct(take)
     regs = build_regions(scene.mesh, scene.rig)
     for name, r in regs.items():
-        sub = jaxface.Reconstructor(scene.mesh, scene.rig.subset(r.markers), cross_map=False)
+        sub = jaxface.Reconstructor(scene.mesh, scene.rig.subset(r.markers), cross_map=False,
+                                    method="rbf")
         Q = sub.reconstruct(take.select(r.markers))
         np.testing.assert_allclose(P[:, r.vertices], Q[:, r.vertices], atol=5e-5, err_msg=name)
 
@@ -96,7 +97,8 @@ def test_seam_blend_removes_steps_at_eye_borders(scene):
             f"BrowMid_{side}", f"BrowIn_{side}", f"BrowOut_{side}", f"CheekUp_{side}"]
     take = scene.take
     steps = {}
-    G = jaxface.Reconstructor(scene.mesh, scene.rig).reconstruct(take)  # smooth reference
+    G = jaxface.Reconstructor(scene.mesh, scene.rig,
+                              method="rbf").reconstruct(take)  # smooth reference
     for bw in (0.0, 0.9):
         rec = jaxface.Reconstructor(scene.mesh, scene.rig, method="regions", regions=spec,
                                     blend_width=bw)
@@ -195,7 +197,7 @@ def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict_face):
     upper = (dist < 0.8)
     upper[regs["lower_lip"].vertices] = False
     drag = {}
-    for name, kw in [("rbf", {}), ("regions", {"method": "regions"})]:
+    for name, kw in [("rbf", {"method": "rbf"}), ("regions", {"method": "regions"})]:
         P = jaxface.Reconstructor(mesh, rig, cross_map=False, **kw).reconstruct(take)
         drag[name] = vertex_errors(P[1:], frames[1:])[0, upper].mean()
     assert drag["regions"] < drag["rbf"], drag

@@ -28,7 +28,8 @@ def res(tmp_path_factory, demo, demo_rec):
     write_arrays(truth, vertices=demo.truth(), rest_vertices=demo.mesh.vertices,
                  faces=demo.mesh.faces, units="cm", fps=demo.take.fps)
     smooth = d / "smooth.h5"
-    jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=0.5).reconstruct_to_h5(demo.take, smooth)
+    jaxface.Reconstructor(demo.mesh, demo.rig, smoothing=0.5,
+                          method="rbf").reconstruct_to_h5(demo.take, smooth)
     return {"result": p, "truth": truth, "smooth": smooth, "dir": d}
 
 

@@ -72,7 +72,7 @@ def test_upper_lip_barely_follows_the_jaw_on_demo_face(scene, surf):
     take = jaxface.Take(frames[:, idx].astype(np.float32), scene.rig.marker_names, 60.0, "cm")
     X = scene.mesh.vertices
     up = (X[:, 1] > -4.5) & (X[:, 1] < -3.6) & (np.abs(X[:, 0]) < 2.0)
-    rbf = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False)
+    rbf = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False, method="rbf")
     e = {k: np.linalg.norm(r.reconstruct(take)[1, up] - frames[1, up], axis=1).mean()
          for k, r in [("rbf", rbf), ("surface", surf)]}
     assert e["surface"] < 0.5 * e["rbf"], e
@@ -88,7 +88,7 @@ def test_pinned_and_free_components_and_barycentric(scene):
     still = [10, 11, 12]
     rig = jaxface.Rig(scene.rig.marker_names, scene.rig.marker_vertices, units="cm",
                       pinned={"still": still})
-    with pytest.warns(UserWarning, match="hold no control point; they are pinned"):
+    with pytest.warns(UserWarning, match="carry no marker; they are held with the head"):
         rec = jaxface.Reconstructor(mesh, rig, method="surface", cross_map=False)
     assert np.abs(rec.W[len(V):]).max() == 0 and np.abs(rec.W[still]).max() == 0
     # a barycentric marker is an exact linear constraint
@@ -140,7 +140,7 @@ def test_ict_surface_beats_rbf_on_jaw_open(ict_face):
 @pytest.mark.parametrize("variant", ["bdist", "blend"])
 def test_surface_variants_interpolate(scene, variant):
     rec = jaxface.Reconstructor(scene.mesh, scene.rig, method="surface", variant=variant,
-                                eigenpairs=60, cross_map=False)
+                                eigenpairs=60, cross_map=False, far_field_mm=None)
     idx = scene.rig.marker_vertices[:, 0]
     np.testing.assert_allclose(rec.W[idx], np.eye(len(idx)), atol=1e-8)
     np.testing.assert_allclose(rec.W.sum(axis=1), 1.0, atol=1e-8)

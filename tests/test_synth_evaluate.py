@@ -130,7 +130,7 @@ def test_synth_reconstruct_evaluate_cli_on_demo(tmp_path, capsys):
     model = demo_blendshapes()
     rig = procedural_rig(model.mesh)
     res = tmp_path / "res.h5"
-    rec = jaxface.Reconstructor(model.mesh, rig)
+    rec = jaxface.Reconstructor(model.mesh, rig, method="rbf")
     rec.reconstruct_to_h5(jaxface.load_take(take), res)
     out = tmp_path / "ev.json"
     png = [] if RENDER_PROBLEM else ["--png", str(tmp_path / "heat.png")]  # no EGL: no picture

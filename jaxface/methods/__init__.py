@@ -26,6 +26,7 @@ class BuildContext:
     rbf: Any  # RBFSystem on the control points (the paper's deformation RBF)
     kernel: str
     rbf_options: dict
+    far: Any = None  # jaxface.farfield.FarField: held and rigid vertices (see there)
 
 
 @dataclass(frozen=True, eq=False)

@@ -91,6 +91,18 @@ def build(ctx: BuildContext, reading: str = "neutral", iterations: int = 1,
     X = ctx.mesh.vertices
     A = ring_average(X, ctx.mesh.adjacency, tol)
     Wg = ctx.rbf.operator(X)
+    if ctx.far is not None:
+        # the far field on the underlying RBF, and the ring average keeps the far field's
+        # fixed vertices as they are (identity rows): the readings never move a held vertex,
+        # and the folded and the sparse apply agree
+        Wg = ctx.far.apply(Wg)
+        if ctx.far.fixed.size:
+            keep = np.ones(A.shape[0])
+            keep[ctx.far.fixed] = 0.0
+            ident = np.zeros(A.shape[0])
+            ident[ctx.far.fixed] = 1.0
+            A = sp.csr_matrix(sp.diags(keep) @ A + sp.diags(ident))
+            A.eliminate_zeros()
     post = None
     if reading == "neutral":
         W, W0 = Wg, A @ Wg
@@ -104,7 +116,7 @@ def build(ctx: BuildContext, reading: str = "neutral", iterations: int = 1,
         W0 = None
         post = ("smooth", int(iterations))
     info = {"reading": reading, "iterations": int(iterations),
-            "nnz": int(A.nnz), "apply": "folded"}
+            "nnz": int(A.nnz), "apply": "folded", "far_field": "faded"}
     sparse = None
     if apply == "sparse" and post is not None:
         # the device applies Wg then A (k times) per frame instead of the folded W

@@ -18,14 +18,13 @@ constraints. The KKT system is factored once (scipy SuperLU) and solved for all 
 a dense (V, M) operator, so a take is the same single GEMM as plain RBF.
 
 Because the interpolation runs over the surface, the upper and lower lips, separated by the
-mouth slit, are far apart, unlike in Euclidean RBF. Parts that no control point reaches would
-float freely: connected components without control points are pinned (held still) with a
-warning, and the rig's ``pinned`` key (``{"still": [vertex indices]}``) pins more.
+mouth slit, are far apart, unlike in Euclidean RBF. The far field (:mod:`jaxface.farfield`)
+enters as constraints: vertices beyond ``far_field_mm`` from every marker, connected pieces
+without control points and the rig's ``pinned`` vertices hold still, and the rig's ``rigid``
+parts follow their markers' affine motion.
 """
 
 from __future__ import annotations
-
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -99,22 +98,39 @@ def bdist_operator(ctx: BuildContext, eigenpairs: int = 300) -> np.ndarray:
     return W
 
 
-def constrained_minimiser(Q, A, n_markers: int) -> np.ndarray:
+def constrained_minimiser(Q, B, n_markers: int, fixed=None, targets=None) -> np.ndarray:
     """The (n, n_markers) operator taking marker values d to the minimiser u of ``u^T Q u``
-    subject to ``A u = [d, 0]`` (the first ``n_markers`` rows of ``A`` are the markers, the
-    others hold their unknowns at zero): one sparse KKT factorisation, solved for every marker
-    column at once. ``u`` may carry auxiliary unknowns after the vertex values; the caller
-    keeps the rows it needs."""
-    n, nc = Q.shape[0], A.shape[0]
+    subject to ``B u = [d, 0]`` (the first ``n_markers`` rows of ``B`` are the markers, any
+    others hold their combination of unknowns at zero) and ``u[fixed] = targets d``
+    (``targets`` (len(fixed), n_markers), zero when None). The fixed unknowns are
+    eliminated, so one sparse KKT factorisation of the free part is solved for every marker
+    column at once. ``u`` may
+    carry auxiliary unknowns after the vertex values; the caller keeps the rows it needs."""
+    n = Q.shape[0]
+    fixed = np.zeros(0, np.int64) if fixed is None else np.asarray(fixed, np.int64)
+    T = np.zeros((fixed.size, n_markers)) if targets is None else np.asarray(targets)
+    keep = np.ones(n, bool)
+    keep[fixed] = False
+    free = np.nonzero(keep)[0]
+    Q = sp.csr_matrix(Q)
     q = abs(Q).max()  # scale the energy so the KKT blocks are balanced
-    K = sp.bmat([[Q / q, A.T], [A, None]], format="csc")
+    Qff = Q[free][:, free]
+    Bf = sp.csr_matrix(B)[:, free]
+    if abs(sp.csr_matrix(B)[:, fixed]).sum() > 0:  # pragma: no cover - the caller refuses it
+        raise JaxfaceError("method 'surface': a marker lies on a held vertex")
+    K = sp.bmat([[Qff / q, Bf.T], [Bf, None]], format="csc")
     try:
         lu = spla.splu(K)
     except RuntimeError as exc:
         raise SingularSystemError(f"method 'surface': the KKT system is singular ({exc})") from None
-    rhs = np.zeros((n + nc, n_markers))
-    rhs[n + np.arange(n_markers), np.arange(n_markers)] = 1.0
-    W = lu.solve(rhs)[:n]
+    nf = free.size
+    rhs = np.zeros((nf + Bf.shape[0], n_markers))
+    rhs[nf + np.arange(n_markers), np.arange(n_markers)] = 1.0
+    if fixed.size and np.any(T):
+        rhs[:nf] = -(Q[free][:, fixed] @ T) / q
+    W = np.empty((n, n_markers))
+    W[free] = lu.solve(rhs)[:nf]
+    W[fixed] = T
     if not np.all(np.isfinite(W)):
         raise SingularSystemError("method 'surface': the KKT solve returned non-finite values")
     return W
@@ -161,7 +177,6 @@ def build(ctx: BuildContext, tension_mm: float | None = TENSION_MM, alpha: float
             f"{rig.marker_names[max(i, j)]!r} coincide (duplicate constraints are singular)"
         )
     comp = mesh.components
-    used = mesh.referenced()
     per_comp = {}
     for m in range(Mk):
         c = int(comp[rig.marker_vertices[m, np.argmax(rig.marker_weights[m])]])
@@ -173,28 +188,11 @@ def build(ctx: BuildContext, tension_mm: float | None = TENSION_MM, alpha: float
                 f"control point(s) ({', '.join(names)}); the surface interpolation needs at "
                 "least 3 per piece (or pin the piece)"
             )
-    pinned = np.zeros(V, bool)
-    pinned[~used] = True
-    free = [c for c in np.unique(comp[used]) if int(c) not in per_comp]
-    if free:
-        if not pin_free_components:
-            raise SingularSystemError(
-                f"method 'surface': {len(free)} connected piece(s) hold no control point"
-            )
-        n = int(np.isin(comp, free).sum())
-        warnings.warn(
-            f"method 'surface': {len(free)} connected piece(s) ({n} vertices) hold no control "
-            "point; they are pinned (held still)", stacklevel=3)
-        pinned |= np.isin(comp, free)
-    if rig.pinned:
-        still = np.asarray(rig.pinned.get("still", []), np.int64)
-        if still.size and (still.min() < 0 or still.max() >= V):
-            raise JaxfaceError("rig.pinned.still: vertex index out of range")
-        pinned[still] = True
-    ctrl_v = np.unique(rig.marker_vertices[rig.marker_weights > 0])
-    clash = np.intersect1d(ctrl_v, np.nonzero(pinned)[0])
-    if clash.size:
-        raise JaxfaceError(f"rig.pinned: vertex {int(clash[0])} is pinned and carries a marker")
+    far = ctx.far
+    if not pin_free_components and "unmarked pieces" in far.parts:
+        raise SingularSystemError(
+            f"method 'surface': {far.parts['unmarked pieces']['pieces']} connected piece(s) "
+            "hold no control point")
     L, Mm = laplacian(mesh)
     Minv = sp.diags(1.0 / Mm.diagonal())
     if alpha is not None:
@@ -209,15 +207,15 @@ def build(ctx: BuildContext, tension_mm: float | None = TENSION_MM, alpha: float
         ell = float(tension_mm) * scale_factor("mm", rig.units)
         Q = L @ Minv @ L + L / ell**2
         energy = {"tension_mm": float(tension_mm)}
-    # constraints: markers (B u = d) and pinned vertices (u = 0)
-    P = sp.csr_matrix((np.ones(int(pinned.sum())), (np.arange(int(pinned.sum())),
-                                                      np.nonzero(pinned)[0])),
-                      shape=(int(pinned.sum()), V))
-    W = constrained_minimiser(Q, sp.vstack([B, P]).tocsr(), Mk)
-    info = {**energy, "pinned": int(pinned.sum()), "variant": variant}
+    # constraints: markers (B u = d) and the far field's fixed vertices (held: u = 0; rigid
+    # parts: u = their markers' affine motion), inside the minimisation: the surface bends
+    # smoothly into the still head
+    W = constrained_minimiser(Q, B, Mk, far.fixed, far.targets)
+    info = {**energy, "pinned": int(far.fixed.size), "variant": variant,
+            "far_field": "constrained"}
     if variant == "blend":
         if not 0.0 <= float(blend) <= 1.0:
             raise JaxfaceError(f"method 'surface': blend must be in [0, 1], got {blend!r}")
-        W = float(blend) * W + (1.0 - float(blend)) * bdist_operator(ctx, eigenpairs)
+        W = float(blend) * W + (1.0 - float(blend)) * far.apply(bdist_operator(ctx, eigenpairs))
         info.update(blend=float(blend), eigenpairs=eigenpairs)
     return MethodOperator(W, None, info)
