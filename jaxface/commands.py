@@ -67,6 +67,10 @@ def _reconstruct(a, ph) -> int:
     for n in notes:
         print(f"  {n}")
     a.neutral_frame = nf
+    if head is None and a.far_field is not None:
+        note = _head_motion_note(take, nf)
+        if note:
+            print(f"  {note}")
     with phase("build"):
         rec = Reconstructor(mesh, rig, **_rec_kwargs(a))
     t1 = time.perf_counter()
@@ -77,6 +81,38 @@ def _reconstruct(a, ph) -> int:
           f"kernel {rec.kernel}; build {t1 - t0:.2f} s, reconstruct {t2 - t1:.2f} s "
           f"({take.n_frames / max(t2 - t1, 1e-9):.0f} frames/s, {_apply(rec)} apply)")
     return 0
+
+
+def _head_motion_note(take, neutral_frame: int) -> str | None:
+    """A note when an unstabilised take's head moves: the far field holds still in the take's
+    own frame, so a moving head would leave the scalp and neck behind."""
+    import warnings
+
+    import numpy as np
+
+    from .stabilize import auto_stabilizers, stabilize
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            st = stabilize(take, auto_stabilizers(take, neutral_frame=neutral_frame),
+                           neutral_frame=neutral_frame)
+    except Exception:  # noqa: BLE001 - a hint only: a take the stabiliser cannot read is fine
+        return None
+    from .units import scale_factor
+
+    ang = np.degrees(np.arccos(np.clip((np.trace(st.rotation, axis1=1, axis2=2) - 1) / 2,
+                                       -1, 1)))
+    # how far the head motion carries the markers (raw = stabilised R^T + t)
+    x = st.take.markers[neutral_frame].astype(np.float64)
+    x = x[~np.isnan(x).any(1)]
+    moved = np.einsum("mj,tij->tmi", x, st.rotation) + st.translation[:, None] - x[None]
+    mm = float(np.nanmax(np.linalg.norm(moved, axis=-1))) * scale_factor(take.units, "mm")
+    if np.nanmax(ang) < 1.0 and mm < 3.0:
+        return None
+    return (f"--far-field: the head moves the markers up to {mm:.0f} mm ({np.nanmax(ang):.1f} "
+            "deg) in this take, and the far field holds still in the take's frame; "
+            "--stabilize auto removes the head motion first (--keep-head-motion puts it back)")
 
 
 def _apply(rec) -> str:

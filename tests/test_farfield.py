@@ -260,3 +260,32 @@ def test_ict_full_head_far_field(ict):
                          e[~covered_mask(mesh.vertices, C, 30.0, "cm")].mean())
         assert errs[None][1] > before_after[0] and errs[60.0][1] < before_after[1], errs
         assert abs(errs[60.0][0] - errs[None][0]) < 0.02, errs
+
+
+def test_cli_notes_a_moving_head_without_stabilisation(tmp_path, scene, capsys):
+    """reconstruct says so when the head moves in a take that is not stabilised (the far
+    field holds still in the take's frame), and is quiet when it is stabilised."""
+    from scipy.spatial.transform import Rotation
+
+    from jaxface.cli import main
+    from jaxface.io.trc import write_trc
+    from jaxface.mesh import save_obj
+
+    save_obj(tmp_path / "face.obj", scene.mesh.vertices, scene.mesh.faces)
+    (tmp_path / "rig.json").write_text(json.dumps(scene.rig.to_dict()))
+    m = scene.take.markers.astype(np.float64)
+    T = m.shape[0]
+    R = Rotation.from_euler("y", np.linspace(0, 6, T)[:, None], degrees=True).as_matrix()
+    c = np.nanmean(m[0], 0)
+    moved = np.einsum("tij,tmj->tmi", R, m - c) + c
+    write_trc(tmp_path / "take.trc", jaxface.Take(moved.astype(np.float32), scene.take.names,
+                                                  scene.take.fps, scene.take.units))
+    args = ["reconstruct", str(tmp_path / "take.trc"), "--mesh", str(tmp_path / "face.obj"),
+            "--rig", str(tmp_path / "rig.json"), "-o", str(tmp_path / "o.h5"), "--no-progress"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "--far-field: the head moves the markers up to" in out and "6.0 deg" in out, out
+    assert main(args + ["--stabilize", "auto"]) == 0
+    assert "--far-field: the head moves" not in capsys.readouterr().out
+    assert main(args + ["--far-field", "off"]) == 0
+    assert "--far-field: the head moves" not in capsys.readouterr().out
