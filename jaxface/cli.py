@@ -61,10 +61,13 @@ NONNEG_INT = _number(int, 0, False)
 def _far_arg(v: str):
     if v == "off":
         return None
+    if v == "auto":
+        return v
     try:
         x = float(v)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a distance in mm or 'off', got {v!r}") from None
+        raise argparse.ArgumentTypeError(f"expected a distance in mm, 'auto' or 'off', got "
+                                         f"{v!r}") from None
     if not (x > 0 and x < float("inf")):
         raise argparse.ArgumentTypeError(f"expected a distance in mm > 0 or 'off', got {v!r}")
     return x
@@ -113,10 +116,11 @@ def _add_rbf_args(p):
                         "the take's rest shape, reported)")
     g.add_argument("--no-cross-map", action="store_true",
                    help="the markers are already in mesh space: skip the cross-mapping RBF")
-    g.add_argument("--far-field", type=_far_arg, default=FAR_FIELD_MM, metavar="MM|off",
-                   help=f"beyond this distance from every marker the head holds still (default "
-                        f"{FAR_FIELD_MM:g} mm; in the head frame, so stabilise a take whose head "
-                        "moves); off: every vertex follows the interpolation")
+    g.add_argument("--far-field", type=_far_arg, default="auto", metavar="MM|auto|off",
+                   help="beyond this distance from every marker the head holds still, in the "
+                        "head frame (stabilise a take whose head moves); auto (default): "
+                        + ", ".join(f"{v:g} mm for {k}" for k, v in FAR_FIELD_MM.items())
+                        + "; off: every vertex follows the interpolation")
     g.add_argument("--reading", choices=["neutral", "current", "smooth"], default=None,
                    help="onering: which motion V_j the one-ring adjustment subtracts "
                         "(default neutral)")

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import JaxfaceError, RigError
-from .registry import FAR_FIELD_MM  # noqa: F401 - the default, re-exported
+from .registry import FAR_FIELD_MM, far_field_default  # noqa: F401 - the defaults, re-exported
 
 
 def falloff(d, rs: float, rf: float) -> np.ndarray:
@@ -116,7 +116,7 @@ def follow_rows(vertices, control_points, idx, names) -> np.ndarray:
     return rows
 
 
-def plan(mesh, rig, control_points, far_mm: float | None = FAR_FIELD_MM,
+def plan(mesh, rig, control_points, far_mm: float | None = 60.0,
          warn_free: bool = True) -> FarField:
     """Build the :class:`FarField` of a mesh and a resolved rig."""
     import warnings

@@ -20,7 +20,7 @@ from .kernels import get_kernel
 from .mesh import Mesh
 from .methods import BuildContext, MethodOperator, build_method
 from .rbf import RBFSystem, build_rbf, poly_matrix
-from .registry import DEFAULT_METHOD, FAR_FIELD_MM
+from .registry import DEFAULT_METHOD, far_field_default
 from .rig import Rig
 
 
@@ -67,7 +67,7 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = DEFAULT_METHOD, kernel: s
                    cross_map: bool = True, cross_kernel: str | None = None,
                    cross_epsilon: float | None = None, cross_smoothing: float = 0.0,
                    neutral_frame: int = 0, calibrate: bool = True,
-                   far_field_mm: float | None = FAR_FIELD_MM,
+                   far_field_mm: float | str | None = "auto",
                    cache_dir: str | os.PathLike | None = None, **method_options) -> Operator:
     """Check the arguments and build the :class:`Operator` (see :class:`Reconstructor` for
     their meaning)."""
@@ -77,6 +77,16 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = DEFAULT_METHOD, kernel: s
         raise JaxfaceError(f"rig: expected a jaxface.Rig, got {type(rig).__name__}")
     if not isinstance(neutral_frame, int | np.integer) or neutral_frame < 0:
         raise JaxfaceError(f"neutral_frame: expected an int >= 0, got {neutral_frame!r}")
+    if isinstance(far_field_mm, str):
+        if far_field_mm != "auto":
+            raise JaxfaceError(f"far_field_mm: expected a positive distance in mm, 'auto' or "
+                               f"None (no hold), got {far_field_mm!r}")
+        far_field_mm = far_field_default(method)
+    if far_field_mm is not None and (isinstance(far_field_mm, bool) or not isinstance(
+            far_field_mm, int | float | np.integer | np.floating)
+            or not 0 < float(far_field_mm) < np.inf):
+        raise JaxfaceError(f"far_field_mm: expected a positive distance in mm, 'auto' or None "
+                           f"(no hold), got {far_field_mm!r}")
     t0 = time.perf_counter()
     rig = rig.resolve(mesh.faces)
     rig.check_mesh(mesh.n_vertices)

@@ -44,7 +44,7 @@ from .mesh import Mesh
 from .operator import build_operator, operator_key  # noqa: F401 - re-exported
 from .prepare import MIN_SPREAD, PreparedTake, prepare_take, well_spread, with_head  # noqa: F401
 from .prepare import head_transforms as _head_transforms
-from .registry import DEFAULT_METHOD, FAR_FIELD_MM
+from .registry import DEFAULT_METHOD
 from .rig import Rig
 from .take import Take
 
@@ -64,7 +64,8 @@ class Reconstructor:
     neutral_frame : frame of each take whose markers define the neutral pose.
     calibrate : subtract the neutral-frame deformation (paper Eq. 1).
     far_field_mm : beyond this distance (mm) from every marker the head holds still (in the
-        head frame: stabilise takes whose head moves); ``None`` for no hold. See
+        head frame: stabilise takes whose head moves); ``"auto"`` (default) the method's own
+        (75 mm for ``surface``, 60 mm for the others), ``None`` for no hold. See
         :mod:`jaxface.farfield`.
     chunk_bytes : memory budget of one output chunk (frames x V x 3 float32); a block is 16
         chunks, and up to ``blocks_in_flight + 2`` block buffers are kept on the device between
@@ -94,7 +95,7 @@ class Reconstructor:
         cross_smoothing: float = 0.0,
         neutral_frame: int = 0,
         calibrate: bool = True,
-        far_field_mm: float | None = FAR_FIELD_MM,
+        far_field_mm: float | str | None = "auto",
         chunk_bytes: int = 4 << 20,
         cache_dir: str | os.PathLike | None = None,
         devices: int | str | None = "auto",

@@ -20,8 +20,14 @@ TAKE_FORMATS = {
 #: mesh file extensions (OBJ by jaxface's own reader, the others by VTK)
 MESH_FORMATS = (".obj", ".ply", ".vtk", ".vtp", ".vtu", ".stl")
 
-#: default distance (mm) from every marker beyond which the head holds still (jaxface.farfield)
-FAR_FIELD_MM = 60.0
+#: default distance (mm) from every marker beyond which the head holds still, per method
+#: (``far_field_mm="auto"``; jaxface.farfield): the best of 45/60/75/90 mm on the full ICT head
+#: and the real takes (docs/methods.md, "The far field")
+FAR_FIELD_MM = {"surface": 75.0, "rbf": 60.0, "regions": 60.0, "onering": 60.0}
+
+
+def far_field_default(method: str) -> float:
+    return FAR_FIELD_MM.get(method, 60.0)
 
 #: the method jaxface reconstructs with unless told otherwise (chosen by measurement:
 #: docs/methods.md, "Choosing the default")

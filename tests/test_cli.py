@@ -30,7 +30,7 @@ def test_reconstruct_cli_matches_api(tmp_path, demo, capsys):
     assert rc == 0
     assert "120 frames x 3054 vertices, method surface" in capsys.readouterr().out
     api = jaxface.Reconstructor(demo.mesh, demo.rig)
-    assert api.op.method == "surface" and api.params["far_field_mm"] == 60.0
+    assert api.op.method == "surface" and api.params["far_field_mm"] == 75.0
     with jaxface.open_result(out) as r:
         np.testing.assert_allclose(r.vertices[()], api.reconstruct(demo.take), atol=1e-5)
 

@@ -191,8 +191,13 @@ def test_rigid_part_errors(scene, tmp_path):
                         rigid={"t": {"vertices": [int(scene.rig.marker_vertices[0, 0])]}})
     with pytest.raises(jaxface.RigError, match="carries a marker and is held"):
         jaxface.Reconstructor(scene.mesh, clash, cross_map=False, method="rbf")
-    with pytest.raises(ValueError, match="far_field_mm: expected a positive distance in mm"):
-        jaxface.Reconstructor(scene.mesh, scene.rig, far_field_mm=-1.0, method="rbf")
+    for bad in (-1.0, "near", float("nan"), True):
+        with pytest.raises(ValueError, match="far_field_mm: expected a positive distance in mm"):
+            jaxface.Reconstructor(scene.mesh, scene.rig, far_field_mm=bad)
+    # auto: the method's own default
+    assert jaxface.Reconstructor(scene.mesh, scene.rig).params["far_field_mm"] == 75.0
+    assert jaxface.Reconstructor(scene.mesh, scene.rig, method="rbf").params[
+        "far_field_mm"] == 60.0
     # the rig file
     d = scene.rig.to_dict()
     for rigid, msg in [("x", "'rigid' must be an object"),
