@@ -42,27 +42,42 @@ def falloff(d, rs: float, rf: float) -> np.ndarray:
     return 0.5 * (1.0 + np.cos(np.pi * t))
 
 
-#: one-ring averages that smooth the fall-off over the mesh
-FADE_SMOOTHING = 5
+#: the fall-off is smoothed over the mesh across about this fraction of the far-field distance
+FADE_SMOOTHING = 0.1
 
 
-def smooth_fade(mesh, fade, dist, rf: float, k: int = FADE_SMOOTHING) -> np.ndarray:
-    """The fall-off averaged ``k`` times over each vertex's one ring, then 1 again within
-    ``rf / 4`` of a marker and 0 beyond ``rf``. The distance to the nearest marker has creases
-    (where the nearest marker changes), and a fade of it creases the motion: on a jaw opening
-    across a forehead border, the border's roughness with ``rbf`` goes from 1.46 to 0.34 mm
-    (``benchmarks/borders.py``)."""
+def smooth_fade(mesh, fade, dist, rf: float, k: int | None = None) -> np.ndarray:
+    """The fall-off averaged ``k`` times over each vertex's one ring, held at 1 within
+    ``rf / 4`` of a marker and at 0 beyond ``rf`` after every pass. The distance to the
+    nearest marker has creases (where the nearest marker changes), and a fade of it creases the
+    motion: on a jaw opening across a forehead border, the border's roughness with ``rbf`` goes
+    from 1.46 to 0.34 mm (``benchmarks/borders.py``). ``k`` (default) spreads the averaging
+    over ``FADE_SMOOTHING * rf`` whatever the mesh's resolution: (that / median edge)^2 passes,
+    none on a mesh whose edges are that long."""
     import scipy.sparse as sp
 
-    A = sp.csr_matrix(mesh.adjacency, dtype=np.float64)
+    if k is None:
+        A0 = sp.triu(mesh.adjacency).tocoo()
+        h = float(np.median(np.linalg.norm(mesh.vertices[A0.row] - mesh.vertices[A0.col],
+                                           axis=1))) if A0.nnz else 0.0
+        k = int(min(50, (FADE_SMOOTHING * rf / h) ** 2)) if h > 0 else 0
+    A = sp.lil_matrix(sp.csr_matrix(mesh.adjacency, dtype=np.float64))
+    # a border vertex averages along its border only: its ring lies on one side of it, and
+    # averaging over that side pulls each border vertex by how its ring happens to lie
+    for loop in mesh.boundary_loops:
+        if len(loop) < 3:
+            continue
+        for i, a, b in zip(loop, np.roll(loop, 1), np.roll(loop, -1), strict=True):
+            A.rows[i], A.data[i] = sorted([int(a), int(b)]), [1.0, 1.0]
+    A = sp.csr_matrix(A)
     deg = np.asarray(A.sum(1)).ravel()
     A = sp.diags(np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)) @ A
     iso = deg == 0
-    f = np.asarray(fade, np.float64)
-    for _ in range(int(k)):
+    f = np.asarray(fade, np.float64).copy()
+    one, zero = dist <= rf / 4, dist > rf
+    for _ in range(int(k)):  # averaged with the ends held: no step where they begin
         f = np.where(iso, f, A @ f)
-    f[dist <= rf / 4] = 1.0
-    f[dist > rf] = 0.0
+        f[one], f[zero] = 1.0, 0.0
     return f
 
 

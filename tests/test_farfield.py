@@ -63,7 +63,7 @@ def test_far_vertices_hold_still_and_markers_stay_exact(scene, kw):
 
 def test_interpolating_methods_fade_their_rows(scene):
     """rbf: W = f * W_rbf row by row, f the raised-cosine fall-off from far/2 to far smoothed
-    over five one-ring averages: 1 within far/4, 0 beyond far, in between smooth."""
+    by one-ring averages: 1 within far/4, 0 beyond far, in between smooth."""
     from jaxface.farfield import smooth_fade
 
     a = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False, far_field_mm=12.0,
@@ -71,14 +71,17 @@ def test_interpolating_methods_fade_their_rows(scene):
     b = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False, far_field_mm=None,
                               method="rbf")
     d = _dist_mm(scene, a)
-    f = smooth_fade(scene.mesh, falloff(d, 6.0, 12.0), d, 12.0)
+    f = smooth_fade(scene.mesh, falloff(d / 10, 0.6, 1.2), d / 10, 1.2)  # mesh units: cm
     assert ((f > 0) & (f < 1)).sum() > 50
     assert np.all(f[d <= 3.0] == 1.0) and np.all(f[d > 12.0] == 0.0)
     np.testing.assert_allclose(a.W, f[:, None] * b.W, atol=1e-12)
-    # smoother than the raw fall-off: the largest step between neighbours is smaller
+    # averaging passes make it smoother than the raw fall-off (the largest step between
+    # neighbours is smaller) and keep its ends
     A = scene.mesh.adjacency.tocoo()
-    raw = falloff(d, 6.0, 12.0)
-    assert np.abs(f[A.row] - f[A.col]).max() < np.abs(raw[A.row] - raw[A.col]).max()
+    raw = falloff(d / 10, 0.6, 1.2)
+    g = smooth_fade(scene.mesh, raw, d / 10, 1.2, k=5)
+    assert np.abs(g[A.row] - g[A.col]).max() < np.abs(raw[A.row] - raw[A.col]).max()
+    assert np.all(g[d <= 3.0] == 1.0) and np.all(g[d > 12.0] == 0.0)
     assert "far_field_mm" in a.params and a.params["far_field_mm"] == 12.0
 
 
