@@ -65,7 +65,14 @@ def methods(layout_regions, names):
         "onering smooth k=3": dict(method="onering", reading="smooth", iterations=3),
         "onering smooth k=3 (sparse apply)": dict(method="onering", reading="smooth",
                                                   iterations=3, apply="sparse"),
-        "surface": dict(method="surface"),  # thin plate in tension, 10 mm (default)
+        "rbf linear (far field off)": dict(method="rbf", kernel="linear", far_field_mm=None),
+        "rbf linear (far field 45 mm)": dict(method="rbf", kernel="linear", far_field_mm=45.0),
+        "rbf linear (far field 90 mm)": dict(method="rbf", kernel="linear", far_field_mm=90.0),
+        "surface": dict(method="surface"),  # thin plate in tension 10 mm, far field 75 mm
+        "surface (far field off)": dict(method="surface", far_field_mm=None),
+        "surface (far field 45 mm)": dict(method="surface", far_field_mm=45.0),
+        "surface (far field 60 mm)": dict(method="surface", far_field_mm=60.0),
+        "surface (far field 90 mm)": dict(method="surface", far_field_mm=90.0),
         "surface tension 6 mm": dict(method="surface", tension_mm=6.0),
         "surface tension 15 mm": dict(method="surface", tension_mm=15.0),
         "surface biharmonic (no tension)": dict(method="surface", tension_mm=None),
@@ -75,6 +82,33 @@ def methods(layout_regions, names):
         "surface blend 0.7 tension + 0.3 bdist": dict(method="surface", variant="blend",
                                                        blend=0.7),
     }
+
+
+def rest_row(mesh, rig, truth, segs, lay, far_mm, head, truth_p=None):
+    """The rest mesh held still on every frame, as a method: its error is the truth's own
+    motion, what a far field that never moves leaves wherever the face really moves."""
+    cp = rig.resolve(mesh.faces).control_points(mesh.vertices)
+    rest = np.broadcast_to(mesh.vertices.astype(np.float32), truth.shape)
+    pf = evaluate_arrays(rest, truth, mesh, cp, "cm", far_mm=far_mm,
+                         region_masks=head)["per_frame_mm"]
+    per = {s["name"]: {k: {q: pf[k][q][s["peak"]] for q in ("mean", "rms", "p95", "max")}
+                       for k in ("covered", "all", "far", "head") if k in pf and pf[k]["mean"]}
+           for s in segs}
+    perf = None
+    if truth_p is not None:
+        rp = evaluate_arrays(np.broadcast_to(mesh.vertices.astype(np.float32), truth_p.shape),
+                             truth_p, mesh, cp, "cm", far_mm=far_mm,
+                             region_masks=head)["per_frame_mm"]
+        perf = {k: {"mean": float(np.mean(rp[k]["mean"])), "p95": float(np.mean(rp[k]["p95"])),
+                    "max": float(np.max(rp[k]["max"]))}
+                for k in ("covered", "far", "head") if k in rp and rp[k]["mean"]}
+    return {"layout": lay, "noise_mm": 0.0, "method": "rest mesh (no motion: the truth's own)",
+            "params": {}, "build_s": 0.0, "apply_s": 0.0, "apply_vs_rbf": None,
+            "expressions": per, "performance": perf, "upper_lip_drag_mm": None,
+            "lower_lip_follow_mm": None, "lip_gap_error_mm": None, "border_step_mm": {},
+            "region_seam_step_mm": None, "covered_vertices": int(
+                (np.linalg.norm(mesh.vertices[:, None] - cp[None], axis=-1).min(1)
+                 <= 1.5).sum()), "far_vertices": None, "head_vertices": None}
 
 
 def main(argv=None):
@@ -89,6 +123,9 @@ def main(argv=None):
                          "face region, with a far-field table (vertices > --far-mm from every "
                          "marker)")
     ap.add_argument("--far-mm", type=float, default=30.0)
+    ap.add_argument("--performance", action="store_true",
+                    help="also the mixed 'performance' preset: every frame's covered and far "
+                         "error (mean over the take of each frame's mean, and the largest max)")
     a = ap.parse_args(argv)
     npz = pathlib.Path(a.ict) / "ict_face.npz"
     if not npz.exists():
@@ -96,13 +133,21 @@ def main(argv=None):
         return 2
     model = load_blendshapes(npz, full_mesh=a.full_mesh)
     mesh = model.mesh
+    head = None  # the ICT head outside its face region: scalp, back of the head, ears, neck
+    if a.full_mesh:
+        with np.load(npz) as d:
+            if "face_region_nverts" in d.files:
+                head = {"head": np.arange(int(d["face_region_nverts"]), mesh.n_vertices)}
     W, segs = preset_curves(model, "each")
     peaks = [s["peak"] for s in segs]
     truth = model.frames(W)
+    if a.performance:
+        Wp, _ = preset_curves(model, "performance")
+        truth_p = model.frames(Wp)
     layouts = ["ict_landmarks68.json"] + ([] if a.quick else ["ict_landmarks66.json",
                                                                "ict_studio60.json"])
     noises = [0.0] + ([] if a.quick else [0.2])
-    results = []
+    results, rests = [], []
     avail = set(jaxface.available_methods())
     for lay in layouts:
         rig = jaxface.load_rig(ROOT / "docs" / "examples" / lay, mesh)
@@ -117,6 +162,11 @@ def main(argv=None):
                                                        "onering neutral", "surface")}
         for noise in noises:
             st = synthesize(model, rig, W, noise_mm=noise, seed=0, segments=segs)
+            st_p = (synthesize(model, rig, Wp, noise_mm=noise, seed=0) if a.performance
+                    else None)
+            if a.full_mesh and noise == 0.0:  # the floor of a still far field: no motion at all
+                rests.append(rest_row(mesh, rig, truth, segs, lay, a.far_mm, head,
+                                      truth_p if a.performance else None))
             rbf_P = rbf_run = None
             for label, kw in ms.items():
                 if kw["method"] not in avail:
@@ -145,7 +195,8 @@ def main(argv=None):
                     vs_rbf = paired(rbf_run, lambda rec=rec, P=P, tk=st.take: rec.reconstruct(
                         tk, out=P), n=5, gap=0.1)
                 cp = rec.control_points
-                r_all = evaluate_arrays(P, truth, mesh, cp, "cm", far_mm=a.far_mm)
+                r_all = evaluate_arrays(P, truth, mesh, cp, "cm", far_mm=a.far_mm,
+                                        region_masks=head)
                 seam = None
                 if kw["method"] == "regions":
                     # the largest step across each of the method's own region borders,
@@ -160,19 +211,29 @@ def main(argv=None):
                         seam = {k: v * 10.0 for k, v in st_.items() if k != "interior"}
                 if label == "rbf linear":
                     rbf_P = P
+                perf = None
+                if st_p is not None:
+                    rp = evaluate_arrays(rec.reconstruct(st_p.take), truth_p, mesh, cp, "cm",
+                                         far_mm=a.far_mm, region_masks=head)["per_frame_mm"]
+                    perf = {k: {"mean": float(np.mean(rp[k]["mean"])),
+                                "p95": float(np.mean(rp[k]["p95"])),
+                                "max": float(np.max(rp[k]["max"]))}
+                            for k in ("covered", "far", "head") if k in rp and rp[k]["mean"]}
                 per = {}
                 # each expression at its peak frame: that frame's statistics from the one
                 # evaluation of the whole take (no second pass over masks and frames)
                 pf = r_all["per_frame_mm"]
                 for s, p in zip(segs, peaks, strict=True):
                     per[s["name"]] = {k: {q: pf[k][q][p] for q in ("mean", "rms", "p95", "max")}
-                                      for k in ("covered", "all", "far") if pf[k]["mean"]}
+                                      for k in ("covered", "all", "far", "head")
+                                      if k in pf and pf[k]["mean"]}
                 results.append({
                     "layout": lay, "noise_mm": noise, "method": label, "params": {
                         k: v for k, v in kw.items() if k != "regions"},
                     "build_s": build, "apply_s": apply_s,
                     "apply_vs_rbf": vs_rbf,
                     "expressions": per,
+                    "performance": perf,
                     "upper_lip_drag_mm": r_all["upper_lip_drag_mm"],
                     "lower_lip_follow_mm": r_all["lower_lip_follow_mm"],
                     "lip_gap_error_mm": r_all["lip_gap_error_mm"],
@@ -180,6 +241,7 @@ def main(argv=None):
                     "region_seam_step_mm": seam,
                     "covered_vertices": r_all["mask_sizes"]["covered"],
                     "far_vertices": r_all["mask_sizes"]["far"],
+                    "head_vertices": r_all["mask_sizes"].get("head"),
                 })
                 e = per
                 print(f"  {lay} noise {noise}: {label:40s} jawOpen "
@@ -187,6 +249,7 @@ def main(argv=None):
                       f" smile {e['smile']['covered']['mean']:.2f} "
                       f"drag {r_all['upper_lip_drag_mm'] or float('nan'):.2f} "
                       f"apply {apply_s * 1e3:.0f} ms", file=sys.stderr)
+    results += rests  # after each layout's methods: the tables take their sizes from the first
     exprs = [s["name"] for s in segs]
     print("\n" + ANCHORS + "\n")
     for lay in layouts:
@@ -221,6 +284,28 @@ def main(argv=None):
                     cells = [f"{r['expressions'][x]['far']['mean']:.2f} / "
                              f"{r['expressions'][x]['far']['max']:.2f}" for x in exprs]
                     print(f"| {r['method']} | " + " | ".join(cells) + " |")
+            if rows[0].get("head_vertices"):
+                print(f"\n### {lay}, noise {noise} mm — the head outside the face region "
+                      f"({rows[0]['head_vertices']} vertices: scalp, back of the head, ears, "
+                      "neck), mean / max mm at each expression's peak\n")
+                print("| method | " + " | ".join(exprs) + " |")
+                print("|---|" + "---|" * len(exprs))
+                for r in rows:
+                    cells = [f"{r['expressions'][x]['head']['mean']:.2f} / "
+                             f"{r['expressions'][x]['head']['max']:.2f}" for x in exprs]
+                    print(f"| {r['method']} | " + " | ".join(cells) + " |")
+    perf_rows = [r for r in results if r.get("performance")]
+    if perf_rows:
+        print("\n### mixed performance preset: covered face mean / p95 (mean over frames), far "
+              "field mean / max (max over frames), mm\n")
+        print("| layout | noise | method | covered | far | head outside the face region |")
+        print("|---|---|---|---|---|---|")
+        for r in perf_rows:
+            c = r["performance"]["covered"]
+            fs = [f"{r['performance'][k]['mean']:.2f} / {r['performance'][k]['max']:.2f}"
+                  if k in r["performance"] else "n/a" for k in ("far", "head")]
+            print(f"| {r['layout']} | {r['noise_mm']} | {r['method']} | {c['mean']:.2f} / "
+                  f"{c['p95']:.2f} | {fs[0]} | {fs[1]} |")
     seams = [r for r in results if r.get("region_seam_step_mm")]
     if seams:
         print("\n### regions: largest step across each region border (mm, relative to plain "

@@ -42,7 +42,7 @@ m = jaxface.synth.to_capture((cp[None] + disp).reshape(-1, 3)).reshape(T, M, 3)
 m[rng.random(m.shape[:2]) < 0.02] = np.nan  # 2 % gaps
 m[0] = jaxface.synth.to_capture(cp)
 take = jaxface.Take(m.astype(np.float32), rig.marker_names, 60.0, "mm")
-rec = jaxface.Reconstructor(mesh, rig)
+rec = jaxface.Reconstructor(mesh, rig, method="rbf")
 out = np.empty((T, mesh.n_vertices, 3), np.float32)
 rec.reconstruct(take, out=out)  # compile
 d = []

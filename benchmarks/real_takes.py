@@ -171,7 +171,15 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--out", default="benchmarks/results")
-    ap.add_argument("--methods", default="rbf,regions,onering,surface")
+    ap.add_argument("--methods", default="rbf,regions,onering,surface",
+                    help="comma-separated; also rbf-far-off, surface-far-off (no far field) and "
+                         "NAME-far-MM (that far field, e.g. surface-far-90)")
+    ap.add_argument("--full-mesh", action="store_true",
+                    help="the whole ICT head (scalp, ears, neck) instead of its face region, with "
+                         "a table of the far field's motion after stabilisation")
+    ap.add_argument("--conditions", default=None,
+                    help="comma-separated subset of: clean, drop 30%%, drop 30%% + neutral, raw "
+                         "drop 30%% + neutral")
     ap.add_argument("--quick", action="store_true", help="JawMoCap only, no gap conditions")
     ap.add_argument("--takes", nargs="+", default=None, metavar="PATH",
                     help="any takes with the AnimFace marker names (default: JawMoCap and "
@@ -191,10 +199,18 @@ def main(argv=None):
     os.makedirs(a.out, exist_ok=True)
     d = np.load(npz)
     nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
+    if a.full_mesh:
+        nv, nf = len(d["neutral"]), len(d["faces"])
     mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
     lm = json.loads((ROOT / "docs" / "examples" / "animface_landmarks.json").read_text())
-    methods = {"rbf": {}, "regions": {"method": "regions"},
-               "onering": {"method": "onering"}, "surface": {"method": "surface"}}
+    methods = {"rbf": {"method": "rbf"}, "regions": {"method": "regions"},
+               "onering": {"method": "onering"}, "surface": {"method": "surface"},
+               "rbf-far-off": {"method": "rbf", "far_field_mm": None},
+               "surface-far-off": {"method": "surface", "far_field_mm": None}}
+    for spec in a.methods.split(","):  # NAME-far-MM: that method with that far field
+        if "-far-" in spec and spec not in methods and spec.split("-far-")[1].isdigit():
+            name, mm = spec.split("-far-")
+            methods[spec] = {"method": name, "far_field_mm": float(mm)}
     methods = {k: v for k, v in methods.items() if k in a.methods.split(",")}
     results = {}
     takes = [pathlib.Path(p) for p in a.takes] if a.takes else [
@@ -228,7 +244,7 @@ def main(argv=None):
                        take.names, take.fps, take.units)
             for key, (R, t, tk) in {"": (st.rotation, st.translation, st.take),
                                     "old_": (Ro, to, old)}.items():
-                P = jaxface.Reconstructor(mesh, rig).reconstruct(tk)
+                P = jaxface.Reconstructor(mesh, rig, method="rbf").reconstruct(tk)
                 hj, vj = jumps(R, t, raw[0], P, lower_face)
                 res[f"{key}head_jump_mm"], res[f"{key}lower_face_jump_mm"] = hj, vj
         conds = {"clean": st.take}
@@ -239,6 +255,10 @@ def main(argv=None):
                 warnings.simplefilter("ignore")
                 conds["raw drop 30% + neutral"] = stabilize(drop(take, 0.30, 2, neutral=True),
                                                             st_names).take
+        if a.conditions:
+            conds = {k: v for k, v in conds.items() if k in a.conditions.split(",")}
+        if a.full_mesh:
+            res["far_motion"] = far_motion(mesh, rig, st.take, methods)
         for mname, kw in methods.items():
             res["methods"][mname] = {}
             for cname, t in conds.items():
@@ -252,7 +272,7 @@ def main(argv=None):
                 print(f"  {take_name} {mname:8s} {cname:20s} LOO mean {mean:.2f} mm, p95 "
                       f"{p95:.2f} mm ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
         results[take_name] = res
-        if take_name == "JawMoCap":
+        if take_name == "JawMoCap" and not (a.full_mesh and a.pictures is None):
             pictures(mesh, rig, st, a.pictures or a.out)
     if not a.quick and not a.pictures_only:
         results["synthetic head motion"] = synthetic_head_check(shared)
@@ -275,6 +295,17 @@ def main(argv=None):
               f"| {r['stab_rms_mm']:.3f} | {r['raw_marker_jump_mm']:.2f} | "
               f"{f(r.get('head_jump_mm'))}, {f(r.get('old_head_jump_mm'))} | "
               f"{f(r.get('lower_face_jump_mm'))}, {f(r.get('old_lower_face_jump_mm'))} |")
+    fm = {k: v["far_motion"] for k, v in takes_r.items() if "far_motion" in v}
+    if fm:
+        print("\n| take | method | far (> 30 mm) max / mean of frame max (mm) | back of head | "
+              "crown | stab. RMS (mm) |")
+        print("|---|---|---|---|---|---|")
+        for tn, per in fm.items():
+            for mn, v in per.items():
+                cells = [f"{v[p]['max_mm']:.2f} / {v[p]['mean_frame_max_mm']:.2f}"
+                         for p in ("far", "back", "crown")]
+                print(f"| {tn} | {mn} | " + " | ".join(cells) +
+                      f" | {takes_r[tn]['stab_rms_mm']:.3f} |")
     if "synthetic head motion" in results:
         print("\n| synthetic, 3 deg / 10 mm head motion | residual rotation mean / max (deg) | "
               "residual translation mean / max (mm) |")
@@ -283,6 +314,33 @@ def main(argv=None):
             print(f"| {k} | {v['residual_deg_mean']:.3f} / {v['residual_deg_max']:.3f} | "
                   f"{v['residual_mm_mean']:.3f} / {v['residual_mm_max']:.3f} |")
     return 0
+
+def far_motion(mesh, rig, take, methods):
+    """How far the parts of the head that carry no marker move in the stabilised take, per
+    method (mm): vertices > 30 mm from every marker, the back of the head (the rear quarter of
+    the head's depth) and the crown (the top tenth of its height); max over the take and the
+    mean of each frame's max."""
+    from jaxface.metrics import covered_mask
+
+    X = mesh.vertices
+    out = {}
+    for mname, kw in methods.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rec = jaxface.Reconstructor(mesh, rig, **kw)
+            P = rec.reconstruct(take)
+        far = ~covered_mask(X, rec.control_points, 30.0, "cm")
+        z, y = X[:, 2], X[:, 1]
+        parts = {"far": far, "back": z < z.min() + 0.25 * np.ptp(z),
+                 "crown": y > y.max() - 0.10 * np.ptp(y)}
+        out[mname] = {}
+        for pn, sel in parts.items():
+            mv = np.linalg.norm(P[:, sel] - X[sel], axis=-1) * 10.0
+            out[mname][pn] = {"max_mm": float(mv.max()),
+                              "mean_frame_max_mm": float(mv.max(1).mean()),
+                              "vertices": int(sel.sum())}
+    return out
+
 
 def pictures(mesh, rig, st, out):
     """The README's pictures: the take's motion peaks with displacement maps and markers, a

@@ -119,7 +119,7 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     flops = 2.0 * V * M * 3 * T
     rows = {}
     t0 = time.perf_counter()
-    rec = jaxface.Reconstructor(mesh, rig)
+    rec = jaxface.Reconstructor(mesh, rig, method="rbf")
     build = time.perf_counter() - t0
     # mesh-space control-point motion for the baselines: the cross map in float64
     pt = rec.prepare(take)
@@ -176,7 +176,7 @@ def bench_size(V_target, T, peak, quick, tmpdir):
     compile_d3 = max(0.0, compile_d3 - rows["d3_jaxface_device_buffer"])
     err_d3 = float(np.abs(np.asarray(box[0]) - outd).max())
     # the pure-XLA apply (the path without the native kernel) as a named baseline
-    xla = jaxface.Reconstructor(mesh, rig, native=False)
+    xla = jaxface.Reconstructor(mesh, rig, method="rbf", native=False)
     xla.reconstruct(take, out=outd)
     xbox = [xla.reconstruct_device(take)]
 
@@ -253,7 +253,7 @@ def stream_child(V_target, T, tmpdir, pairs):
     import jaxface
 
     mesh, rig, take = scene(V_target, T)
-    rec = jaxface.Reconstructor(mesh, rig)
+    rec = jaxface.Reconstructor(mesh, rig, method="rbf")
     rec.reconstruct(take.frames(0, 64))  # compile
     base = rss_mb()
     r = stream_pairs(rec, take, mesh.n_vertices, T, tmpdir, pairs)
