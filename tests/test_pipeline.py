@@ -113,11 +113,13 @@ def _reference_f64(demo, rec, take):
     coef = cm.solve(C)
     g = np.stack([cm.evaluate(a, coef) for a in A])
     W = build_rbf(C, "linear").operator(demo.mesh.vertices)
-    # the far field, computed here from its definition: rows faded by a raised cosine of the
-    # distance to the nearest control point, from 30 to 60 mm (3 to 6 cm), zero beyond
+    # the far field from its public pieces: rows faded by a raised cosine of the distance to
+    # the nearest control point from 30 to 60 mm (3 to 6 cm), smoothed over the mesh
+    from jaxface.farfield import falloff, smooth_fade
+
     d = np.sqrt(((demo.mesh.vertices[:, None] - C[None]) ** 2).sum(-1)).min(1)
-    t = np.clip((d - 3.0) / 3.0, 0.0, 1.0)
-    W = W * (0.5 * (1.0 + np.cos(np.pi * t)))[:, None]
+    assert (d > 3.0).any()  # the demo face has vertices in the fall-off
+    W = W * smooth_fade(demo.mesh, falloff(d, 3.0, 6.0), d, 6.0)[:, None]
     return demo.mesh.vertices[None] + np.einsum("vm,tmk->tvk", W, g - g[0:1])
 
 
