@@ -127,7 +127,7 @@ def test_readme_has_the_walkthrough():
     assert got[0][0] == "Walkthrough" and got[0][2].startswith("source .venv/bin/activate\n")
     langs = {lang for _, lang, _ in got}
     assert langs <= {"bash", "python", "toml"}, langs
-    assert "jaxface demo -o demo/demo.h5 --out-dir demo" in got[0][2]
+    assert "jaxface demo -o demo/rbf.h5 --out-dir demo --method rbf" in got[0][2]
 
 
 def test_readme_blocks_run_as_written(checkout):
