@@ -84,6 +84,17 @@ def methods(layout_regions, names):
     }
 
 
+def mask_table(rows, exprs, mask, title):
+    """A markdown table of one vertex set's mean / max error at each expression's peak."""
+    print(f"\n### {title}, mean / max mm at each expression's peak\n")
+    print("| method | " + " | ".join(exprs) + " |")
+    print("|---|" + "---|" * len(exprs))
+    for r in rows:
+        cells = [f"{r['expressions'][x][mask]['mean']:.2f} / "
+                 f"{r['expressions'][x][mask]['max']:.2f}" for x in exprs]
+        print(f"| {r['method']} | " + " | ".join(cells) + " |")
+
+
 def rest_row(mesh, rig, truth, segs, lay, far_mm, head, truth_p=None):
     """The rest mesh held still on every frame, as a method: its error is the truth's own
     motion, what a far field that never moves leaves wherever the face really moves."""
@@ -275,25 +286,13 @@ def main(argv=None):
                       f"{f(g['mean'] if g else None)} | {st:.2f} | "
                       f"{f(r['apply_vs_rbf'])}x |")
             if rows[0]["far_vertices"]:
-                print(f"\n### {lay}, noise {noise} mm — far field ({rows[0]['far_vertices']} "
-                      f"vertices > {a.far_mm:g} mm from every marker), mean / max mm at each "
-                      "expression's peak\n")
-                print("| method | " + " | ".join(exprs) + " |")
-                print("|---|" + "---|" * len(exprs))
-                for r in rows:
-                    cells = [f"{r['expressions'][x]['far']['mean']:.2f} / "
-                             f"{r['expressions'][x]['far']['max']:.2f}" for x in exprs]
-                    print(f"| {r['method']} | " + " | ".join(cells) + " |")
+                mask_table(rows, exprs, "far", f"{lay}, noise {noise} mm — far field "
+                           f"({rows[0]['far_vertices']} vertices > {a.far_mm:g} mm from every "
+                           "marker)")
             if rows[0].get("head_vertices"):
-                print(f"\n### {lay}, noise {noise} mm — the head outside the face region "
-                      f"({rows[0]['head_vertices']} vertices: scalp, back of the head, ears, "
-                      "neck), mean / max mm at each expression's peak\n")
-                print("| method | " + " | ".join(exprs) + " |")
-                print("|---|" + "---|" * len(exprs))
-                for r in rows:
-                    cells = [f"{r['expressions'][x]['head']['mean']:.2f} / "
-                             f"{r['expressions'][x]['head']['max']:.2f}" for x in exprs]
-                    print(f"| {r['method']} | " + " | ".join(cells) + " |")
+                mask_table(rows, exprs, "head", f"{lay}, noise {noise} mm — the head outside "
+                           f"the face region ({rows[0]['head_vertices']} vertices: scalp, back "
+                           "of the head, ears, neck)")
     perf_rows = [r for r in results if r.get("performance")]
     if perf_rows:
         print("\n### mixed performance preset: covered face mean / p95 (mean over frames), far "

@@ -61,20 +61,26 @@ def smooth_fade(mesh, fade, dist, rf: float, k: int | None = None) -> np.ndarray
         h = float(np.median(np.linalg.norm(mesh.vertices[A0.row] - mesh.vertices[A0.col],
                                            axis=1))) if A0.nnz else 0.0
         k = int(min(50, (FADE_SMOOTHING * rf / h) ** 2)) if h > 0 else 0
-    A = sp.lil_matrix(sp.csr_matrix(mesh.adjacency, dtype=np.float64))
-    # a border vertex averages along its border only: its ring lies on one side of it, and
-    # averaging over that side pulls each border vertex by how its ring happens to lie
-    for loop in mesh.boundary_loops:
-        if len(loop) < 3:
-            continue
-        for i, a, b in zip(loop, np.roll(loop, 1), np.roll(loop, -1), strict=True):
-            A.rows[i], A.data[i] = sorted([int(a), int(b)]), [1.0, 1.0]
-    A = sp.csr_matrix(A)
-    deg = np.asarray(A.sum(1)).ravel()
-    A = sp.diags(np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)) @ A
-    iso = deg == 0
     f = np.asarray(fade, np.float64).copy()
     one, zero = dist <= rf / 4, dist > rf
+    f[one], f[zero] = 1.0, 0.0
+    if k <= 0:
+        return f
+    # a border vertex averages along its border only: its ring lies on one side of it, and
+    # averaging over that side pulls each border vertex by how its ring happens to lie
+    loops = [lp for lp in mesh.boundary_loops if len(lp) >= 3]
+    on_border = np.zeros(mesh.n_vertices, bool)
+    rows, cols = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for lp in loops:
+        on_border[lp] = True
+        rows += [lp, lp]
+        cols += [np.roll(lp, 1), np.roll(lp, -1)]
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    A = (sp.diags((~on_border).astype(np.float64)) @ sp.csr_matrix(mesh.adjacency, dtype=np.float64)
+         + sp.csr_matrix((np.ones(r.size), (r, c)), shape=mesh.adjacency.shape))
+    deg = np.asarray(A.sum(1)).ravel()
+    A = sp.csr_matrix(sp.diags(np.where(deg > 0, 1.0 / np.maximum(deg, 1), 0.0)) @ A)
+    iso = deg == 0
     for _ in range(int(k)):  # averaged with the ends held: no step where they begin
         f = np.where(iso, f, A @ f)
         f[one], f[zero] = 1.0, 0.0
@@ -131,6 +137,17 @@ def follow_rows(vertices, control_points, idx, names) -> np.ndarray:
     return rows
 
 
+def check_far_mm(far_mm) -> float | None:
+    """``far_field_mm`` checked: a positive finite distance in mm (a float), or None."""
+    if far_mm is None:
+        return None
+    if (isinstance(far_mm, bool) or not isinstance(far_mm, int | float | np.integer | np.floating)
+            or not 0 < float(far_mm) < np.inf):
+        raise JaxfaceError(f"far_field_mm: expected a positive distance in mm, 'auto' or None "
+                           f"(no hold), got {far_mm!r}")
+    return float(far_mm)
+
+
 def plan(mesh, rig, control_points, far_mm: float | None = 60.0,
          warn_free: bool = True) -> FarField:
     """Build the :class:`FarField` of a mesh and a resolved rig."""
@@ -138,9 +155,7 @@ def plan(mesh, rig, control_points, far_mm: float | None = 60.0,
 
     from .units import scale_factor
 
-    if far_mm is not None and not (np.isfinite(float(far_mm)) and float(far_mm) > 0):
-        raise JaxfaceError(f"far_field_mm: expected a positive distance in mm or None (no "
-                           f"hold), got {far_mm!r}")
+    far_mm = check_far_mm(far_mm)
     V, M = mesh.n_vertices, rig.n_markers
     X = mesh.vertices
     dist = marker_distance(X, control_points)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import JaxfaceError
+from .farfield import check_far_mm, plan
 from .kernels import get_kernel
 from .mesh import Mesh
 from .methods import BuildContext, MethodOperator, build_method
@@ -82,11 +83,7 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = DEFAULT_METHOD, kernel: s
             raise JaxfaceError(f"far_field_mm: expected a positive distance in mm, 'auto' or "
                                f"None (no hold), got {far_field_mm!r}")
         far_field_mm = far_field_default(method)
-    if far_field_mm is not None and (isinstance(far_field_mm, bool) or not isinstance(
-            far_field_mm, int | float | np.integer | np.floating)
-            or not 0 < float(far_field_mm) < np.inf):
-        raise JaxfaceError(f"far_field_mm: expected a positive distance in mm, 'auto' or None "
-                           f"(no hold), got {far_field_mm!r}")
+    far_field_mm = check_far_mm(far_field_mm)
     t0 = time.perf_counter()
     rig = rig.resolve(mesh.faces)
     rig.check_mesh(mesh.n_vertices)
@@ -99,7 +96,7 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = DEFAULT_METHOD, kernel: s
                   cross_kernel=cross_kernel, cross_epsilon=cross_epsilon,
                   cross_smoothing=float(cross_smoothing), neutral_frame=int(neutral_frame),
                   calibrate=bool(calibrate),
-                  far_field_mm=None if far_field_mm is None else float(far_field_mm),
+                  far_field_mm=far_field_mm,
                   **method_options)
     control_points = rig.control_points(mesh.vertices)
     adjacency = mesh.adjacency  # one-ring CSR, built once (used by the methods)
@@ -107,8 +104,6 @@ def build_operator(mesh: Mesh, rig: Rig, method: str = DEFAULT_METHOD, kernel: s
                     degree=degree, labels=rig.marker_names, what="deformation RBF")
     if cross_map and get_kernel(cross_kernel).needs_epsilon and cross_epsilon is None:
         raise JaxfaceError(f"cross_epsilon: kernel {cross_kernel!r} needs a shape parameter")
-    from .farfield import plan
-
     far = plan(mesh, rig, control_points, far_field_mm)
     ctx = BuildContext(mesh, rig, control_points, rbf, kernel,
                        dict(epsilon=epsilon, smoothing=smoothing, degree=degree), far)

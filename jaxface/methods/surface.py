@@ -104,19 +104,20 @@ def constrained_minimiser(Q, B, n_markers: int, fixed=None, targets=None) -> np.
     others hold their combination of unknowns at zero) and ``u[fixed] = targets d``
     (``targets`` (len(fixed), n_markers), zero when None). The fixed unknowns are
     eliminated, so one sparse KKT factorisation of the free part is solved for every marker
-    column at once. ``u`` may
-    carry auxiliary unknowns after the vertex values; the caller keeps the rows it needs."""
+    column at once. ``u`` may carry auxiliary unknowns after the vertex values; the caller
+    keeps the rows it needs."""
     n = Q.shape[0]
     fixed = np.zeros(0, np.int64) if fixed is None else np.asarray(fixed, np.int64)
     T = np.zeros((fixed.size, n_markers)) if targets is None else np.asarray(targets)
     keep = np.ones(n, bool)
     keep[fixed] = False
     free = np.nonzero(keep)[0]
-    Q = sp.csr_matrix(Q)
+    Q, B = sp.csr_matrix(Q), sp.csr_matrix(B)
     q = abs(Q).max()  # scale the energy so the KKT blocks are balanced
-    Qff = Q[free][:, free]
-    Bf = sp.csr_matrix(B)[:, free]
-    if abs(sp.csr_matrix(B)[:, fixed]).sum() > 0:  # pragma: no cover - the caller refuses it
+    Qr = Q[free]  # the free rows: their free block is the energy, the rest couples the fixed
+    Qff = Qr[:, free]
+    Bf = B[:, free]
+    if abs(B[:, fixed]).sum() > 0:  # pragma: no cover - the caller refuses it
         raise JaxfaceError("method 'surface': a marker lies on a held vertex")
     K = sp.bmat([[Qff / q, Bf.T], [Bf, None]], format="csc")
     try:
@@ -127,7 +128,7 @@ def constrained_minimiser(Q, B, n_markers: int, fixed=None, targets=None) -> np.
     rhs = np.zeros((nf + Bf.shape[0], n_markers))
     rhs[nf + np.arange(n_markers), np.arange(n_markers)] = 1.0
     if fixed.size and np.any(T):
-        rhs[:nf] = -(Q[free][:, fixed] @ T) / q
+        rhs[:nf] = -(Qr[:, fixed] @ T) / q
     W = np.empty((n, n_markers))
     W[free] = lu.solve(rhs)[:nf]
     W[fixed] = T
