@@ -45,6 +45,10 @@ class BlendshapeModel:
     deltas: np.ndarray  # (K, V, 3) float32
     names: tuple[str, ...]
     units: str = "cm"
+    #: (K, 2) weight bounds of each shape (None: [0, 1])
+    ranges: np.ndarray | None = None
+    #: where it was read from (for messages and the result's params)
+    source: str = ""
 
     def __post_init__(self):
         d = np.asarray(self.deltas, np.float32)
@@ -54,14 +58,38 @@ class BlendshapeModel:
             )
         if len(self.names) != d.shape[0]:
             raise JaxfaceError(f"names: expected {d.shape[0]} names, got {len(self.names)}")
+        names = tuple(str(n) for n in self.names)
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise JaxfaceError(f"names: duplicate shape names {dup}")
+        if not np.isfinite(d).all():
+            raise JaxfaceError("deltas: expected finite numbers, got NaN or inf")
+        if self.ranges is not None:
+            r = np.asarray(self.ranges, np.float64)
+            if r.shape != (d.shape[0], 2) or not np.isfinite(r).all() or (r[:, 0] > r[:, 1]).any():
+                raise JaxfaceError(f"ranges: expected ({d.shape[0]}, 2) finite [lo, hi] with "
+                                   f"lo <= hi, got {r.shape}")
+            object.__setattr__(self, "ranges", r)
         object.__setattr__(self, "deltas", d)
-        object.__setattr__(self, "names", tuple(str(n) for n in self.names))
+        object.__setattr__(self, "names", names)
 
     def index(self, name: str) -> int:
         try:
             return self.names.index(name)
         except ValueError:
             raise JaxfaceError(f"blendshapes: no shape named {name!r}") from None
+
+    def subset(self, names) -> BlendshapeModel:
+        """The model with only ``names`` (in that order)."""
+        idx = [self.index(n) for n in names]
+        return BlendshapeModel(self.mesh, self.deltas[idx], tuple(self.names[i] for i in idx),
+                               self.units, None if self.ranges is None else self.ranges[idx],
+                               self.source)
+
+    def without(self, names) -> BlendshapeModel:
+        """The model less ``names`` (names it does not have are ignored)."""
+        drop = set(names)
+        return self.subset([n for n in self.names if n not in drop])
 
     def frames(self, weights: np.ndarray, start: int = 0, stop: int | None = None):
         """Dense vertices (n, V, 3) float32 for weight rows [start, stop) of (T, K) weights."""
@@ -71,14 +99,29 @@ class BlendshapeModel:
         return (X.reshape(1, -1) + w @ flat).reshape(w.shape[0], -1, 3)
 
 
-def load_blendshapes(path: str | os.PathLike, *, full_mesh: bool = False) -> BlendshapeModel:
-    """Read an ICT-style ``.npz`` (neutral, deltas, names, faces; optional face region sizes),
-    or ``"demo"`` for the procedural face with its four expressions as linear shapes."""
+def load_blendshapes(path: str | os.PathLike, *, full_mesh: bool | None = False,
+                     n_vertices: int | None = None) -> BlendshapeModel:
+    """Read a blendshape model: an ICT-style ``.npz`` (neutral, deltas, names, faces; optional
+    face region sizes and ``ranges`` (K, 2)), a glTF 2.0 character (``.glb``/``.gltf``) with
+    named morph targets (:func:`jaxface.io.gltf.read_morph_targets`), or ``"demo"`` for the
+    procedural face with its four expressions as linear shapes.
+
+    ``n_vertices``: the vertex count of the mesh the model must fit (an ICT npz then picks its
+    face region or its whole head to match)."""
     if str(path) == "demo":
         return demo_blendshapes()
     path = os.fspath(path)
     if not os.path.exists(path):
         raise JaxfaceError(f"blendshapes: file not found: {path}")
+    if path.lower().endswith((".glb", ".gltf")):
+        from .io.gltf import read_morph_targets
+
+        mesh, deltas, names, units, ranges = read_morph_targets(path)
+        model = BlendshapeModel(mesh, deltas, names, units, ranges, path)
+        if n_vertices is not None and n_vertices != mesh.n_vertices:
+            raise JaxfaceError(f"blendshapes: {path} has {mesh.n_vertices} vertices, the mesh "
+                               f"{n_vertices}")
+        return model
     try:
         d = np.load(path, allow_pickle=False)
         neutral, deltas, names, faces = d["neutral"], d["deltas"], d["names"], d["faces"]
@@ -87,10 +130,22 @@ def load_blendshapes(path: str | os.PathLike, *, full_mesh: bool = False) -> Ble
             f"blendshapes: {path} is not an .npz with neutral, deltas, names, faces ({exc})"
         ) from None
     nv, nf = neutral.shape[0], faces.shape[0]
-    if not full_mesh and "face_region_nverts" in d:
+    region = ("face_region_nverts" in d and "face_region_nfaces" in d)
+    if n_vertices is not None:
+        if n_vertices == nv:
+            pass
+        elif region and n_vertices == int(d["face_region_nverts"]):
+            nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
+        else:
+            sub = f" (its face region {int(d['face_region_nverts'])})" if region else ""
+            raise JaxfaceError(f"blendshapes: {path} has {nv} vertices{sub}, the mesh "
+                               f"{n_vertices}: the model must be of the rig's mesh")
+    elif not full_mesh and region:
         nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
     units = str(d["units"]) if "units" in d else "cm"
-    return BlendshapeModel(Mesh(neutral[:nv], faces[:nf]), deltas[:, :nv], tuple(names), units)
+    ranges = d["ranges"] if "ranges" in d else None
+    return BlendshapeModel(Mesh(neutral[:nv], faces[:nf]), deltas[:, :nv], tuple(names), units,
+                           ranges, path)
 
 
 def demo_blendshapes() -> BlendshapeModel:
