@@ -144,6 +144,30 @@ def _take_args(p, what="take"):
                         "without a Time column); where it has one, it is replaced (with a note)")
 
 
+def _preprocess_args(p):
+    g = p.add_argument_group("preprocessing")
+    g.add_argument("--frames", default=None, metavar="START:END",
+                   help="reconstruct frames [START, END) of the file, counted from 0 (leading "
+                        "and trailing frames with every marker missing are trimmed in any case)")
+    g.add_argument("--stabilize", default=None, metavar="auto|auto:all|rig|NAME,NAME,...",
+                   help="remove rigid head motion fitted to these markers (auto: the most rigid "
+                        "subset, jaw, chin, lip and cheek markers left out; auto:all: any "
+                        "marker; rig: the rig's 'stabilize' list)")
+    g.add_argument("--stabilize-smooth", type=POS_FLOAT, default=None, metavar="HZ",
+                   help="low-pass the fitted head motion at this cutoff (zero-phase)")
+    g.add_argument("--keep-head-motion", action="store_true",
+                   help="re-apply the removed head motion to the output mesh")
+    g.add_argument("--fill", choices=["linear", "cubic", "rigid"], default=None,
+                   help="fill gaps before reconstruction (default: gaps are filled per frame "
+                        "from the markers present)")
+    g.add_argument("--max-gap", type=POS_FLOAT, default=None, metavar="SECONDS",
+                   help="longest gap --fill fills (default: any)")
+    g.add_argument("--filter-hz", type=POS_FLOAT, default=None, metavar="HZ",
+                   help="zero-phase Butterworth low-pass cutoff (gaps respected)")
+    g.add_argument("--spike-speed", type=POS_FLOAT, default=None, metavar="UNITS_PER_S",
+                   help="samples reached and left faster than this become gaps")
+
+
 class _Formatter(argparse.RawDescriptionHelpFormatter):
     def __init__(self, prog):
         super().__init__(prog, max_help_position=30, width=min(100, _columns()))
@@ -189,32 +213,81 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", required=True, help="rig JSON file (markers and their mesh vertices)")
     p.add_argument("-o", "--output", required=True, help="result file (.h5)")
     _take_args(p)
-    g = p.add_argument_group("preprocessing")
-    g.add_argument("--frames", default=None, metavar="START:END",
-                   help="reconstruct frames [START, END) of the file, counted from 0 (leading "
-                        "and trailing frames with every marker missing are trimmed in any case)")
-    g.add_argument("--stabilize", default=None, metavar="auto|auto:all|rig|NAME,NAME,...",
-                   help="remove rigid head motion fitted to these markers (auto: the most rigid "
-                        "subset, jaw, chin, lip and cheek markers left out; auto:all: any "
-                        "marker; rig: the rig's 'stabilize' list)")
-    g.add_argument("--stabilize-smooth", type=POS_FLOAT, default=None, metavar="HZ",
-                   help="low-pass the fitted head motion at this cutoff (zero-phase)")
-    g.add_argument("--keep-head-motion", action="store_true",
-                   help="re-apply the removed head motion to the output mesh")
-    g.add_argument("--fill", choices=["linear", "cubic", "rigid"], default=None,
-                   help="fill gaps before reconstruction (default: gaps are filled per frame "
-                        "from the markers present)")
-    g.add_argument("--max-gap", type=POS_FLOAT, default=None, metavar="SECONDS",
-                   help="longest gap --fill fills (default: any)")
-    g.add_argument("--filter-hz", type=POS_FLOAT, default=None, metavar="HZ",
-                   help="zero-phase Butterworth low-pass cutoff (gaps respected)")
-    g.add_argument("--spike-speed", type=POS_FLOAT, default=None, metavar="UNITS_PER_S",
-                   help="samples reached and left faster than this become gaps")
+    _preprocess_args(p)
     _add_rbf_args(p)
     p.add_argument("-v", "--verbose", action="store_true",
                    help="print the time of each phase: read, preprocess, build, compile, "
                         "apply, write")
     p.set_defaults(func="reconstruct")
+
+    p = _sub(sub, "solve", "solve a take to the weights of a blendshape model, streamed to HDF5",
+             "jaxface solve take.trc --blendshapes ict_face.npz --rig rig.json -o solve.h5 "
+             "--stabilize auto\n"
+             "jaxface solve take.trc --blendshapes character.glb --rig rig.json -o solve.h5 "
+             "--curves curves.csv --names arkit")
+    p.add_argument("take", help=f"take file ({take_extensions()})")
+    p.add_argument("--blendshapes", required=True,
+                   help="the model: ICT-FaceKit-style .npz, a glTF/GLB character with named "
+                        "morph targets, or 'demo'")
+    p.add_argument("--rig", required=True, help="rig JSON file (markers on the model's mesh)")
+    p.add_argument("--mesh", default=None,
+                   help="the rig's mesh, if not the model's own (same vertices; an ICT .npz "
+                        "then uses its face region or whole head to match)")
+    p.add_argument("--full-mesh", action="store_true",
+                   help="an ICT .npz without --mesh: every vertex, not only its face region")
+    p.add_argument("-o", "--output", required=True, help="result file (.h5): dense frames and "
+                                                          "the weights under /solve")
+    p.add_argument("--curves", default=None, metavar="CSV",
+                   help="also write the weight curves: frame, time and one column per shape")
+    p.add_argument("--names", choices=["model", "arkit"], default="model",
+                   help="the curves' columns: the model's names (default) or Apple ARKit's 52 "
+                        "(the model's shapes mapped to them; absent ones reported)")
+    _take_args(p)
+    _preprocess_args(p)
+    g = p.add_argument_group("solve")
+    g.add_argument("--residual", default="surface", metavar="METHOD|none",
+                   choices=[*METHODS, "none"],
+                   help="add this method's interpolation of what the model leaves at the "
+                        "markers (default surface: the markers are met); none: the model alone "
+                        "(neutral + B w)")
+    g.add_argument("--smooth", type=NONNEG_FLOAT, default=None,
+                   help="temporal smoothness weight (mm^2 per (unit weight per frame)^2 at 60 "
+                        "fps; default 2; 0: off)")
+    g.add_argument("--sparsity", type=NONNEG_FLOAT, default=None,
+                   help="L1 weight on the weights (mm^2 per unit weight; default 0.5)")
+    g.add_argument("--range", action="append", default=[], metavar="NAME=LO:HI",
+                   help="a shape's weight bounds (default [0, 1]; also the model's ranges and "
+                        "the rig's shape_ranges); repeat for more shapes")
+    g.add_argument("--solver-iterations", type=POS_INT, default=None,
+                   help="ADMM iterations (default 100)")
+    g.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
+                   help="neutral frame (default 0; auto: the most complete frame closest to "
+                        "the take's rest shape, reported)")
+    g.add_argument("--no-cross-map", action="store_true",
+                   help="the markers are already in mesh space: skip the cross-mapping RBF")
+    g.add_argument("--far-field", type=_far_arg, default="auto", metavar="MM|auto|off",
+                   help="the residual's far field (see reconstruct --help)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func="solve")
+
+    p = _sub(sub, "retarget", "a solve's weight curves on another character with the same "
+             "shape names",
+             "jaxface retarget solve.h5 --blendshapes character.glb -o character.glb\n"
+             "jaxface retarget solve.h5 --blendshapes other.npz -o other.h5")
+    p.add_argument("result", help="a solve (.h5 from jaxface solve or retarget)")
+    p.add_argument("--blendshapes", required=True,
+                   help="the character: ICT-FaceKit-style .npz or glTF/GLB with named morph "
+                        "targets")
+    p.add_argument("--full-mesh", action="store_true",
+                   help="an ICT .npz: every vertex, not only its face region")
+    p.add_argument("-o", "--output", required=True,
+                   help="dense result (.h5) or the character animated (.glb, .gltf)")
+    p.add_argument("--curves", default=None, metavar="CSV",
+                   help="also write the retargeted curves as CSV")
+    p.add_argument("--names", choices=["model", "arkit"], default="model",
+                   help="the CSV's columns: the character's names (default) or ARKit's 52")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func="retarget")
 
     p = _sub(sub, "demo", "reconstruct the embedded procedural demo take",
              "jaxface demo -o demo.h5 --out-dir demo/")
@@ -371,6 +444,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-frame", type=NONNEG_FLOAT, default=0.0,
                    help="pc2: the start frame written in the header (default 0; Blender's "
                         "Mesh Cache ignores it, scripts/blender_import.py sets the scene)")
+    p.add_argument("--shapes-only", action="store_true",
+                   help="gltf of a solve: the model's named shapes only, without the "
+                        "interpolated residual's targets (what a rig's shape keys carry)")
+    p.add_argument("--names", choices=["model", "arkit"], default="model",
+                   help="curves: columns named as the model's shapes (default) or ARKit's 52")
     p.set_defaults(func="export")
 
     p = _sub(sub, "batch", "reconstruct every take of a manifest (resumable)",
@@ -422,6 +500,9 @@ def writes(a) -> tuple[list, list]:
     cmd = a.cmd if a.cmd != "rig" else "rig_fit"
     outs = {
         "reconstruct": [("--output", g("output"), H5)],
+        "solve": [("--output", g("output"), H5), ("--curves", g("curves"), (".csv",))],
+        "retarget": [("--output", g("output"), (*H5, ".glb", ".gltf")),
+                     ("--curves", g("curves"), (".csv",))],
         "demo": [("--output", g("output"), H5),
                  ("--out-dir", g("out_dir"),
                   ("folder", r"mesh\.obj|rig\.json|take\.trc|truth\.h5"))],
@@ -442,6 +523,8 @@ def writes(a) -> tuple[list, list]:
         ("truth", "truth"), ("compare", "compare"), ("input", "input"), ("layout", "layout"),
         ("blendshapes", "blendshapes"), ("landmarks", "landmarks"), ("manifest", "manifest"),
         ("region mask", "region_mask"), ("curves", "curves"))]
+    if cmd in ("solve", "retarget"):  # --curves is an output there
+        ins = [i for i in ins if i[0] != "curves"]
     if cmd == "rig_fit":
         ins.append(("take", g("take")))
     if cmd == "synth" and g("curves") and str(g("curves")).startswith("preset:"):
@@ -458,7 +541,7 @@ def _export_exts(a):
 
 
 #: the commands that compute (and import JAX); the others read and write files only
-COMPUTES = {"reconstruct", "demo", "regions", "synth", "rig_fit", "batch"}
+COMPUTES = {"reconstruct", "demo", "regions", "synth", "rig_fit", "batch", "solve"}
 
 
 def enable_compile_cache() -> str | None:

@@ -83,6 +83,105 @@ def _reconstruct(a, ph) -> int:
     return 0
 
 
+def load_model_and_mesh(a):
+    """The blendshape model of ``--blendshapes`` on the mesh of ``--mesh`` (when given: the
+    model must have its vertices; the mesh's topology and vertices are used) and the model."""
+    from . import load_mesh
+    from .blendshapes import BlendshapeModel, load_blendshapes
+    from .errors import JaxfaceError
+
+    if a.mesh:
+        mesh = load_mesh(a.mesh)
+        model = load_blendshapes(a.blendshapes, n_vertices=mesh.n_vertices)
+        gap = float(np.abs(mesh.vertices - model.mesh.vertices).max())
+        size = float(np.ptp(mesh.vertices, axis=0).max())
+        if gap > 1e-3 * size:
+            raise JaxfaceError(f"--mesh: its vertices are not the model's neutral (up to "
+                               f"{gap:.3g} apart, {gap / size:.1%} of the mesh); the rig, mesh "
+                               "and model must share one vertex order")
+        model = BlendshapeModel(mesh, model.deltas, model.names, model.units, model.ranges,
+                                model.source)
+    else:
+        model = load_blendshapes(a.blendshapes, full_mesh=getattr(a, "full_mesh", False))
+    return model
+
+
+def cmd_solve(a) -> int:
+    from . import load_rig
+    from .preprocess import preprocess
+    from .solve import ITERATIONS, SMOOTH, SPARSITY, Solver, parse_ranges
+
+    t0 = time.perf_counter()
+    model = load_model_and_mesh(a)
+    rig = load_rig(a.rig, model.mesh)
+    take = read_take_args(a.take, a)
+    take, head, notes, nf, raw = preprocess(
+        take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
+        filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
+        neutral_frame=a.neutral_frame, frames=a.frames, stabilize_smooth_hz=a.stabilize_smooth)
+    for n in notes:
+        print(f"  {n}")
+    residual = None if a.residual == "none" else a.residual
+    if head is None and residual is not None and a.far_field is not None:
+        note = _head_motion_note(take, nf)
+        if note:
+            print(f"  {note}")
+    solver = Solver(model, rig, residual=residual, ranges=parse_ranges(a.range),
+                    smooth=SMOOTH if a.smooth is None else a.smooth,
+                    sparsity=SPARSITY if a.sparsity is None else a.sparsity,
+                    iterations=a.solver_iterations or ITERATIONS, neutral_frame=nf,
+                    far_field_mm=a.far_field, cross_map=not a.no_cross_map)
+    t1 = time.perf_counter()
+    sol = solver.solve_to_h5(take, a.output, progress=not a.no_progress, head=head, raw=raw,
+                             extra_attrs={"build_seconds": t1 - t0,
+                                          "notes": json.dumps(notes)})
+    t2 = time.perf_counter()
+    w = sol.weights
+    top = np.argsort(-w.max(axis=0))[:4]
+    print(f"{a.output}: {take.n_frames} frames x {model.mesh.n_vertices} vertices, "
+          f"{len(sol.names)} shapes, residual {a.residual}; build {t1 - t0:.2f} s, solve "
+          f"{sol.seconds:.2f} s, in all {t2 - t1:.2f} s ({take.n_frames / max(t2 - t1, 1e-9):.0f}"
+          f" frames/s)")
+    print(f"  markers from the weights: {np.mean(sol.marker_rms):.2f} mm RMS (mean over "
+          f"frames), largest weights " + ", ".join(f"{sol.names[k]} {w[:, k].max():.2f}"
+                                                   for k in top))
+    if a.curves:
+        _write_curves(a.curves, w, sol.names, take.fps, a.names)
+    return 0
+
+
+def _write_curves(path, w, names, fps, convention):
+    from .io.curves import write_curves
+
+    info = write_curves(path, w, names, fps, convention)
+    line = f"{path}: {info['frames']} frames x {info['columns']} curves ({convention} names)"
+    if info["missing"]:
+        line += (f"; {len(info['missing'])} ARKit shape(s) the model lacks, written as 0: "
+                 + ", ".join(info["missing"]))
+    if info["unused"]:
+        line += ("; model shape(s) without an ARKit name, left out: "
+                 + ", ".join(info["unused"]))
+    print(line)
+
+
+def cmd_retarget(a) -> int:
+    from .retarget import retarget
+
+    info = retarget(a.result, a.blendshapes, a.output, full_mesh=a.full_mesh,
+                    progress=not a.no_progress)
+    print(f"{a.output}: {info['frames']} frames of {info['shapes']} shapes on "
+          f"{info['vertices']} vertices ({info['matched']} matched by name)")
+    if info["missing"]:
+        print(f"  {len(info['missing'])} shape(s) of the character with no curve in the solve "
+              "(held at 0): " + ", ".join(info["missing"]))
+    if info["unused"]:
+        print(f"  {len(info['unused'])} curve(s) of the solve with no shape on the character "
+              "(dropped): " + ", ".join(info["unused"]))
+    if a.curves:
+        _write_curves(a.curves, info["weights"], info["names"], info["fps"], a.names)
+    return 0
+
+
 def _head_motion_note(take, neutral_frame: int) -> str | None:
     """A note when an unstabilised take's head moves: the far field holds still in the take's
     own frame, so a moving head would leave the scalp and neck behind."""
@@ -361,7 +460,21 @@ def cmd_report(a) -> int:
 def cmd_export(a) -> int:
     from .export import export
 
-    info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame)
+    if a.format == "curves":
+        from .io.h5 import open_result, solve_weights
+
+        with open_result(a.result, animation=False) as r:
+            if "solve/weights" not in r.file:
+                from .errors import JaxfaceError
+
+                raise JaxfaceError(f"--format curves: {a.result} is not a blendshape solve (no "
+                                   "/solve/weights; make one with jaxface solve)")
+            w, names = solve_weights(r.file, r.path)
+            fps = r.fps
+        _write_curves(a.output, w, names, fps, a.names)
+        return 0
+    info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
+                  shapes_only=a.shapes_only)
     extra = ""
     if a.format == "gltf":
         extra = (f"; in metres; {info['targets']} morph targets ({info['basis']} basis), "

@@ -76,6 +76,8 @@ EXPORT_FORMATS = {
              "with a .bin beside it", (".glb", ".gltf")),
     "usd": ("OpenUSD mesh with time-sampled points and normals, its own rate, scale and up "
             "axis (needs usd-core)", (".usd", ".usda", ".usdc")),
+    "curves": ("a solve's weight curves as CSV: frame, time and a column per shape",
+               (".csv",)),
 }
 
 #: picture and movie extensions of ``jaxface render``

@@ -414,12 +414,12 @@ def _dataset(f, key, path, *, ndim=None, last=None, kind="f"):
     return d
 
 
-def _names(f, key, path, n) -> tuple[str, ...]:
+def _names(f, key, path, n, what="markers") -> tuple[str, ...]:
     d = _dataset(f, key, path, ndim=1, kind="any")
     if d.dtype.kind not in "OSU":
         raise FileFormatError(f"{path}: /{key} has dtype {d.dtype}, expected strings")
     if d.shape[0] != n:
-        raise FileFormatError(f"{path}: /{key} holds {d.shape[0]} names for {n} markers")
+        raise FileFormatError(f"{path}: /{key} holds {d.shape[0]} names for {n} {what}")
     out = []
     for v in d[()]:
         try:
@@ -531,6 +531,27 @@ class Result:
         self.close()
 
 
+def solve_weights(f, path) -> tuple[np.ndarray, tuple[str, ...]]:
+    """A solve's weights (T, K) float32 and shape names from ``/solve`` of an open file,
+    checked: (T, K) finite floats, K names; T the frames of /animation/vertices if present."""
+    w = _dataset(f, "solve/weights", path, ndim=2)
+    K = w.shape[1]
+    names = _names(f, "solve/names", path, K, what="shapes")
+    if "animation/vertices" in f and f["animation/vertices"].shape[0] != w.shape[0]:
+        raise FileFormatError(f"{path}: /solve/weights has {w.shape[0]} frames, "
+                              f"/animation/vertices {f['animation/vertices'].shape[0]}")
+    if "solve/deltas" in f:
+        d = _dataset(f, "solve/deltas", path, ndim=3, last=3)
+        V = f["mesh/vertices"].shape[0] if "mesh/vertices" in f else d.shape[1]
+        if d.shape[:2] != (K, V):
+            raise FileFormatError(f"{path}: /solve/deltas has shape {d.shape}, expected "
+                                  f"({K}, {V}, 3)")
+    a = w[()].astype(np.float32)
+    if not np.isfinite(a).all():
+        raise FileFormatError(f"{path}: /solve/weights holds NaN or inf (a damaged result?)")
+    return a, names
+
+
 def finite_frames(block: np.ndarray, frames, where: str):
     """``block`` unchanged, or a :class:`FileFormatError` naming the first of its ``frames``
     (an int: the first frame's number; else one number per row) that holds NaN or inf (a
@@ -602,4 +623,10 @@ def info(path) -> str:
             a = r.attrs
             lines.append(f"  method={a.get('method')} kernel={a.get('kernel')} "
                          f"params={json.dumps(a.get('params', {}), sort_keys=True)}")
+        if "solve/weights" in f:
+            w, names = _checked(f, p, solve_weights, f, p)
+            top = np.argsort(-w.max(axis=0))[:5]
+            lines.append(f"  solve: {w.shape[1]} shapes over {w.shape[0]} frames; largest "
+                         "weights: " + ", ".join(f"{names[k]} {w[:, k].max():.2f}"
+                                                 for k in top))
     return "\n".join(lines)

@@ -45,13 +45,16 @@ def write_overlapped(writer, chunks, depth: int = 4) -> None:
 
 
 def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk_frames=None,
-                 overlapped: bool = False, started: float | None = None) -> str:
+                 overlapped: bool = False, started: float | None = None,
+                 extra: dict | None = None, linear: bool = True) -> str:
     """Write a prepared take's result into a jaxface HDF5 file (layout v1).
 
     ``blocks(motion_out)`` returns the engine's ``(start, view)`` iterator, filling the marker
     motion into ``motion_out``; ``overlapped``: write in a second thread. With ``head`` (a
     stabilisation) the head motion, its residual and the stabilisers are stored under /take,
-    and the mesh-space motion re-applied (``pt.head``) under /animation."""
+    and the mesh-space motion re-applied (``pt.head``) under /animation. ``extra``: more
+    datasets {path: array}; ``linear``: store the operator, the marker motion and the base
+    (``vertices = base + operator @ marker_motion``, plus ``/solve`` for a solve)."""
     from ..timing import phase
     from ..units import scale_factor
     from .h5 import ResultWriter
@@ -60,7 +63,8 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
     rig = op.rig
     # the rig's anchors: the surface point each marker drives is sum_k w_mk P[v_mk]
     extra = {"rig/marker_vertices": np.asarray(rig.marker_vertices, np.int32),
-             "rig/marker_weights": np.asarray(rig.marker_weights, np.float32)}
+             "rig/marker_weights": np.asarray(rig.marker_weights, np.float32),
+             **(extra or {})}
     if head is not None:
         f = scale_factor(head.units, rig.units)
         extra["take/head_rotation"] = np.asarray(head.rotation, np.float32)
@@ -86,7 +90,8 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
         units=rig.units, fps=pt.fps, take=pt.take, control_points=op.control_points,
         attrs=attrs, chunk_frames=chunk_frames, extra=extra,
         # written after the frames: the operator, the marker motion and the base
-        extra_bytes=op.W.size * 4 + pt.n_frames * rig.n_markers * 12 + op.mesh.n_vertices * 12,
+        extra_bytes=(op.W.size * 4 + pt.n_frames * rig.n_markers * 12
+                     + op.mesh.n_vertices * 12) if linear else 0,
     ) as w:
         motion = np.zeros((pt.n_frames, rig.n_markers, 3), np.float32)
         it = blocks(motion)
@@ -99,9 +104,10 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
         # vertices = base + operator @ marker_motion (before any re-applied head motion)
         with phase("write"):
             g = w.f["animation"]
-            g.create_dataset("operator", data=op.W.astype(np.float32))
-            g.create_dataset("marker_motion", data=motion)
-            g.create_dataset("base", data=np.asarray(pt.base, np.float32))
+            if linear:
+                g.create_dataset("operator", data=op.W.astype(np.float32))
+                g.create_dataset("marker_motion", data=motion)
+                g.create_dataset("base", data=np.asarray(pt.base, np.float32))
             w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
             if head is not None:
                 w.f["take"].attrs["stabilizers"] = json.dumps(list(head.markers))
