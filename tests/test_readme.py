@@ -130,6 +130,16 @@ def test_readme_has_the_walkthrough():
     assert "jaxface demo -o demo/rbf.h5 --out-dir demo --method rbf" in got[0][2]
 
 
+def test_ci_runs_the_readme_test_command():
+    """.ci/run ends with exactly the Quick start's test command (and fails on exit 5)."""
+    quick = README.read_text().split("## Quick start", 1)[1].split("## ", 1)[0]
+    cmd = re.findall(r"^(\.venv/bin/python -m pytest[^\n]*)$", quick, re.M)
+    assert len(cmd) == 1, cmd
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert re.search(r"^" + re.escape(cmd[0]) + r"$", ci, re.M), cmd[0]
+    assert '"$rc" -eq 5' in ci
+
+
 def test_readme_blocks_run_as_written(checkout):
     for section, lang, text in blocks():
         if _needs_shared(text):
