@@ -259,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a shape's weight bounds (default [0, 1]; also the model's ranges and "
                         "the rig's shape_ranges); repeat for more shapes")
     g.add_argument("--solver-iterations", type=POS_INT, default=None,
-                   help="ADMM iterations (default 100)")
+                   help="most ADMM iterations (default 1000; the solver stops when converged)")
     g.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
                    help="neutral frame (default 0; auto: the most complete frame closest to "
                         "the take's rest shape, reported)")

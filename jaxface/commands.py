@@ -480,6 +480,9 @@ def cmd_export(a) -> int:
         extra = (f"; in metres; {info['targets']} morph targets ({info['basis']} basis), "
                  f"{info['bytes'] / 1e6:.1f} MB vs {info['pc2_bytes'] / 1e6:.1f} MB as PC2, "
                  f"max error {info['max_abs_error']:.2e} mesh units")
+        if info.get("residual_dropped"):
+            extra += (" (the model's shapes with the solved weights: the dense frames' "
+                      "interpolated residual and gate are left out)")
     elif a.format == "usd":
         extra = f"; {info['metres_per_unit']:g} m per unit, {info['bytes'] / 1e6:.1f} MB"
     print(f"{a.output}: {a.format}, {info['frames']} frames x {info['vertices']} vertices "

@@ -87,7 +87,7 @@ def retarget(result, blendshapes, out, *, full_mesh: bool = False, progress=Fals
     attrs = {"method": "retarget", "kernel": "",
              "params": {"source": os.fspath(result), "blendshapes": os.fspath(blendshapes),
                         "matched": matched, "missing": missing, "unused": unused}}
-    bar = progress_bar(progress, T)
+    bar = progress_bar(progress, T, "retarget")
     with ResultWriter(o, rest_vertices=model.mesh.vertices, faces=model.mesh.faces,
                       n_frames=T, units=model.units, fps=fps, attrs=attrs, extra=extra) as wr:
         for s in range(0, T, chunk):

@@ -57,12 +57,14 @@ from .take import Take
 SMOOTH = 2.0
 SPARSITY = 0.5
 RIDGE = 1e-4
-ITERATIONS = 100
+#: the solver stops when its residual (weight units) is at most TOL, or after ITERATIONS
+ITERATIONS = 1000
+TOL = 2e-4
 #: over-relaxation of the ADMM updates and the per-shape penalty (times the shape's mean
 #: data curvature)
 ALPHA = 1.6
 RHO = 0.2
-#: a solve whose primal residual (weight units) ends above this warns
+#: a solve whose residual (weight units) ends above this warns
 TOLERANCE = 2e-3
 #: the dense result's trust in the model (mm): the model's correction to the interpolation
 #: is scaled by GATE^2 / (GATE^2 + rms^2) for a frame whose weights miss the markers by rms
@@ -169,7 +171,7 @@ def _smooth_filter(x, sfac):
 
 
 @partial(jax.jit, static_argnames=("iterations", "smooth_on"))
-def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, *,
+def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, tol, *,
                   iterations: int, smooth_on: bool):
     """Weights (T, K) for marker motion ``D`` (T, M, 3) with presence ``present`` (T, M).
 
@@ -177,8 +179,9 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     (padding: False); ``lo``/``hi`` (K,); ``smooth``: the temporal weight (per frame pair);
     ``sparsity``: the L1 weight; ``ridge``: relative; ``gap_rows`` (G,) int: the frames that
     miss a marker (padded with T, an index past the end): the other valid frames share one data
-    term, applied as one GEMM. Returns (weights, residual: the largest of the final primal
-    residual |x - z| and the last step of z, in weight units)."""
+    term, applied as one GEMM. Iterates until the residual (the largest primal residual
+    |x - z| and step of z, in weight units) is at most ``tol``, or ``iterations`` times.
+    Returns (weights, residual, iterations run)."""
     dt = D.dtype
     T = present.shape[0]
     p = (present & valid[:, None]).astype(dt)
@@ -210,24 +213,30 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
         # padding frames have no data term (and no ridge): their step is the identity
         return jnp.where(valid[:, None], x.at[gap_rows].set(xg, mode="drop"), z - u1)
 
-    def body(_, state):
-        z, u1, u2, _step = state
+    ok = valid[:, None]
+
+    def vmax(a):
+        return jnp.max(jnp.where(ok, jnp.abs(a), 0.0))
+
+    def body(state):
+        i, z, u1, u2, _r = state
         x1 = ALPHA * x1_step(z, u1) + (1 - ALPHA) * z
         if smooth_on:
             x2 = ALPHA * _smooth_filter(z - u2, sfac) + (1 - ALPHA) * z
             zn = jnp.clip(_soft((x1 + u1 + x2 + u2) / 2.0, thr), lo[None], hi[None])
-            return zn, u1 + x1 - zn, u2 + x2 - zn, zn - z
+            r = jnp.maximum(jnp.maximum(vmax(x1 - zn), vmax(x2 - zn)), vmax(zn - z))
+            return i + 1, zn, u1 + x1 - zn, u2 + x2 - zn, r
         zn = jnp.clip(_soft(x1 + u1, thr), lo[None], hi[None])
-        return zn, u1 + x1 - zn, u2, zn - z
+        return i + 1, zn, u1 + x1 - zn, u2, jnp.maximum(vmax(x1 - zn), vmax(zn - z))
+
+    def cond(state):
+        return (state[0] < iterations) & (state[4] > tol)
 
     zero = jnp.zeros_like(g)
-    z0 = jnp.clip(x1_step(zero, zero), lo[None], hi[None])  # warm start: each frame alone, clipped
-    z, u1, _u2, step = jax.lax.fori_loop(0, iterations, body, (z0, zero, zero, zero))
-    x1 = x1_step(z, u1)
-    ok = valid[:, None]
-    res = jnp.maximum(jnp.max(jnp.where(ok, jnp.abs(x1 - z), 0.0)),
-                      jnp.max(jnp.where(ok, jnp.abs(step), 0.0)))
-    return z, res
+    z0 = jnp.clip(x1_step(zero, zero), lo[None], hi[None])  # warm start: frames alone, clipped
+    inf = jnp.asarray(jnp.inf, dt)
+    n, z, u1, _u2, r = jax.lax.while_loop(cond, body, (0, z0, zero, zero, inf))
+    return z, r, n
 
 
 @jax.jit
@@ -246,31 +255,6 @@ def pad_frames(T: int, step: int = 256) -> int:
 # ------------------------------------------------------------------------ the dense frames
 
 
-@partial(jax.jit, static_argnames=("kernel", "cross", "residual", "head", "fill"))
-def blend_block(WT, Bflat, base, Bm, cm, fp, A, present, w, R=None, tr=None, *, kernel: str,
-                cross: bool, residual: bool, head: bool, fill: bool = True):
-    """Vertices (S, V, 3) of a block: ``base + B w`` (+ ``W r`` with the residual ``r`` of the
-    present markers, a missing marker's filled from the present ones). Returns (vertices,
-    r (S, M, 3))."""
-    from .engines.jit import _deform, _fill_gaps, _motion
-
-    S, K = w.shape
-    V = base.shape[0]
-    U = (w @ Bflat).reshape(S, V, 3)
-    if residual:
-        D = _motion(cm, fp, A, present, kernel, cross, False)
-        r = jnp.where(present[:, :, None], D - jnp.einsum("mak,tk->tma", Bm, w), 0.0)
-        if fill:  # only blocks that miss a marker
-            r = _fill_gaps(fp, r, present)
-        P = _deform(WT, base, r, None, None) + U
-    else:
-        r = jnp.zeros(A.shape, A.dtype)
-        P = base[None] + U
-    if head:
-        P = jnp.einsum("tvk,tjk->tvj", P, R) + tr[:, None, :]
-    return P, r
-
-
 class Solver:
     """A blendshape model solved from takes of one rig (the :class:`jaxface.Reconstructor` of
     weights).
@@ -284,8 +268,10 @@ class Solver:
         to ``neutral + B w`` (``"surface"``, default; ``"rbf"``, ...), or None for the model
         alone.
     ranges : {name: (lo, hi)} weight bounds (over the model's and the rig's ``shape_ranges``).
-    smooth, sparsity, ridge, iterations : the solve (module docstring); ``smooth`` in mm^2 per
-        (unit weight per frame at 60 fps)^2, ``sparsity`` in mm^2 per unit weight.
+    smooth, sparsity, ridge : the solve (module docstring); ``smooth`` in mm^2 per (unit
+        weight per frame at 60 fps)^2, ``sparsity`` in mm^2 per unit weight.
+    iterations, tol : the solver runs until its residual is at most ``tol`` (weight units), at
+        most ``iterations`` times.
     neutral_frame, far_field_mm, cache_dir, **options : the residual's reconstruction (and the
         cross map), as for :class:`jaxface.Reconstructor`.
     block_bytes : memory budget of one block of dense frames.
@@ -295,6 +281,7 @@ class Solver:
                  ranges: dict | None = None, gate_mm: float | None = GATE_MM,
                  smooth: float = SMOOTH,
                  sparsity: float = SPARSITY, ridge: float = RIDGE, iterations: int = ITERATIONS,
+                 tol: float = TOL,
                  neutral_frame: int = 0, far_field_mm="auto", cache_dir=None,
                  block_bytes: int = 8 << 20, **options):
         from .pipeline import Reconstructor
@@ -332,21 +319,25 @@ class Solver:
         self.smooth, self.sparsity, self.ridge = float(smooth), float(sparsity), float(ridge)
         self.gate_mm = None if gate_mm is None or math.isinf(gate_mm) else float(gate_mm)
         self.iterations = int(iterations)
+        if not (isinstance(tol, int | float) and tol > 0):
+            raise JaxfaceError(f"tol: expected a number > 0, got {tol!r}")
+        self.tol = float(tol)
         from .units import scale_factor
 
         self.mm = scale_factor(model.units, "mm")
         self.Bm = marker_basis(model, self.rig)  # (M, 3, K) model units
         K = len(model.names)
-        V = model.mesh.n_vertices
         self._Bm_mm = jnp.asarray(self.Bm * self.mm, jnp.float32)
-        self._Bm = jnp.asarray(self.Bm, jnp.float32)
-        self._Bflat = jnp.asarray(model.deltas.reshape(K, V * 3), jnp.float32)
+        from .engines.blend import BlendEngine
+
+        self._engine = BlendEngine(self.rec.dev, model.deltas, self.Bm,
+                                   residual=residual is not None, block_bytes=block_bytes)
+        self.block_frames = self._engine.block_frames
         self._lo = jnp.asarray(self.ranges[:, 0], jnp.float32)
         self._hi = jnp.asarray(self.ranges[:, 1], jnp.float32)
-        self.block_frames = int(max(16, min(1024, block_bytes // (V * 12))))
         self.params = {"residual": residual, "gate_mm": self.gate_mm, "smooth": self.smooth,
                        "sparsity": self.sparsity, "ridge": self.ridge,
-                       "iterations": self.iterations, "shapes": K,
+                       "iterations": self.iterations, "tol": self.tol, "shapes": K,
                        "reconstruction": dict(self.rec.params) if residual else None}
 
     @property
@@ -390,10 +381,10 @@ class Solver:
         gap_rows = np.full(pad_frames(gaps.size, 64) if gaps.size else 1, Tp, np.int32)
         gap_rows[: gaps.size] = gaps
         smooth = self.smooth * (pt.fps / 60.0) ** 2
-        w, res = solve_weights(self._Bm_mm, D, present, valid, self._lo, self._hi,
-                               jnp.float32(smooth), jnp.float32(self.sparsity),
-                               jnp.float32(self.ridge), jnp.asarray(gap_rows),
-                               iterations=self.iterations,
+        w, res, n_it = solve_weights(self._Bm_mm, D, present, valid, self._lo, self._hi,
+                                     jnp.float32(smooth), jnp.float32(self.sparsity),
+                                     jnp.float32(self.ridge), jnp.asarray(gap_rows),
+                                     jnp.float32(self.tol), iterations=self.iterations,
                                smooth_on=smooth > 0)
         rms = np.asarray(_marker_rms(self._Bm_mm, D, present, w))[:T]
         w = np.asarray(w)[:T]
@@ -401,53 +392,18 @@ class Solver:
         if not np.isfinite(w).all():
             raise JaxfaceError("solve: the weights are not finite (a degenerate model or take)")
         if res > TOLERANCE:
-            warnings.warn(f"solve: not converged after {self.iterations} iterations (primal "
-                          f"residual {res:.2g} > {TOLERANCE:g}); raise iterations", stacklevel=3)
+            warnings.warn(f"solve: not converged after {int(n_it)} iterations (residual "
+                          f"{res:.2g} > {TOLERANCE:g}); raise iterations", stacklevel=3)
         conf = (np.ones(T, np.float32) if self.gate_mm is None or self.residual is None else
                 (self.gate_mm ** 2 / (self.gate_mm ** 2 + rms.astype(np.float64) ** 2)
                  ).astype(np.float32))
         return Solution(w, self.names, self.ranges.copy(), rms, conf, res,
-                        self.iterations, time.perf_counter() - t0, pt.fps, dict(self.params))
+                        int(n_it), time.perf_counter() - t0, pt.fps, dict(self.params))
 
     # ---------------------------------------------------------------------- dense frames
     def _blocks(self, pt, weights, progress=None, motion_out=None):
-        """Yield (start, vertices (n, V, 3) float32 numpy) block by block; the next block is
-        dispatched before the current one is handed over."""
-        from .engines.blocks import block_inputs, progress_bar
-
-        dev = self.rec.dev
-        T, B = pt.n_frames, min(self.block_frames, max(pt.n_frames, 1))
-        head = pt.head is not None
-        Wfull = np.zeros((B, len(self.names)), np.float32)
-
-        def dispatch(s):
-            n = min(B, T - s)
-            A, pres, R, tr = block_inputs(pt, s, n, B)
-            w = Wfull.copy()
-            w[:n] = weights[s : s + n]
-            return n, blend_block(dev.W, self._Bflat, pt.base, self._Bm, pt.cm, dev.fill,
-                                  jnp.asarray(A), jnp.asarray(pres), jnp.asarray(w),
-                                  None if R is None else jnp.asarray(R),
-                                  None if tr is None else jnp.asarray(tr),
-                                  kernel=dev.cross_kernel, cross=dev.cross_map,
-                                  residual=self.residual is not None, head=head,
-                                  fill=not pres.all())
-
-        bar = progress_bar(progress, T)
-        starts = list(range(0, T, B))
-        nxt = dispatch(starts[0]) if starts else None
-        try:
-            for i, s in enumerate(starts):
-                n, (P, r) = nxt
-                nxt = dispatch(starts[i + 1]) if i + 1 < len(starts) else None
-                if motion_out is not None:
-                    motion_out[s : s + n] = np.asarray(r)[:n]
-                yield s, np.asarray(P)[:n]
-                if bar is not None:
-                    bar.update(n)
-        finally:
-            if bar is not None:
-                bar.close()
+        """Yield (start, vertices (n, V, 3) float32) block by block (the engine's)."""
+        return self._engine.blocks(pt, weights, progress, motion_out)
 
     def reconstruct(self, take: Take, solution: Solution | None = None, head=None,
                     progress=None) -> np.ndarray:
@@ -456,8 +412,7 @@ class Solver:
         sol = solution if solution is not None else self._solve(pt)
         self._check_solution(sol, pt.n_frames)
         out = np.empty((pt.n_frames, self.model.mesh.n_vertices, 3), np.float32)
-        for s, block in self._blocks(pt, self._dense_weights(sol), progress):
-            out[s : s + block.shape[0]] = block
+        self._engine.into(pt, self._dense_weights(sol), out, progress)
         return out
 
     @staticmethod

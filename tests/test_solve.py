@@ -18,7 +18,7 @@ from jaxface.errors import FileFormatError, JaxfaceError
 from jaxface.solve import Solver, parse_ranges, shape_ranges, solve_weights
 from jaxface.synth import procedural_rig
 
-from .conftest import ICT, ROOT, needs_ict
+from .conftest import ICT, ROOT, needs_ict, needs_render
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +100,8 @@ def _run(Bm, D, present, lo, hi, smooth, sparsity, ridge, iterations=3000):
         jnp.asarray(Bm, f), jnp.asarray(np.concatenate([D, np.zeros((pad,) + D.shape[1:])]), f),
         jnp.asarray(np.concatenate([present, np.zeros((pad, present.shape[1]), bool)])),
         jnp.arange(Tp) < T, jnp.asarray(lo, f), jnp.asarray(hi, f), jnp.asarray(smooth, f),
-        jnp.asarray(sparsity, f), jnp.asarray(ridge, f), jnp.asarray(rows),
-        iterations=iterations, smooth_on=smooth > 0)
+        jnp.asarray(sparsity, f), jnp.asarray(ridge, f), jnp.asarray(rows), f(1e-12),
+        iterations=iterations, smooth_on=smooth > 0)[:2]
     return np.asarray(w)[:T], float(res)
 
 
@@ -141,11 +141,11 @@ def test_solver_float32_matches_float64():
     rows = np.full(T, Tp, np.int32)
     g = np.nonzero(~present.all(axis=1))[0]
     rows[: g.size] = g
-    w32, _ = solve_weights(
+    w32, _, _ = solve_weights(
         jnp.asarray(Bm, f), jnp.asarray(np.concatenate([D, np.zeros((Tp - T,) + D.shape[1:])]), f),
         jnp.asarray(np.concatenate([present, np.zeros((Tp - T, 12), bool)])),
         jnp.arange(Tp) < T, jnp.zeros(K, f), jnp.ones(K, f), f(20.0), f(5.0), f(1e-4),
-        jnp.asarray(rows), iterations=400, smooth_on=True)
+        jnp.asarray(rows), f(1e-6), iterations=400, smooth_on=True)
     np.testing.assert_allclose(np.asarray(w32)[:T], w64, atol=2e-4)
 
 
@@ -597,3 +597,23 @@ def test_blender_reads_the_solve_as_shape_keys(solved, tmp_path):
     for k, n in enumerate(names):
         for t in frames:
             assert abs(got[(n, t)] - sol.weights[t, k]) < 1e-4, (n, t)
+
+
+@needs_render
+def test_render_and_compare_a_solve(solved, tmp_path):
+    """jaxface render reads a solve like any result: its panels show the frames' shapes, and a
+    comparison with the model-alone solve shows where the residual changed the face."""
+    import imageio.v2 as imageio
+
+    from jaxface.render import render_result
+
+    d, sol, W = solved
+    out = tmp_path / "s.png"
+    render_result(d / "s.h5", out, "0,40,75", size=(320, 360), progress=False)
+    img = imageio.imread(out)[..., :3].astype(float)
+    assert img.shape == (360, 960, 3)
+    panels = [img[int(0.08 * 360):int(0.82 * 360), i * 320:(i + 1) * 320] for i in range(3)]
+    for a, b in ((0, 1), (1, 2), (0, 2)):
+        assert np.abs(panels[a] - panels[b]).mean() > 1.0
+    chroma = img / np.maximum(img.sum(-1, keepdims=True), 1.0)
+    assert np.ptp(chroma[..., 0]) > 0.3  # the displacement colours span their map

@@ -8,12 +8,12 @@ from collections import deque
 import numpy as np
 
 
-def progress_bar(progress, total):
+def progress_bar(progress, total, desc: str = "reconstruct"):
     if not progress:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, unit="frame", desc="reconstruct", leave=False,
+    return tqdm(total=total, unit="frame", desc=desc, leave=False,
                 disable=None if progress == "auto" else False)
 
 

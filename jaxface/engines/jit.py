@@ -242,3 +242,26 @@ def deform_take_host(address, Wp, base, cm, fp, A, present, n, R=None, tr=None, 
     D = _take_motion(cm, fp, A, present, n, kernel, cross, masked, True)
     return _native.deform_into_host(address, Wp, base, D, n, R, tr, n_vertices=n_vertices,
                                     head=head), D
+
+
+@partial(jax.jit, static_argnames=("kernel", "cross", "residual", "head", "fill"))
+def blend_block(WT, Bflat, base, Bm, cm, fp, A, present, w, R=None, tr=None, *, kernel: str,
+                cross: bool, residual: bool, head: bool, fill: bool = True):
+    """Vertices (S, V, 3) of a block: ``base + B w`` (+ ``W r`` with the residual ``r`` of the
+    present markers, a missing marker's filled from the present ones). Returns (vertices,
+    r (S, M, 3))."""
+    S, K = w.shape
+    V = base.shape[0]
+    U = (w @ Bflat).reshape(S, V, 3)
+    if residual:
+        D = _motion(cm, fp, A, present, kernel, cross, False)
+        r = jnp.where(present[:, :, None], D - jnp.einsum("mak,tk->tma", Bm, w), 0.0)
+        if fill:  # only blocks that miss a marker
+            r = _fill_gaps(fp, r, present)
+        P = _deform(WT, base, r, None, None) + U
+    else:
+        r = jnp.zeros(A.shape, A.dtype)
+        P = base[None] + U
+    if head:
+        P = jnp.einsum("tvk,tjk->tvj", P, R) + tr[:, None, :]
+    return P, r
