@@ -1,6 +1,6 @@
-"""Fuzz jaxface's take and rig readers: mutated TRC, CSV (wide, Motive, Qualisys), C3D, HDF5
-and rig JSON files, each read in a fresh child process per reader so that a crash is counted,
-not fatal. Prints a markdown table of outcomes and writes JSON.
+"""Fuzz jaxface's take, rig and blendshape-model readers: mutated TRC, CSV (wide, Motive,
+Qualisys), C3D, HDF5, rig JSON and glTF (GLB) files, each read in a fresh child process per
+reader so that a crash is counted, not fatal. Prints a markdown table of outcomes and writes JSON.
 
     python scripts/fuzz_readers.py --trials 4000 [--only trc,csv] [--json fuzz.json]
 

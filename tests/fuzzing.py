@@ -63,6 +63,14 @@ def check_rig(r) -> str | None:
     return None
 
 
+def check_model(m) -> str | None:
+    if m.deltas.dtype != np.float32 or m.deltas.shape[1:] != (m.mesh.n_vertices, 3):
+        return "deltas not float32 (K, V, 3)"
+    if not (np.isfinite(m.deltas).all() and np.isfinite(m.mesh.vertices).all()):
+        return "not finite"
+    return None
+
+
 def fuzz(read, seed: bytes, path: str, *, trials: int, rng, text: bool, check=check_take,
          budget_s: float | None = None) -> Counter:
     """Run ``trials`` mutations of ``seed`` through ``read(path)``; returns outcome counts."""
@@ -132,6 +140,21 @@ def seeds(folder: str) -> dict[str, tuple]:
     def wide(path):
         return read_csv(path, units="mm", fps=60.0)
 
+    from jaxface.blendshapes import BlendshapeModel
+    from jaxface.export import write_morph_glb
+    from jaxface.io.gltf import read_morph_targets
+
+    glb = os.path.join(folder, "seed.glb")
+    X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    F = np.array([[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]])
+    T = rng.normal(size=(2, 4, 3)) * 0.1
+    write_morph_glb(glb, X, F, T, ["jawOpen", "eyeBlink_L"], rng.uniform(size=(5, 2)), 30.0,
+                    "cm")
+
+    def model(path):
+        mesh, d, names, units, ranges = read_morph_targets(path)
+        return BlendshapeModel(mesh, d, names, units, ranges)
+
     out = {
         "trc": (read_trc, p["trc"], True, check_take),
         "csv": (wide, p["csv"], True, check_take),
@@ -140,6 +163,7 @@ def seeds(folder: str) -> dict[str, tuple]:
         "rig": (load_rig, rig, True, check_rig),
         "h5": (read_take, p["h5"], False, check_take),
         "c3d": (read_c3d, p["c3d"], False, check_take),
+        "glb": (model, glb, False, check_model),
     }
     return {k: (fn, path, open(path, "rb").read(), text, chk)
             for k, (fn, path, text, chk) in out.items()}

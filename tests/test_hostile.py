@@ -562,7 +562,7 @@ def test_batch_workers_end_with_their_parent(tmp_path):
 
 @pytest.mark.parametrize("name, trials", [("trc", 250), ("csv", 250), ("motive", 200),
                                           ("qualisys", 200), ("rig", 250), ("h5", 30),
-                                          ("c3d", 12)])
+                                          ("c3d", 12), ("glb", 250)])
 def test_fuzzed_files_end_in_a_clear_error_or_a_correct_read(tmp_path, name, trials):
     from .fuzzing import fuzz, seeds
 

@@ -120,6 +120,8 @@ class _Reader:
         except (KeyError, IndexError, TypeError):
             raise FileFormatError(f"{self.path}: accessor {idx} is missing or malformed"
                                   ) from None
+        if not 0 <= count <= 1 << 27:
+            raise FileFormatError(f"{self.path}: accessor {idx} has count {count}")
         item = np.dtype(dtype).itemsize * n
         if "bufferView" in a:
             buf, start, stride = self._view(a["bufferView"], count, item,
@@ -187,6 +189,17 @@ def _world(gl, mesh_index) -> np.ndarray:
 def read_morph_targets(path):
     """(Mesh in metres, deltas (K, V, 3) float32, names, "m", ranges (K, 2) or None)."""
     path = os.fspath(path)
+    try:
+        return _read(path)
+    except JaxfaceError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError,
+            struct.error, MemoryError) as exc:
+        raise FileFormatError(f"{path}: malformed glTF ({type(exc).__name__}: "
+                              f"{str(exc)[:120]})") from None
+
+
+def _read(path):
     gl, binary = _load(path)
     bufs = _buffers(gl, binary, path)
     rd = _Reader(gl, bufs, path)
