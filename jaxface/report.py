@@ -222,6 +222,44 @@ def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 4
         sections.append(("Motion", motion_html))
         has_cp = v.cp is not None
 
+        # a blendshape solve: its largest curves, and how well each frame's weights fit
+        if "solve/weights" in f:
+            from .io.h5 import solve_weights
+
+            w, names = solve_weights(f, r.path)
+            top = [int(k) for k in np.argsort(-w.max(axis=0))[:8] if w[:, k].max() > 0]
+            t = np.arange(T) / v.fps
+            rows = 2 if "solve/marker_rms" in f else 1
+            fig, axes = plt.subplots(rows, 1, figsize=(11, 2.8 * rows), sharex=True,
+                                     squeeze=False)
+            for k in top:
+                axes[0, 0].plot(t, w[:, k], lw=1, label=names[k])
+            axes[0, 0].set_ylabel("weight")
+            axes[0, 0].set_title(f"the {len(top)} largest of {len(names)} weight curves")
+            axes[0, 0].legend(loc="upper right", ncol=4, fontsize=7)
+            axes[0, 0].grid(alpha=0.3)
+            txt = ""
+            if rows == 2:
+                rms = f["solve/marker_rms"][()].astype(np.float64)
+                ax = axes[1, 0]
+                ax.plot(t, rms, lw=1, color="#c33", label="markers missed by the weights (RMS)")
+                ax.set_ylabel("mm")
+                ax.grid(alpha=0.3)
+                if "solve/confidence" in f:
+                    ax2 = ax.twinx()
+                    ax2.plot(t, f["solve/confidence"][()], lw=1, color="#4a7bd0",
+                             label="gate: the model's share of the dense frame")
+                    ax2.set_ylim(0, 1.05)
+                    ax2.legend(loc="upper right", fontsize=7)
+                ax.legend(loc="upper left", fontsize=7)
+                txt = (f"<p>The weights miss the markers by {np.mean(rms):.2f} mm RMS on "
+                       f"average (largest {np.max(rms):.2f} mm at frame {int(np.argmax(rms))})"
+                       ".</p>")
+            axes[-1, 0].set_xlabel("time (s)")
+            sections.append(("Blendshape weights", f'<img alt="weight curves" '
+                             f'src="{_png(fig)}">' + txt))
+            held["solve_shapes"] = [names[k] for k in top]
+
     with tempfile.TemporaryDirectory() as tmp:
         strip = os.path.join(tmp, "strip.png")
         frames = ",".join(map(str, pk))

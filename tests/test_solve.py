@@ -617,3 +617,18 @@ def test_render_and_compare_a_solve(solved, tmp_path):
         assert np.abs(panels[a] - panels[b]).mean() > 1.0
     chroma = img / np.maximum(img.sum(-1, keepdims=True), 1.0)
     assert np.ptp(chroma[..., 0]) > 0.3  # the displacement colours span their map
+    # the report of a solve plots its largest curves and how well each frame fits
+    import base64
+    import io
+    import re
+
+    from jaxface.report import build_report
+
+    held = build_report(d / "s.h5", tmp_path / "s.html", size=(200, 220), peaks=2)
+    assert "Blendshape weights" in held["sections"]
+    assert set(held["solve_shapes"]) <= set(sol.names) and held["solve_shapes"]
+    page = (tmp_path / "s.html").read_text()
+    i = page.index('alt="weight curves"')
+    png = base64.b64decode(re.search(r'src="data:image/png;base64,([^"]+)"', page[i:])[1])
+    plot = imageio.imread(io.BytesIO(png))[..., :3].astype(float)
+    assert plot.std() > 10 and (np.abs(np.diff(plot, axis=1)).sum(-1) > 60).mean() > 0.01
