@@ -632,3 +632,18 @@ def test_render_and_compare_a_solve(solved, tmp_path):
     png = base64.b64decode(re.search(r'src="data:image/png;base64,([^"]+)"', page[i:])[1])
     plot = imageio.imread(io.BytesIO(png))[..., :3].astype(float)
     assert plot.std() > 10 and (np.abs(np.diff(plot, axis=1)).sum(-1) > 60).mean() > 0.01
+
+
+def test_residual_of_each_method(model, rig, take):
+    """Any reconstruction method carries the residual; onering's sparse per-frame ring gives
+    the frames its folded operator gives."""
+    W, tk = take
+    short = tk.frames(0, 60)
+    out = {}
+    for name, kw in (("folded", {"apply": "folded"}), ("sparse", {"apply": "sparse"})):
+        s = Solver(model.without(["smile"]), rig, residual="onering", gate_mm=None,
+                   reading="smooth", iterations=2, **kw)
+        out[name] = s.reconstruct(short)
+    np.testing.assert_allclose(out["sparse"], out["folded"], atol=2e-4)
+    P = Solver(model, rig, residual="regions").reconstruct(short)
+    assert np.isfinite(P).all() and P.shape == (60, model.mesh.n_vertices, 3)

@@ -39,10 +39,10 @@ class BlendEngine:
         return n, blend_block(dev.W, self.Bflat, pt.base, self.Bm, pt.cm, dev.fill,
                               jnp.asarray(A), jnp.asarray(pres), jnp.asarray(w),
                               None if R is None else jnp.asarray(R),
-                              None if tr is None else jnp.asarray(tr),
+                              None if tr is None else jnp.asarray(tr), dev.sp,
                               kernel=dev.cross_kernel, cross=dev.cross_map,
                               residual=self.residual, head=pt.head is not None,
-                              fill=not pres.all())
+                              fill=not pres.all(), post=dev.post)
 
     def blocks(self, pt, weights, progress=None, motion_out=None):
         """Yield (start, vertices (n, V, 3) float32 numpy) in frame order; ``motion_out``

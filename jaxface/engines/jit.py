@@ -244,9 +244,10 @@ def deform_take_host(address, Wp, base, cm, fp, A, present, n, R=None, tr=None, 
                                     head=head), D
 
 
-@partial(jax.jit, static_argnames=("kernel", "cross", "residual", "head", "fill"))
-def blend_block(WT, Bflat, base, Bm, cm, fp, A, present, w, R=None, tr=None, *, kernel: str,
-                cross: bool, residual: bool, head: bool, fill: bool = True):
+@partial(jax.jit, static_argnames=("kernel", "cross", "residual", "head", "fill", "post"))
+def blend_block(WT, Bflat, base, Bm, cm, fp, A, present, w, R=None, tr=None, sp_=None, *,
+                kernel: str, cross: bool, residual: bool, head: bool, fill: bool = True,
+                post: tuple | None = None):
     """Vertices (S, V, 3) of a block: ``base + B w`` (+ ``W r`` with the residual ``r`` of the
     present markers, a missing marker's filled from the present ones). Returns (vertices,
     r (S, M, 3))."""
@@ -258,7 +259,7 @@ def blend_block(WT, Bflat, base, Bm, cm, fp, A, present, w, R=None, tr=None, *, 
         r = jnp.where(present[:, :, None], D - jnp.einsum("mak,tk->tma", Bm, w), 0.0)
         if fill:  # only blocks that miss a marker
             r = _fill_gaps(fp, r, present)
-        P = _deform(WT, base, r, None, None) + U
+        P = _deform(WT, base, r, sp_, post) + U
     else:
         r = jnp.zeros(A.shape, A.dtype)
         P = base[None] + U
