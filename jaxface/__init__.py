@@ -7,6 +7,8 @@
     rec  = jaxface.Reconstructor(mesh, rig)   # method="surface"; method="rbf": the paper's
     P    = rec.reconstruct(take)              # (T, V, 3) float32, mesh units
     rec.reconstruct_to_h5(take, "out.h5")     # streamed, same numbers
+    model = jaxface.load_blendshapes("ict_face.npz")   # or a .glb character
+    sol = jaxface.Solver(model, jaxface.load_rig("rig.json", model.mesh)).solve(take)
 
 The names below are imported on first use, so that ``import jaxface`` (and the command line's
 help, ``info``, ``convert``, ``export`` and ``render``) does not pay for JAX and SciPy.
@@ -26,7 +28,8 @@ _LAZY = {
     "one_ring_adjacency": "mesh", "available_methods": "methods", "muscle_weights":
     "methods.onering", "ring_average": "methods.onering", "LinearMuscle": "muscle",
     "Reconstructor": "pipeline", "build_rbf": "rbf", "rbf_operator": "rbf", "Rig": "rig",
-    "load_rig": "rig", "Take": "take", "synth": None,
+    "load_rig": "rig", "Take": "take", "synth": None, "Solver": "solve",
+    "BlendshapeModel": "blendshapes", "load_blendshapes": "blendshapes",
 }
 _ATTR = {"available_methods": "available"}
 

@@ -252,7 +252,7 @@ def pad_frames(T: int, step: int = 256) -> int:
     return max(step, -(-int(T) // step) * step)
 
 
-# ------------------------------------------------------------------------ the dense frames
+# ----------------------------------------------------------------------------- the solver
 
 
 class Solver:
@@ -385,7 +385,7 @@ class Solver:
                                      jnp.float32(smooth), jnp.float32(self.sparsity),
                                      jnp.float32(self.ridge), jnp.asarray(gap_rows),
                                      jnp.float32(self.tol), iterations=self.iterations,
-                               smooth_on=smooth > 0)
+                                     smooth_on=smooth > 0)
         rms = np.asarray(_marker_rms(self._Bm_mm, D, present, w))[:T]
         w = np.asarray(w)[:T]
         res = float(res)
