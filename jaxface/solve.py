@@ -353,25 +353,26 @@ class Solver:
         return self.rec.prepare(take)
 
     def _motion(self, pt):
+        """The take's control-point motion g(A_t) - g(A_0) (T, M, 3), mesh units, on the
+        device; missing markers hold 0 (they are masked, never filled, in the solve)."""
         from .engines.jit import marker_motion
 
         dev = self.rec.dev
-        D = marker_motion(pt.cm, dev.fill, jnp.asarray(pt.markers), jnp.asarray(pt.present),
-                          kernel=dev.cross_kernel, cross=dev.cross_map, masked=False)
-        return D
+        return marker_motion(pt.cm, dev.fill, jnp.asarray(pt.markers), jnp.asarray(pt.present),
+                             kernel=dev.cross_kernel, cross=dev.cross_map, masked=False)
 
     def solve(self, take: Take | object) -> Solution:
         """Weights of every frame of a take (one jitted call)."""
         from .prepare import PreparedTake
 
         pt = take if isinstance(take, PreparedTake) else self.prepare(take)
-        return self._solve(pt)
+        return self._solve(pt, self._motion(pt))
 
-    def _solve(self, pt) -> Solution:
+    def _solve(self, pt, D) -> Solution:
         t0 = time.perf_counter()
         T = pt.n_frames
         Tp = pad_frames(T)
-        D = self._motion(pt) * self.mm
+        D = D * self.mm
         present = jnp.asarray(pt.present)
         if Tp > T:
             D = jnp.concatenate([D, jnp.zeros((Tp - T,) + D.shape[1:], D.dtype)])
@@ -401,18 +402,15 @@ class Solver:
                         int(n_it), time.perf_counter() - t0, pt.fps, dict(self.params))
 
     # ---------------------------------------------------------------------- dense frames
-    def _blocks(self, pt, weights, progress=None, motion_out=None):
-        """Yield (start, vertices (n, V, 3) float32) block by block (the engine's)."""
-        return self._engine.blocks(pt, weights, progress, motion_out)
-
     def reconstruct(self, take: Take, solution: Solution | None = None, head=None,
                     progress=None) -> np.ndarray:
         """Dense vertices (T, V, 3) float32 of a take's solve (solved here unless given)."""
         pt = self.rec._with_head(self.prepare(take), head)
-        sol = solution if solution is not None else self._solve(pt)
+        D = self._motion(pt)
+        sol = solution if solution is not None else self._solve(pt, D)
         self._check_solution(sol, pt.n_frames)
         out = np.empty((pt.n_frames, self.model.mesh.n_vertices, 3), np.float32)
-        self._engine.into(pt, self._dense_weights(sol), out, progress)
+        self._engine.into(pt, D, self._dense_weights(sol), out, progress)
         return out
 
     @staticmethod
@@ -434,7 +432,8 @@ class Solver:
 
         started = time.perf_counter()
         pt = self.rec._with_head(self.prepare(take), head)
-        sol = self._solve(pt)
+        D = self._motion(pt)
+        sol = self._solve(pt, D)
         attrs = {"method": "solve", "kernel": self.rec.kernel if self.residual else "",
                  "params": {**self.params, "neutral_frame": self.neutral_frame,
                             "primal_residual": sol.residual}}
@@ -449,7 +448,8 @@ class Solver:
         dense = self._dense_weights(sol)
         extra["solve/dense_weights"] = dense
         extra["solve/confidence"] = sol.confidence.astype(np.float32)
-        stream_to_h5(path, op, pt, lambda motion: self._blocks(pt, dense, progress, motion),
+        stream_to_h5(path, op, pt,
+                     lambda motion: self._engine.blocks(pt, D, dense, progress, motion),
                      head=head, raw=raw, attrs=attrs, extra=extra,
                      chunk_frames=None, started=started, linear=self.residual is not None)
         return sol

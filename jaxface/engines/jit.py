@@ -244,24 +244,22 @@ def deform_take_host(address, Wp, base, cm, fp, A, present, n, R=None, tr=None, 
                                     head=head), D
 
 
-@partial(jax.jit, static_argnames=("kernel", "cross", "residual", "head", "fill", "post"))
-def blend_block(WT, Bflat, base, Bm, cm, fp, A, present, w, R=None, tr=None, sp_=None, *,
-                kernel: str, cross: bool, residual: bool, head: bool, fill: bool = True,
-                post: tuple | None = None):
+@partial(jax.jit, static_argnames=("residual", "head", "fill", "post"))
+def blend_block(WT, Bflat, base, Bm, fp, D, present, w, R=None, tr=None, sp_=None, *,
+                residual: bool, head: bool, fill: bool = True, post: tuple | None = None):
     """Vertices (S, V, 3) of a block: ``base + B w`` (+ ``W r`` with the residual ``r`` of the
-    present markers, a missing marker's filled from the present ones). Returns (vertices,
-    r (S, M, 3))."""
+    present markers' motion ``D`` (S, M, 3), a missing marker's filled from the present ones).
+    Returns (vertices, r (S, M, 3))."""
     S, K = w.shape
     V = base.shape[0]
     U = (w @ Bflat).reshape(S, V, 3)
     if residual:
-        D = _motion(cm, fp, A, present, kernel, cross, False)
         r = jnp.where(present[:, :, None], D - jnp.einsum("mak,tk->tma", Bm, w), 0.0)
         if fill:  # only blocks that miss a marker
             r = _fill_gaps(fp, r, present)
         P = _deform(WT, base, r, sp_, post) + U
     else:
-        r = jnp.zeros(A.shape, A.dtype)
+        r = jnp.zeros(D.shape, D.dtype)
         P = base[None] + U
     if head:
         P = jnp.einsum("tvk,tjk->tvj", P, R) + tr[:, None, :]
