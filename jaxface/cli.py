@@ -99,6 +99,15 @@ def _listing(table: dict) -> str:
     return "; ".join(f"{k}: {v if isinstance(v, str) else v[0]}" for k, v in table.items())
 
 
+def _neutral_args(g):
+    """--neutral-frame and --no-cross-map (reconstruct, demo, solve)."""
+    g.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
+                   help="neutral frame (default 0; auto: the most complete frame closest to "
+                        "the take's rest shape, reported)")
+    g.add_argument("--no-cross-map", action="store_true",
+                   help="the markers are already in mesh space: skip the cross-mapping RBF")
+
+
 def _add_rbf_args(p):
     g = p.add_argument_group("method")
     g.add_argument("--method", default=DEFAULT_METHOD, choices=list(METHODS), metavar="METHOD",
@@ -111,11 +120,7 @@ def _add_rbf_args(p):
                         "kernels, in 1/mesh units")
     g.add_argument("--smoothing", type=NONNEG_FLOAT, default=0.0,
                    help="RBF smoothing >= 0 (default 0: exact at the markers)")
-    g.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
-                   help="neutral frame (default 0; auto: the most complete frame closest to "
-                        "the take's rest shape, reported)")
-    g.add_argument("--no-cross-map", action="store_true",
-                   help="the markers are already in mesh space: skip the cross-mapping RBF")
+    _neutral_args(g)
     g.add_argument("--far-field", type=_far_arg, default="auto", metavar="MM|auto|off",
                    help="beyond this distance from every marker the head holds still, in the "
                         "head frame (stabilise a take whose head moves); auto (default): "
@@ -260,11 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "the rig's shape_ranges); repeat for more shapes")
     g.add_argument("--solver-iterations", type=POS_INT, default=None,
                    help="most ADMM iterations (default 1000; the solver stops when converged)")
-    g.add_argument("--neutral-frame", type=_neutral_arg, default=0, metavar="N|auto",
-                   help="neutral frame (default 0; auto: the most complete frame closest to "
-                        "the take's rest shape, reported)")
-    g.add_argument("--no-cross-map", action="store_true",
-                   help="the markers are already in mesh space: skip the cross-mapping RBF")
+    _neutral_args(g)
     g.add_argument("--far-field", type=_far_arg, default="auto", metavar="MM|auto|off",
                    help="the residual's far field (see reconstruct --help)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -35,6 +35,20 @@ def read_take_args(path, a):
     return take
 
 
+def preprocess_args(take, rig, a):
+    """:func:`jaxface.preprocess.preprocess` with the preprocessing flags of ``reconstruct``
+    and ``solve``; prints its notes. Returns (take, head, notes, neutral frame, raw take)."""
+    from .preprocess import preprocess
+
+    out = preprocess(
+        take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
+        filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
+        neutral_frame=a.neutral_frame, frames=a.frames, stabilize_smooth_hz=a.stabilize_smooth)
+    for n in out[2]:
+        print(f"  {n}")
+    return out
+
+
 def cmd_reconstruct(a) -> int:
     from .timing import Phases
 
@@ -51,7 +65,7 @@ def _reconstruct(a, ph) -> int:
 
     with phase("start"):
         from . import Reconstructor, load_mesh, load_rig
-        from .preprocess import preprocess
+        from . import preprocess as _preprocess  # noqa: F401 - its import counts as start-up
 
     t0 = time.perf_counter()
     with phase("read"):
@@ -59,13 +73,7 @@ def _reconstruct(a, ph) -> int:
         rig = load_rig(a.rig, mesh)
         take = read_take_args(a.take, a)
     with phase("preprocess"):
-        take, head, notes, nf, raw = preprocess(
-            take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
-            filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
-            neutral_frame=a.neutral_frame, frames=a.frames,
-            stabilize_smooth_hz=a.stabilize_smooth)
-    for n in notes:
-        print(f"  {n}")
+        take, head, notes, nf, raw = preprocess_args(take, rig, a)
     a.neutral_frame = nf
     if head is None and a.far_field is not None:
         note = _head_motion_note(take, nf)
@@ -108,19 +116,13 @@ def load_model_and_mesh(a):
 
 def cmd_solve(a) -> int:
     from . import load_rig
-    from .preprocess import preprocess
     from .solve import ITERATIONS, SMOOTH, SPARSITY, Solver, parse_ranges
 
     t0 = time.perf_counter()
     model = load_model_and_mesh(a)
     rig = load_rig(a.rig, model.mesh)
     take = read_take_args(a.take, a)
-    take, head, notes, nf, raw = preprocess(
-        take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
-        filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
-        neutral_frame=a.neutral_frame, frames=a.frames, stabilize_smooth_hz=a.stabilize_smooth)
-    for n in notes:
-        print(f"  {n}")
+    take, head, notes, nf, raw = preprocess_args(take, rig, a)
     residual = None if a.residual == "none" else a.residual
     if head is None and residual is not None and a.far_field is not None:
         note = _head_motion_note(take, nf)
@@ -461,17 +463,9 @@ def cmd_export(a) -> int:
     from .export import export
 
     if a.format == "curves":
-        from .io.h5 import open_result, solve_weights
+        from .retarget import read_solve
 
-        with open_result(a.result, animation=False) as r:
-            if "solve/weights" not in r.file:
-                from .errors import JaxfaceError
-
-                raise JaxfaceError(f"--format curves: {a.result} is not a blendshape solve (no "
-                                   "/solve/weights; make one with jaxface solve)")
-            w, names = solve_weights(r.file, r.path)
-            fps = r.fps
-        _write_curves(a.output, w, names, fps, a.names)
+        _write_curves(a.output, *read_solve(a.result), a.names)
         return 0
     info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
                   shapes_only=a.shapes_only)
