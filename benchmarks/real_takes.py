@@ -48,9 +48,10 @@ REGIONS = {
 }
 
 
-def loo(mesh, rig, take, kw, truth_take=None):
+def loo(mesh, rig, take, kw, truth_take=None, reconstruct=None):
     """Per-marker leave-one-out distance (mm) between true and reconstructed marker points:
-    (mean, p95) over the frames.
+    (mean, p95) over the frames. ``reconstruct(sub_rig, take)`` -> (T, V, 3) makes the frames
+    without the marker (default: a Reconstructor with ``kw``, which also maps the truth).
 
     Region vertex sets are fixed from the full rig (only the left-out marker leaves the lists
     of driving markers), so a lower-lip marker left out still has its region."""
@@ -80,8 +81,8 @@ def loo(mesh, rig, take, kw, truth_take=None):
                               units=sub.units, regions=spec)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rec = jaxface.Reconstructor(mesh, sub, **kw)
-            P = rec.reconstruct(take)
+            P = (reconstruct(sub, take) if reconstruct is not None else
+                 jaxface.Reconstructor(mesh, sub, **kw).reconstruct(take))
         idx, w = rig.marker_vertices[m], rig.marker_weights[m]
         pos = np.einsum("k,tkd->td", w, P[:, idx].astype(np.float64))
         ok = ~np.isnan(true_mesh[:, m]).any(1)

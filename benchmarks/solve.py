@@ -210,25 +210,11 @@ def _loo_summary(per):
 def loo_solve(model, rig, take, kw, truth_take):
     """Per-marker leave-one-out (mean, p95 mm) of a solve: the marker's true position (the
     cross map of all markers) against the surface point of the solve without it."""
-    full = jaxface.Reconstructor(model.mesh, rig, method="rbf")
-    pt = full.prepare(truth_take)
-    sys_, coef = pt.cross
-    A = pt.markers.astype(np.float64)
-    T, M, _ = A.shape
-    true_mesh = sys_.evaluate(A.reshape(-1, 3), coef).reshape(T, M, 3)
-    out = {}
-    for m, name in enumerate(rig.marker_names):
-        sub = rig.subset([n for n in rig.marker_names if n != name])
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            s = Solver(model, sub, **kw)
-            P = s.reconstruct(take.select(sub.marker_names))
-        idx, w = rig.marker_vertices[m], rig.marker_weights[m]
-        pos = np.einsum("k,tkd->td", w, P[:, idx].astype(np.float64))
-        ok = ~np.isnan(true_mesh[:, m]).any(1)
-        e = np.linalg.norm(pos[ok] - true_mesh[ok, m], axis=1) * 10.0
-        out[name] = (float(e.mean()), float(np.percentile(e, 95)))
-    return out
+    from real_takes import loo
+
+    return loo(model.mesh, rig, take, {"method": "rbf"}, truth_take=truth_take,
+               reconstruct=lambda sub, t: Solver(model, sub, **kw).reconstruct(
+                   t.select(sub.marker_names)))
 
 
 def _median(fn, n=3):

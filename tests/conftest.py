@@ -30,6 +30,22 @@ def demo():
 
 
 @pytest.fixture(scope="session")
+def model():
+    """The demo's blendshape model: the procedural face with its four linear shapes."""
+    from jaxface.blendshapes import demo_blendshapes
+
+    return demo_blendshapes()
+
+
+@pytest.fixture(scope="session")
+def rig(model):
+    """The demo's 60-marker rig on that face."""
+    from jaxface.synth import procedural_rig
+
+    return procedural_rig(model.mesh)
+
+
+@pytest.fixture(scope="session")
 def demo_rec(demo):
     import jaxface
 

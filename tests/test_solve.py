@@ -16,19 +16,8 @@ import jaxface
 from jaxface.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
 from jaxface.errors import FileFormatError, JaxfaceError
 from jaxface.solve import Solver, parse_ranges, shape_ranges, solve_weights
-from jaxface.synth import procedural_rig
 
 from .conftest import ICT, ROOT, needs_ict, needs_render
-
-
-@pytest.fixture(scope="module")
-def model():
-    return demo_blendshapes()
-
-
-@pytest.fixture(scope="module")
-def rig(model):
-    return procedural_rig(model.mesh)
 
 
 def _curves(T=150, K=4, seed=0):

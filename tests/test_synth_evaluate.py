@@ -20,16 +20,6 @@ from jaxface.synth import procedural_rig
 from .conftest import RENDER_PROBLEM
 
 
-@pytest.fixture(scope="module")
-def model():
-    return demo_blendshapes()
-
-
-@pytest.fixture(scope="module")
-def rig(model):
-    return procedural_rig(model.mesh)
-
-
 def test_zero_weights_neutral_and_unit_weight_is_the_shape(model):
     K = len(model.names)
     W = np.zeros((2 + K, K), np.float32)
