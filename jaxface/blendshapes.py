@@ -47,7 +47,7 @@ class BlendshapeModel:
     units: str = "cm"
     #: (K, 2) weight bounds of each shape (None: [0, 1])
     ranges: np.ndarray | None = None
-    #: where it was read from (for messages and the result's params)
+    #: where it was read from (recorded in a solve's params)
     source: str = ""
 
     def __post_init__(self):
@@ -99,7 +99,7 @@ class BlendshapeModel:
         return (X.reshape(1, -1) + w @ flat).reshape(w.shape[0], -1, 3)
 
 
-def load_blendshapes(path: str | os.PathLike, *, full_mesh: bool | None = False,
+def load_blendshapes(path: str | os.PathLike, *, full_mesh: bool = False,
                      n_vertices: int | None = None) -> BlendshapeModel:
     """Read a blendshape model: an ICT-style ``.npz`` (neutral, deltas, names, faces; optional
     face region sizes and ``ranges`` (K, 2)), a glTF 2.0 character (``.glb``/``.gltf``) with
@@ -155,7 +155,8 @@ def demo_blendshapes() -> BlendshapeModel:
     m = FaceMotion.build(mesh)
     X = mesh.vertices
     deltas = np.stack([m.pose(jaw_deg=14.0) - X, m.smile, m.brow, m.blink])
-    return BlendshapeModel(mesh, deltas, ("jawOpen", "smile", "browUp", "blink"), "cm")
+    return BlendshapeModel(mesh, deltas, ("jawOpen", "smile", "browUp", "blink"), "cm",
+                           source="demo")
 
 
 def preset_curves(model: BlendshapeModel, preset: str, fps: float = 60.0,

@@ -335,7 +335,8 @@ class Solver:
         self.block_frames = self._engine.block_frames
         self._lo = jnp.asarray(self.ranges[:, 0], jnp.float32)
         self._hi = jnp.asarray(self.ranges[:, 1], jnp.float32)
-        self.params = {"residual": residual, "gate_mm": self.gate_mm, "smooth": self.smooth,
+        self.params = {"model": model.source, "residual": residual, "gate_mm": self.gate_mm,
+                       "smooth": self.smooth,
                        "sparsity": self.sparsity, "ridge": self.ridge,
                        "iterations": self.iterations, "tol": self.tol, "shapes": K,
                        "reconstruction": dict(self.rec.params) if residual else None}

@@ -297,6 +297,7 @@ def test_h5_layout_and_readers(solved, model):
         assert f["animation/vertices"].attrs["method"] == "solve"
         params = json.loads(f["animation/vertices"].attrs["params"])
         assert params["residual"] == "surface" and params["gate_mm"] == 0.5
+        assert params["model"] == "demo"  # where the model came from
         # vertices = base + W r + B w_dense (the linear structure, as for a reconstruction)
         Wop, r = f["animation/operator"][()], f["animation/marker_motion"][()]
         base, V = f["animation/base"][()], f["animation/vertices"][()]
