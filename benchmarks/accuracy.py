@@ -29,8 +29,8 @@ import time
 import numpy as np
 
 import jaxface
-from jaxface.blendshapes import load_blendshapes, preset_curves, synthesize
-from jaxface.evaluate import evaluate_arrays
+from jaxface.evaluate.truth import evaluate_arrays
+from jaxface.solve.blendshapes import load_blendshapes, preset_curves, synthesize
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from throughput import paired  # noqa: E402
@@ -212,8 +212,8 @@ def main(argv=None):
                 if kw["method"] == "regions":
                     # the largest step across each of the method's own region borders,
                     # relative to plain RBF (a smooth field), in mm
-                    from jaxface.metrics import border_steps
-                    from jaxface.regions import REGION_NAMES, build_regions, region_labels
+                    from jaxface.evaluate.metrics import border_steps
+                    from jaxface.face.regions import REGION_NAMES, build_regions, region_labels
 
                     if rbf_P is not None:
                         lab = region_labels(mesh, build_regions(mesh, rig, kw.get("regions")))

@@ -27,9 +27,9 @@ import numpy as np
 
 def make_day(folder, n_takes, minutes, V, seed=0):
     import jaxface
+    from jaxface.datasets.synth import procedural_face, procedural_rig, to_capture
+    from jaxface.face.mesh import save_obj
     from jaxface.io.h5 import write_take
-    from jaxface.mesh import save_obj
-    from jaxface.synth import procedural_face, procedural_rig, to_capture
 
     mesh = procedural_face(0.3 * np.sqrt(3054 / V))
     rig = procedural_rig(mesh)
@@ -73,7 +73,7 @@ def main(argv=None):
     ap.add_argument("--json", default="benchmarks/results/batch.json")
     ap.add_argument("--tmp", default=os.environ.get("JAXFACE_BENCH_TMP"))
     a = ap.parse_args(argv)
-    from jaxface.batch import run_batch
+    from jaxface.batch.runner import run_batch
 
     minutes = tuple(float(x) for x in a.minutes.split(","))
     rows = []

@@ -27,8 +27,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import jaxface
-from jaxface.blendshapes import load_blendshapes, preset_curves
-from jaxface.methods.surface import constraint_matrix
+from jaxface.deform.methods.surface import constraint_matrix
+from jaxface.solve.blendshapes import load_blendshapes, preset_curves
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 METHODS = {"rbf (far field off)": dict(method="rbf", far_field_mm=None),

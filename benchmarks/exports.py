@@ -44,7 +44,7 @@ def main(argv=None):
 
     import jaxface
     from jaxface.cli import main as cli
-    from jaxface.export import export
+    from jaxface.io.export import export
     from jaxface.io.trc import write_trc
 
     data = shared()

@@ -31,8 +31,8 @@ import warnings
 import numpy as np
 
 import jaxface
-from jaxface.rigfit import fit_rig
-from jaxface.stabilize import auto_stabilizers, stabilize
+from jaxface.capture.stabilize import auto_stabilizers, stabilize
+from jaxface.face.rigfit import fit_rig
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -63,7 +63,7 @@ def loo(mesh, rig, take, kw, truth_take=None, reconstruct=None):
     true_mesh = sys_.evaluate(A.reshape(-1, 3), coef).reshape(T, M, 3)
     fixed = None
     if rig.regions:
-        from jaxface.regions import build_regions
+        from jaxface.face.regions import build_regions
 
         fixed = build_regions(mesh, rig)
     out = {}
@@ -105,7 +105,7 @@ def drop(take, frac, seed, neutral=False):
 def old_stabilize(take, markers, outlier=3.0, floor=1.0):
     """The stabilisation jaxface had before: a plain fit, then one marker left out of a frame's
     fit when its residual stands out (switched on and off frame by frame). A baseline."""
-    from jaxface.stabilize import kabsch_batch
+    from jaxface.capture.stabilize import kabsch_batch
 
     idx = [take.names.index(n) for n in markers]
     P = take.markers.astype(np.float64)[:, idx]
@@ -139,9 +139,9 @@ def synthetic_head_check(shared, seed=1):
     """Synthetic takes with head motion (ICT blendshapes, the studio layout of 60 markers with
     forehead, temple and nose-bridge markers, noise 0.2 mm): the rigid motion left after
     stabilisation, against the same take without head motion."""
-    from jaxface.blendshapes import load_blendshapes, load_curves_arg, synthesize
-    from jaxface.preprocess import preprocess
-    from jaxface.stabilize import kabsch_batch
+    from jaxface.capture.preprocess import preprocess
+    from jaxface.capture.stabilize import kabsch_batch
+    from jaxface.solve.blendshapes import load_blendshapes, load_curves_arg, synthesize
 
     model = load_blendshapes(str(shared / "ict" / "ict_face.npz"))
     rig = jaxface.load_rig(ROOT / "docs" / "examples" / "ict_studio60.json", model.mesh)
@@ -238,7 +238,7 @@ def main(argv=None):
                "raw_marker_jump_mm": float(np.linalg.norm(np.diff(raw, axis=0), axis=-1).max()),
                "methods": {}}
         if not a.pictures_only:  # jumps: the new stabilisation against the old one
-            from jaxface.take import Take
+            from jaxface.capture.take import Take
 
             Ro, to = old_stabilize(take, st_names)
             old = Take(np.einsum("tmj,tji->tmi", raw - to[:, None], Ro).astype(np.float32),
@@ -321,7 +321,7 @@ def far_motion(mesh, rig, take, methods):
     method (mm): vertices > 30 mm from every marker, the back of the head (the rear quarter of
     the head's depth) and the crown (the top tenth of its height); max over the take and the
     mean of each frame's max."""
-    from jaxface.metrics import covered_mask
+    from jaxface.evaluate.metrics import covered_mask
 
     X = mesh.vertices
     out = {}
@@ -350,8 +350,8 @@ def pictures(mesh, rig, st, out):
     import subprocess
     import tempfile
 
-    from jaxface.render import render_result
-    from jaxface.report import build_report
+    from jaxface.viz.render import render_result
+    from jaxface.viz.report import build_report
 
     os.makedirs(out, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:

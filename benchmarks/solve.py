@@ -34,9 +34,9 @@ import warnings
 import numpy as np
 
 import jaxface
-from jaxface.blendshapes import PRESET_GROUPS, load_blendshapes, preset_curves, synthesize
-from jaxface.evaluate import evaluate_arrays
-from jaxface.solve import Solver
+from jaxface.evaluate.truth import evaluate_arrays
+from jaxface.solve.blendshapes import PRESET_GROUPS, load_blendshapes, preset_curves, synthesize
+from jaxface.solve.solver import Solver
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -55,7 +55,7 @@ def _rig(name, mesh):
 
 
 def recovery(model, out, quick):
-    from jaxface.preprocess import preprocess
+    from jaxface.capture.preprocess import preprocess
 
     W, _ = preset_curves(model, "performance")
     rows = []
@@ -166,8 +166,8 @@ def lobo(model, out, quick):
 def real(model, shared, out, quick):
     from real_takes import drop, loo
 
-    from jaxface.rigfit import fit_rig
-    from jaxface.stabilize import auto_stabilizers, stabilize
+    from jaxface.capture.stabilize import auto_stabilizers, stabilize
+    from jaxface.face.rigfit import fit_rig
 
     mesh = model.mesh
     lm = json.loads((ROOT / "docs" / "examples" / "animface_landmarks.json").read_text())

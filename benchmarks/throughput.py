@@ -12,7 +12,7 @@ For V ~ 5,000 and ~25,000 vertices (procedural face), M = 60 markers, T = 3,600 
   (d3) jaxface whole take in one jitted call into a reused (donated) device buffer
        (Reconstructor.reconstruct_device), the JAX analogue of (c)'s preallocated output
   (dx, dx3) the same two through the pure-XLA apply (native=False), the path without the
-       native kernel (jaxface.native)
+       native kernel (jaxface.deform.native)
   (e) jaxface streamed to HDF5 (T = 3,600, and T = 36,000 in a child process for peak RSS)
       against plain h5py writing the same bytes into a contiguous dataset: alternating pairs,
       each into a new file after os.sync()
@@ -78,7 +78,7 @@ def gemm_peak(n=4096, repeat=3):
 
 def scene(V_target, T, M=60, seed=0):
     import jaxface
-    from jaxface.synth import procedural_face, procedural_rig
+    from jaxface.datasets.synth import procedural_face, procedural_rig
 
     spacing = 0.3 * np.sqrt(3054 / V_target)
     mesh = procedural_face(spacing)
@@ -284,7 +284,7 @@ def main(argv=None):
 
     results["env"]["jax"] = jax.__version__
     results["env"]["device"] = str(jax.devices()[0])
-    from jaxface import native
+    from jaxface.deform import native
 
     results["env"]["apply"] = native.status()
     with tempfile.TemporaryDirectory(dir=os.environ.get("JAXFACE_BENCH_TMP")) as tmp:

@@ -18,32 +18,41 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.3.0"
+from . import _moved
+
+__version__ = "0.4.0"
 
 #: public name -> the module that defines it (a module itself where the value is None)
 _LAZY = {
     "FileFormatError": "errors", "JaxfaceError": "errors", "RigError": "errors",
     "SingularSystemError": "errors", "open_result": "io.h5", "load_take": "io.takes",
-    "KERNELS": "kernels", "get_kernel": "kernels", "Mesh": "mesh", "load_mesh": "mesh",
-    "one_ring_adjacency": "mesh", "available_methods": "methods", "muscle_weights":
-    "methods.onering", "ring_average": "methods.onering", "LinearMuscle": "muscle",
-    "Reconstructor": "pipeline", "build_rbf": "rbf", "rbf_operator": "rbf", "Rig": "rig",
-    "load_rig": "rig", "Take": "take", "synth": None, "Solver": "solve",
-    "BlendshapeModel": "blendshapes", "load_blendshapes": "blendshapes",
+    "KERNELS": "deform.kernels", "get_kernel": "deform.kernels", "Mesh": "face.mesh",
+    "load_mesh": "face.mesh", "one_ring_adjacency": "face.mesh",
+    "available_methods": "deform.methods", "muscle_weights": "deform.methods.onering",
+    "ring_average": "deform.methods.onering", "LinearMuscle": "face.muscle",
+    "Reconstructor": "deform.reconstructor", "build_rbf": "deform.rbf",
+    "rbf_operator": "deform.rbf", "Rig": "face.rig", "load_rig": "face.rig",
+    "Take": "capture.take", "synth": "datasets.synth", "Solver": "solve.solver",
+    "BlendshapeModel": "solve.blendshapes", "load_blendshapes": "solve.blendshapes",
 }
 _ATTR = {"available_methods": "available"}
+#: the stages, imported on first use too (``jaxface.capture.take`` after ``import jaxface``)
+_PACKAGES = ("utils", "capture", "face", "datasets", "io", "deform", "solve", "evaluate", "viz",
+             "batch", "commands")
 
 __all__ = sorted([*_LAZY, "__version__"])
 
+_moved.install()  # the 0.3 module paths keep importing, with a DeprecationWarning
+
 
 def __getattr__(name: str):
+    if name in _PACKAGES:
+        return importlib.import_module(f".{name}", __name__)
     if name not in _LAZY:
         raise AttributeError(f"module 'jaxface' has no attribute {name!r}")
     where = _LAZY[name]
-    if where is None:
-        value = importlib.import_module(f".{name}", __name__)
-    else:
-        value = getattr(importlib.import_module(f".{where}", __name__), _ATTR.get(name, name))
+    module = importlib.import_module(f".{where}", __name__)
+    value = module if name == "synth" else getattr(module, _ATTR.get(name, name))
     globals()[name] = value
     return value
 

@@ -494,7 +494,7 @@ H5 = (".h5", ".hdf5")
 
 def writes(a) -> tuple[list, list]:
     """What a parsed command writes and reads: ``([(flag, path, extensions)], [(what, path)])``
-    for :func:`jaxface.io.files.check_writes` (run before the command: an output that is one of
+    for :func:`jaxface.utils.files.check_writes` (run before the command: an output that is one of
     the inputs, or whose extension does not fit, is refused before anything is read)."""
     take_w = tuple(e for e, f in TAKE_FORMATS.items() if f[2] is not None)
     g = lambda k: getattr(a, k, None)  # noqa: E731
@@ -577,7 +577,7 @@ class _Signals:
         self._old = {}
 
     def _handler(self, signum, frame):
-        from .io.files import note_signal
+        from .utils.files import note_signal
 
         self.received = signum
         note_signal(signum)
@@ -592,7 +592,7 @@ class _Signals:
         import signal
         import threading
 
-        from .io import files
+        from .utils import files
 
         files._received.clear()
         self._hook = sys.unraisablehook
@@ -608,7 +608,7 @@ class _Signals:
     def __exit__(self, *exc):
         import signal
 
-        from .io import files
+        from .utils import files
 
         for sig, old in self._old.items():
             signal.signal(sig, old)
@@ -656,8 +656,8 @@ def _main(argv=None) -> int:
         return 0
     with _Signals() as sig:
         try:
-            from . import commands
-            from .io.files import check_writes
+            from .commands import run as commands
+            from .utils.files import check_writes
 
             check_writes(*writes(a))
             if argv is None and a.func in COMPUTES:  # the installed command (in-process
@@ -694,7 +694,7 @@ def _failure(cmd: str, exc: Exception, parser=None) -> int:
     """Report a failed command on one line; returns its exit status (2: an error in the input
     or the environment, 3: a bug in jaxface)."""
     from .errors import JaxfaceError
-    from .io.files import one_line
+    from .utils.files import one_line
 
     if isinstance(exc, JaxfaceError):
         print(f"jaxface {cmd}: error: {_cli_words(exc, parser)}", file=sys.stderr)

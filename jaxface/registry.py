@@ -21,8 +21,8 @@ TAKE_FORMATS = {
 MESH_FORMATS = (".obj", ".ply", ".vtk", ".vtp", ".vtu", ".stl")
 
 #: default distance (mm) from every marker beyond which the head holds still, per method
-#: (``far_field_mm="auto"``; jaxface.farfield): the best of 45/60/75/90 mm on the full ICT head
-#: and the real takes (docs/methods.md, "The far field")
+#: (``far_field_mm="auto"``; jaxface.deform.farfield): the best of 45/60/75/90 mm on the full
+#: ICT head and the real takes (docs/methods.md, "The far field")
 FAR_FIELD_MM = {"surface": 75.0, "rbf": 60.0, "regions": 60.0, "onering": 60.0}
 
 

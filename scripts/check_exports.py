@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from jaxface.export import _Source, export
+from jaxface.io.export import _Source, export
 
 HERE = os.path.dirname(os.path.realpath(__file__))
 

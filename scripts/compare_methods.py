@@ -15,9 +15,9 @@ import sys
 import numpy as np
 
 import jaxface
-from jaxface.blendshapes import load_blendshapes, preset_curves, synthesize
-from jaxface.metrics import covered_mask
-from jaxface.viz import render_frame
+from jaxface.evaluate.metrics import covered_mask
+from jaxface.solve.blendshapes import load_blendshapes, preset_curves, synthesize
+from jaxface.viz.scene import render_frame
 
 
 def main(argv=None):

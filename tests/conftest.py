@@ -32,7 +32,7 @@ def demo():
 @pytest.fixture(scope="session")
 def model():
     """The demo's blendshape model: the procedural face with its four linear shapes."""
-    from jaxface.blendshapes import demo_blendshapes
+    from jaxface.solve.blendshapes import demo_blendshapes
 
     return demo_blendshapes()
 
@@ -40,7 +40,7 @@ def model():
 @pytest.fixture(scope="session")
 def rig(model):
     """The demo's 60-marker rig on that face."""
-    from jaxface.synth import procedural_rig
+    from jaxface.datasets.synth import procedural_rig
 
     return procedural_rig(model.mesh)
 
@@ -77,7 +77,7 @@ def demo_head(demo):
     """A head motion for the demo take (a 10 degree turn and a 5 cm rise), kept."""
     import numpy as np
 
-    from jaxface.stabilize import Stabilization
+    from jaxface.capture.stabilize import Stabilization
 
     T = demo.take.n_frames
     ang = np.radians(np.linspace(0, 10, T))
@@ -91,7 +91,7 @@ def demo_head(demo):
 
 
 def _render_problem():
-    from jaxface.viz import RenderUnavailableError, ensure_offscreen
+    from jaxface.viz.scene import RenderUnavailableError, ensure_offscreen
 
     try:
         ensure_offscreen()

@@ -101,12 +101,12 @@ def fuzz(read, seed: bytes, path: str, *, trials: int, rng, text: bool, check=ch
 def seeds(folder: str) -> dict[str, tuple]:
     """Valid seed files of every reader in ``folder``: name -> (reader, path, bytes, text,
     check)."""
+    from jaxface.capture.take import Take
+    from jaxface.face.rig import load_rig
     from jaxface.io.c3d import read_c3d, write_c3d
     from jaxface.io.csv import read_csv, write_csv
     from jaxface.io.h5 import read_take, write_take
     from jaxface.io.trc import read_trc, write_trc
-    from jaxface.rig import load_rig
-    from jaxface.take import Take
 
     rng = np.random.default_rng(0)
     m = (rng.normal(size=(12, 4, 3)) * 30).astype(np.float32)
@@ -140,9 +140,9 @@ def seeds(folder: str) -> dict[str, tuple]:
     def wide(path):
         return read_csv(path, units="mm", fps=60.0)
 
-    from jaxface.blendshapes import BlendshapeModel
-    from jaxface.export import write_morph_glb
+    from jaxface.io.export import write_morph_glb
     from jaxface.io.gltf import read_morph_targets
+    from jaxface.solve.blendshapes import BlendshapeModel
 
     glb = os.path.join(folder, "seed.glb")
     X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.batch import load_manifest, run_batch
+from jaxface.batch.runner import load_manifest, run_batch
+from jaxface.face.mesh import save_obj
 from jaxface.io import save_take
-from jaxface.io.files import _HOST
-from jaxface.mesh import save_obj
+from jaxface.utils.files import _HOST
 
 from .conftest import RENDER_PROBLEM
 

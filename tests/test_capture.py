@@ -7,12 +7,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import jaxface
+from jaxface.capture.gaps import despike, fill_gaps, lowpass, repair_sparse_frames
+from jaxface.capture.rigid import kabsch, umeyama
+from jaxface.capture.stabilize import auto_stabilizers, stabilize
 from jaxface.cli import main
-from jaxface.gaps import despike, fill_gaps, lowpass, repair_sparse_frames
+from jaxface.face.rigfit import closest_point_triangles, fit_rig
 from jaxface.io import save_take
 from jaxface.io.csv import read_csv
-from jaxface.rigfit import closest_point_triangles, fit_rig
-from jaxface.stabilize import auto_stabilizers, kabsch, stabilize, umeyama
 
 from .conftest import RENDER_PROBLEM, needs_animface, needs_ict
 
@@ -321,8 +322,8 @@ def test_rig_fit_recovers_a_known_rig(demo, tmp_path):
         fit_rig(demo.mesh, take, {"NoseTip": 1})
     # CLI
     (tmp_path / "lm.json").write_text(json.dumps(lm))
+    from jaxface.face.mesh import save_obj
     from jaxface.io.trc import write_trc
-    from jaxface.mesh import save_obj
 
     write_trc(tmp_path / "t.trc", take)
     save_obj(tmp_path / "f.obj", demo.mesh.vertices, demo.mesh.faces)
@@ -343,8 +344,8 @@ def test_rig_fit_recovers_a_known_rig(demo, tmp_path):
 
 
 def test_stabilize_from_rig_list(tmp_path, demo, capsys):
+    from jaxface.face.mesh import save_obj
     from jaxface.io.trc import write_trc
-    from jaxface.mesh import save_obj
 
     write_trc(tmp_path / "t.trc", demo.take)
     save_obj(tmp_path / "f.obj", demo.mesh.vertices, demo.mesh.faces)
@@ -362,8 +363,8 @@ def test_stabilize_from_rig_list(tmp_path, demo, capsys):
 
 
 def test_reconstruct_cli_with_preprocessing(tmp_path, demo, capsys):
+    from jaxface.face.mesh import save_obj
     from jaxface.io.trc import write_trc
-    from jaxface.mesh import save_obj
 
     m = demo.take.markers.copy()
     m[20:25, 5] = np.nan
@@ -458,8 +459,8 @@ def test_other_labs_csv_trimmed_with_flags(tmp_path, demo, capsys):
 def test_gappy_neutral_frame_end_to_end(tmp_path, demo, capsys):
     """30 % of the samples missing, the neutral frame included, with head motion:
     stabilisation, fill and the cross map all work; --neutral-frame auto is reported."""
+    from jaxface.face.mesh import save_obj
     from jaxface.io.trc import write_trc
-    from jaxface.mesh import save_obj
 
     T = demo.take.n_frames
     R = Rotation.from_euler("y", np.linspace(0, 6, T)[:, None], degrees=True).as_matrix()

@@ -4,8 +4,8 @@ import numpy as np
 
 import jaxface
 from jaxface.cli import main
+from jaxface.face.mesh import save_obj
 from jaxface.io.trc import write_trc
-from jaxface.mesh import save_obj
 
 
 def test_demo_runs(tmp_path, capsys):

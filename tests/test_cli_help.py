@@ -121,7 +121,7 @@ def test_unknown_kernel_is_refused_before_anything_is_read(capsys):
                  "--kernel", "magic"]) == 2
     err = capsys.readouterr().err
     assert "argument --kernel: unknown kernel 'magic'" in err and "wendland_c2" in err
-    from jaxface.kernels import get_kernel
+    from jaxface.deform.kernels import get_kernel
     from jaxface.registry import KERNEL_ALIASES
 
     for alias, name in KERNEL_ALIASES.items():  # every alias the parser lets through builds
@@ -287,7 +287,7 @@ def test_no_command_overwrites_its_input_or_writes_the_wrong_extension(tmp_path,
     for p, data in before.items():
         if p != r:  # synth was allowed to write r.h5 (an output, not its input)
             assert p.read_bytes() == data, p
-    from jaxface.export import export
+    from jaxface.io.export import export
 
     with pytest.raises(jaxface.JaxfaceError, match="is the result being exported"):
         export(tmp_path / "soft.pc2", "pc2", r)

@@ -10,7 +10,7 @@ import pytest
 
 import jaxface
 from jaxface.cli import main
-from jaxface.export import export, read_glb, read_mdd, read_pc2
+from jaxface.io.export import export, read_glb, read_mdd, read_pc2
 from jaxface.io.h5 import write_arrays
 
 from .conftest import RENDER_PROBLEM
@@ -248,7 +248,7 @@ def test_inspection_scripts(tmp_path):
 
 def test_failed_export_or_convert_leaves_no_file(result, tmp_path, monkeypatch):
     """A writer that fails half-way leaves neither the target nor a temporary file."""
-    import jaxface.export as ex
+    import jaxface.io.export as ex
 
     def broken(src, path, *a, **k):
         target = os.path.join(path, "frame_00000.obj") if os.path.isdir(path) else path

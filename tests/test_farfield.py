@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.farfield import falloff, plan
+from jaxface.deform.farfield import falloff, plan
 
 from .conftest import needs_ict
 
@@ -64,7 +64,7 @@ def test_far_vertices_hold_still_and_markers_stay_exact(scene, kw):
 def test_interpolating_methods_fade_their_rows(scene):
     """rbf: W = f * W_rbf row by row, f the raised-cosine fall-off from far/2 to far smoothed
     by one-ring averages: 1 within far/4, 0 beyond far, in between smooth."""
-    from jaxface.farfield import smooth_fade
+    from jaxface.deform.farfield import smooth_fade
 
     a = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False, far_field_mm=12.0,
                               method="rbf")
@@ -113,7 +113,7 @@ def test_stabilised_head_motion_moves_the_whole_mesh_rigidly(scene):
     hold is in the head frame), exactly as the rest of a rigid head."""
     from scipy.spatial.transform import Rotation
 
-    from jaxface.stabilize import stabilize
+    from jaxface.capture.stabilize import stabilize
 
     X = scene.mesh.vertices
     rec = jaxface.Reconstructor(scene.mesh, scene.rig, cross_map=False, far_field_mm=12.0,
@@ -245,9 +245,9 @@ def test_plan_reports(scene):
 def test_ict_full_head_far_field(ict):
     """On the whole ICT head (scalp, ears, neck), a jaw opening: the far field (> 30 mm from
     every marker) moves 3-5x less with the hold, the covered face is unchanged to 0.02 mm."""
-    from jaxface.blendshapes import load_blendshapes
-    from jaxface.methods.surface import constraint_matrix
-    from jaxface.metrics import covered_mask
+    from jaxface.deform.methods.surface import constraint_matrix
+    from jaxface.evaluate.metrics import covered_mask
+    from jaxface.solve.blendshapes import load_blendshapes
 
     from .conftest import ICT, ROOT
 
@@ -276,8 +276,8 @@ def test_cli_notes_a_moving_head_without_stabilisation(tmp_path, scene, capsys):
     from scipy.spatial.transform import Rotation
 
     from jaxface.cli import main
+    from jaxface.face.mesh import save_obj
     from jaxface.io.trc import write_trc
-    from jaxface.mesh import save_obj
 
     save_obj(tmp_path / "face.obj", scene.mesh.vertices, scene.mesh.faces)
     (tmp_path / "rig.json").write_text(json.dumps(scene.rig.to_dict()))

@@ -15,10 +15,10 @@ import pytest
 import jaxface
 from jaxface.cli import main
 from jaxface.errors import FileFormatError, JaxfaceError, RigError
+from jaxface.face.mesh import save_obj
 from jaxface.io import atomic_output, load_take, partial_path, save_take, sweep_partials
-from jaxface.io.files import _HOST
 from jaxface.io.h5 import open_result, write_arrays
-from jaxface.mesh import save_obj
+from jaxface.utils.files import _HOST
 
 from .conftest import ROOT
 
@@ -113,7 +113,7 @@ def test_truncated_files_are_refused(tmp_path, demo):
 
 def test_truncated_binary_ply_is_an_error_not_a_crash(tmp_path, demo):
     pv = pytest.importorskip("pyvista")
-    from jaxface.mesh import to_polydata
+    from jaxface.face.mesh import to_polydata
 
     to_polydata(demo.mesh.vertices, demo.mesh.faces).save(tmp_path / "f.ply", binary=True)
     assert jaxface.load_mesh(tmp_path / "f.ply").n_vertices == demo.mesh.n_vertices
@@ -227,9 +227,9 @@ def test_result_frames_that_are_not_finite_are_refused(tmp_path, demo):
 
 
 def _api(cmd, result):
-    from jaxface.evaluate import evaluate
-    from jaxface.export import export
-    from jaxface.render import render_result
+    from jaxface.evaluate.truth import evaluate
+    from jaxface.io.export import export
+    from jaxface.viz.render import render_result
 
     kw = {str(cmd[i]).lstrip("-"): cmd[i + 1] for i in range(1, len(cmd), 2)}
     if cmd[0] == "export":
@@ -280,7 +280,7 @@ def test_api_arguments(demo):
         jaxface.Take(demo.take.markers, demo.take.names, fps="fast")
     with pytest.raises(JaxfaceError, match="expected a real float array, got dtype complex"):
         jaxface.Take(demo.take.markers.astype(np.complex64), demo.take.names)
-    from jaxface.preprocess import preprocess
+    from jaxface.capture.preprocess import preprocess
 
     for key in ("max_gap", "filter_hz", "spike_speed"):
         with pytest.raises(JaxfaceError, match=rf"{key} \(--.*\): expected a number > 0, got "
@@ -314,7 +314,7 @@ def test_render_frames_spec_and_output_folder(files, tmp_path, capsys):
 
 
 def test_manifest_errors(tmp_path, files):
-    from jaxface.batch import load_manifest
+    from jaxface.batch.runner import load_manifest
 
     (tmp_path / "m.toml").write_text(f'mesh = "{files / "face.obj"}"\nrig = "{files / "rig.json"}"'
                                      f'\ntakes = ["{files / "take.trc"}"]\n[defaults]\n'
@@ -467,7 +467,7 @@ def test_a_real_full_disk(files, tmp_path, kb):
 def test_unfinished_movies_are_refused(tmp_path):
     import imageio.v2 as imageio
 
-    from jaxface.render import check_movie
+    from jaxface.viz.render import check_movie
 
     frames = [np.full((32, 32, 3), i * 20, np.uint8) for i in range(8)]
     for ext, kw in ((".mp4", {"fps": 10, "format": "FFMPEG", "macro_block_size": 8}),
@@ -514,7 +514,7 @@ def test_sigterm_ends_cleanly(files, tmp_path, demo):
 
 _PARENT = r"""
 import multiprocessing as mp, sys, time
-from jaxface.batch import _worker_init
+from jaxface.batch.runner import _worker_init
 
 def child(parent):
     _worker_init(parent)

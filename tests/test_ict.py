@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.metrics import covered_mask, summarize, vertex_errors
+from jaxface.evaluate.metrics import covered_mask, summarize, vertex_errors
 
 from .conftest import needs_ict
 

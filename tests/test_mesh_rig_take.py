@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import jaxface
+from jaxface.face.mesh import one_ring_adjacency, triangulate
 from jaxface.io.trc import read_trc, write_trc
-from jaxface.mesh import one_ring_adjacency, triangulate
 
 
 def test_one_ring_quads_have_no_diagonals():
@@ -49,7 +49,7 @@ def test_demo_face_has_mouth_slit_and_eye_holes(demo):
 
 
 def test_obj_roundtrip_keeps_vertex_order(tmp_path, demo):
-    from jaxface.mesh import save_obj
+    from jaxface.face.mesh import save_obj
 
     p = tmp_path / "f.obj"
     save_obj(p, demo.mesh.vertices, demo.mesh.faces)

@@ -1,4 +1,4 @@
-"""The native CPU apply kernel (jaxface.native) against the XLA path."""
+"""The native CPU apply kernel (jaxface.deform.native) against the XLA path."""
 
 import os
 import subprocess
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface import native
+from jaxface.deform import native
 
 pytestmark = pytest.mark.skipif(not native.available(),
                                 reason=f"native kernel unavailable: {native.status()}")
@@ -46,7 +46,7 @@ def test_native_equals_xla_every_entry_point(tmp_path, demo, recs):
     np.testing.assert_allclose(P, ref, atol=ATOL)
     # f32 kernel against the float64 operator
     pt = nat.prepare(demo.take)
-    D = np.asarray(jaxface.pipeline.marker_motion(
+    D = np.asarray(jaxface.deform.reconstructor.marker_motion(
         pt.cm, nat._fill, pt.markers, pt.present, kernel=nat.cross_kernel, cross=True,
         masked=False), np.float64)
     P64 = np.asarray(pt.base, np.float64)[None] + np.einsum("vm,tmk->tvk", nat.W, D)
@@ -69,7 +69,7 @@ def test_native_equals_xla_every_entry_point(tmp_path, demo, recs):
 
 
 def test_native_gaps_head_motion_and_short_takes(demo, demo_head, recs):
-    from jaxface.pipeline import deform_take, deform_take_host
+    from jaxface.deform.reconstructor import deform_take, deform_take_host
 
     nat, xla = recs
     m = demo.take.markers.copy()
@@ -104,7 +104,7 @@ def test_kernel_checks_its_operands(demo, recs):
     small = np.zeros((3, nat.n_vertices, 3), np.float32)
     A, pres, R, tr = nat._block_inputs(pt, 0, 10, nat.block_frames)
     with pytest.raises(Exception, match="frame count out of range"):
-        jaxface.pipeline.deform_take_host(
+        jaxface.deform.reconstructor.deform_take_host(
             native.host_address(small), nat._Wp, pt.base, pt.cm, nat._fill, A, pres,
             np.int32(10), kernel=nat.cross_kernel, cross=True, masked=False, head=False,
             n_vertices=nat.n_vertices)[0].block_until_ready()
@@ -112,7 +112,7 @@ def test_kernel_checks_its_operands(demo, recs):
 
 
 def test_native_can_be_switched_off():
-    code = ("import jaxface, jaxface.native as n\n"
+    code = ("import jaxface, jaxface.deform.native as n\n"
             "sc = jaxface.synth.demo_scene(n_frames=5)\n"
             "print(n.status(), jaxface.Reconstructor(sc.mesh, sc.rig, method='rbf').native)\n")
     env = {**os.environ, "JAXFACE_NATIVE": "0"}
@@ -171,7 +171,7 @@ def test_native_cross_map_equals_xla(demo, recs):
 
     import jax
 
-    from jaxface.pipeline import _take_motion
+    from jaxface.deform.reconstructor import _take_motion
 
     nat, _ = recs
     pt = nat.prepare(demo.take)

@@ -9,7 +9,7 @@ import sys
 import jax
 import pytest
 
-from jaxface import native
+from jaxface.deform import native
 
 
 def _prerequisites() -> str | None:
@@ -40,7 +40,7 @@ def test_native_kernel_builds_where_it_should():
 
 
 def test_python_m_jaxface_native_prints_the_path():
-    r = subprocess.run([sys.executable, "-m", "jaxface.native"], capture_output=True, text=True,
-                       timeout=300)
+    r = subprocess.run([sys.executable, "-m", "jaxface.deform.native"], capture_output=True,
+                       text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith(("native (", "xla (")), r.stdout

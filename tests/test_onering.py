@@ -3,8 +3,8 @@ import pytest
 import scipy.sparse as sp
 
 import jaxface
-from jaxface.methods.onering import ring_average
-from jaxface.muscle import LinearMuscle, waters_radial
+from jaxface.deform.methods.onering import ring_average
+from jaxface.face.muscle import LinearMuscle, waters_radial
 
 
 def test_adjacency_triangle_mesh_hand_counted():

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.kernels import KERNELS
-from jaxface.pipeline import deform_chunk, marker_motion
-from jaxface.rbf import build_rbf
+from jaxface.deform.kernels import KERNELS
+from jaxface.deform.rbf import build_rbf
+from jaxface.deform.reconstructor import deform_chunk, marker_motion
 
 EPS = {"gaussian": 0.15, "multiquadric": 0.3, "inverse_multiquadric": 0.3,
        "inverse_quadratic": 0.3, "wendland_c2": 1 / 12.0}
@@ -115,7 +115,7 @@ def _reference_f64(demo, rec, take):
     W = build_rbf(C, "linear").operator(demo.mesh.vertices)
     # the far field from its public pieces: rows faded by a raised cosine of the distance to
     # the nearest control point from 30 to 60 mm (3 to 6 cm), smoothed over the mesh
-    from jaxface.farfield import falloff, smooth_fade
+    from jaxface.deform.farfield import falloff, smooth_fade
 
     d = np.sqrt(((demo.mesh.vertices[:, None] - C[None]) ** 2).sum(-1)).min(1)
     assert (d > 3.0).any()  # the demo face has vertices in the fall-off
@@ -134,7 +134,7 @@ def test_float32_agrees_with_float64(demo, demo_rec):
 def test_no_recompile_for_second_take_of_other_length(demo):
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12,
                                 method="rbf")
-    from jaxface.pipeline import deform_take
+    from jaxface.deform.reconstructor import deform_take
 
     def compiled():
         return (marker_motion._cache_size(), deform_chunk._cache_size(),
@@ -312,7 +312,7 @@ def test_reconstruct_device_equals_reconstruct_and_reuses_buffer(demo):
     reused for shorter takes needs no recompile."""
     import jax
 
-    from jaxface.pipeline import deform_take
+    from jaxface.deform.reconstructor import deform_take
 
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=16 * demo.mesh.n_vertices * 12,
                                 method="rbf")
@@ -362,7 +362,7 @@ def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
     """reconstruct/reconstruct_to_h5 run the whole-take kernel in blocks over two reusable
     device buffers: same numbers as the per-chunk path, for several blocks with a partial last
     one, with no allocation and no compile for a second take."""
-    from jaxface.pipeline import deform_take
+    from jaxface.deform.reconstructor import deform_take
 
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, chunk_bytes=2 * demo.mesh.n_vertices * 12,
                                 native=False,
@@ -386,7 +386,7 @@ def test_blocks_equal_chunks_and_reuse_buffers(tmp_path, demo):
         np.testing.assert_array_equal(r.vertices[:], P)
         motion = r.file["animation/marker_motion"][:]
     pt = rec.prepare(demo.take)
-    np.testing.assert_allclose(motion[50:51], np.asarray(jaxface.pipeline.marker_motion(
+    np.testing.assert_allclose(motion[50:51], np.asarray(jaxface.deform.reconstructor.marker_motion(
         pt.cm, rec._fill, pt.markers[50:51], pt.present[50:51], kernel="linear", cross=True,
         masked=False)), atol=1e-6)
 
@@ -410,7 +410,7 @@ def test_gap_fill_solves_only_frames_with_gaps_and_matches_the_full_solve(demo_r
     group, and in none."""
     import jax
 
-    from jaxface.pipeline import FILL_GROUP, _fill_gaps, _fill_missing
+    from jaxface.deform.reconstructor import FILL_GROUP, _fill_gaps, _fill_missing
 
     rng = np.random.default_rng(3)
     M, S = demo_rec.n_markers, 256

@@ -1,4 +1,4 @@
-"""Property tests of the float64 RBF systems (jaxface.rbf), held against SciPy's
+"""Property tests of the float64 RBF systems (jaxface.deform.rbf), held against SciPy's
 ``RBFInterpolator`` wherever both compute the same thing (smoothing converted with
 ``RBFSystem.scipy_smoothing``), and of the float32 apply against the float64 operator."""
 
@@ -10,8 +10,8 @@ from scipy.interpolate import RBFInterpolator
 from scipy.spatial.transform import Rotation
 
 import jaxface
+from jaxface.deform.rbf import build_rbf, spread
 from jaxface.errors import JaxfaceError, SingularSystemError
-from jaxface.rbf import build_rbf, spread
 
 EPS = {"gaussian": 0.7, "multiquadric": 0.8, "inverse_multiquadric": 0.9,
        "inverse_quadratic": 1.1}
@@ -242,7 +242,7 @@ def test_float32_apply_equals_the_float64_operator_any_length_or_chunk(demo, nat
 
 
 def test_degree_0_fills_a_frame_with_one_marker_present(demo):
-    from jaxface.prepare import sparse_frames
+    from jaxface.deform.prepare import sparse_frames
 
     rec = jaxface.Reconstructor(demo.mesh, demo.rig, degree=0, method="rbf")
     present = np.ones((4, demo.rig.n_markers), bool)

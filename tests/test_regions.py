@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.metrics import border_steps
-from jaxface.regions import REGION_NAMES, build_regions, region_labels
-from jaxface.synth import DEMO_REGIONS, LOWER_LIP_MARKERS, MOUTH_Y
+from jaxface.datasets.synth import DEMO_REGIONS, LOWER_LIP_MARKERS, MOUTH_Y
+from jaxface.evaluate.metrics import border_steps
+from jaxface.face.regions import REGION_NAMES, build_regions, region_labels
 
 from .conftest import RENDER_PROBLEM, needs_ict
 
@@ -141,7 +141,7 @@ def test_region_errors(scene, tmp_path):
 
 def test_regions_cli_writes_vertex_lists(scene, tmp_path):
     from jaxface.cli import main
-    from jaxface.mesh import save_obj
+    from jaxface.face.mesh import save_obj
 
     save_obj(tmp_path / "f.obj", scene.mesh.vertices, scene.mesh.faces)
     (tmp_path / "rig.json").write_text(json.dumps(scene.rig.to_dict()))
@@ -172,7 +172,7 @@ def test_regions_cli_writes_vertex_lists(scene, tmp_path):
 
 @needs_ict
 def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict_face):
-    from jaxface.metrics import vertex_errors
+    from jaxface.evaluate.metrics import vertex_errors
 
     mesh, idx, shape_names, deltas = ict_face
     names = tuple(f"LM{i:02d}" for i in range(68))
@@ -190,7 +190,7 @@ def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict_face):
     take = jaxface.Take(frames[:, idx].astype(np.float32), names, 60.0, "cm")
     regs = build_regions(mesh, rig)
     # upper lip: vertices near the upper-lip landmarks, in no lower-lip region
-    from jaxface.regions import geodesic_from
+    from jaxface.face.regions import geodesic_from
 
     up_seeds = idx[[50, 51, 52, 61, 62, 63]]
     dist = geodesic_from(mesh, up_seeds, limit=1.0)
@@ -204,7 +204,7 @@ def test_ict_regions_reduce_jaw_open_upper_lip_drag(ict_face):
 
 
 def test_connected_lips_fall_back_to_cut_surface():
-    from jaxface.synth import procedural_face, procedural_rig
+    from jaxface.datasets.synth import procedural_face, procedural_rig
 
     mesh = procedural_face(mouth_slit=False)
     assert len(mesh.boundary_loops) == 3  # outer border and the eyes: no slit

@@ -10,7 +10,7 @@ import pytest
 
 import jaxface
 from jaxface.io.h5 import write_arrays
-from jaxface.takeview import ResultView, pick_peaks
+from jaxface.viz.takeview import ResultView, pick_peaks
 
 from .conftest import needs_render
 
@@ -79,7 +79,7 @@ def test_result_view_markers_and_motion(res, demo):
 
 @needs_render
 def test_strip_panels_differ_and_show_peaks(res):
-    from jaxface.render import render_result
+    from jaxface.viz.render import render_result
 
     out = res["dir"] / "peaks.png"
     info = render_result(res["result"], out, size=(W, H), progress=False)
@@ -101,7 +101,7 @@ def test_strip_panels_differ_and_show_peaks(res):
 def test_movie_frames_differ(res):
     import imageio.v2 as imageio
 
-    from jaxface.render import render_result
+    from jaxface.viz.render import render_result
 
     for ext in ("gif", "mp4"):
         out = res["dir"] / f"m.{ext}"
@@ -114,8 +114,8 @@ def test_movie_frames_differ(res):
 
 @needs_render
 def test_colour_range_spans_with_markers(res):
-    from jaxface.render import render_result
-    from jaxface.viz import FrameRenderer
+    from jaxface.viz.render import render_result
+    from jaxface.viz.scene import FrameRenderer
 
     out = res["dir"] / "disp.png"
     render_result(res["result"], out, "27", markers=True, size=(W, H), progress=False,
@@ -141,7 +141,7 @@ def test_colour_range_spans_with_markers(res):
 
 @needs_render
 def test_markers_drawn_where_they_are(res):
-    from jaxface.viz import FrameRenderer
+    from jaxface.viz.scene import FrameRenderer
 
     with jaxface.open_result(res["result"]) as r:
         v = ResultView(r)
@@ -170,7 +170,7 @@ def test_markers_drawn_where_they_are(res):
 
 @needs_render
 def test_camera_is_fixed(demo):
-    from jaxface.viz import FrameRenderer
+    from jaxface.viz.scene import FrameRenderer
 
     Vx = demo.mesh.vertices
     fr = FrameRenderer(demo.mesh.faces, len(Vx), window_size=(W, H))
@@ -191,7 +191,7 @@ def test_camera_is_fixed(demo):
 
 @needs_render
 def test_compare_has_a_difference_panel(res):
-    from jaxface.render import render_result
+    from jaxface.viz.render import render_result
 
     out = res["dir"] / "cmp.png"
     render_result(res["result"], out, "27", compare=res["smooth"], size=(W, H),
@@ -241,7 +241,7 @@ def test_report_is_self_contained(res, tmp_path):
     import base64
     import re
 
-    from jaxface.report import build_report
+    from jaxface.viz.report import build_report
 
     out = tmp_path / "r.html"
     rep = build_report(res["result"], out, truth=res["truth"], size=(W, H))
@@ -286,7 +286,7 @@ def test_report_opens_in_a_real_browser(res, tmp_path):
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
-    from jaxface.report import build_report
+    from jaxface.viz.report import build_report
 
     (tmp_path / "demo.h5").symlink_to(res["result"])
     out = tmp_path / "report.html"

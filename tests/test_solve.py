@@ -13,9 +13,9 @@ import pytest
 from scipy.optimize import lsq_linear, minimize
 
 import jaxface
-from jaxface.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
 from jaxface.errors import FileFormatError, JaxfaceError
-from jaxface.solve import Solver, parse_ranges, shape_ranges, solve_weights
+from jaxface.solve.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
+from jaxface.solve.solver import Solver, parse_ranges, shape_ranges, solve_weights
 
 from .conftest import ICT, ROOT, needs_ict, needs_render
 
@@ -308,14 +308,14 @@ def test_h5_layout_and_readers(solved, model):
 
 
 def test_evaluate_and_exports_of_a_solve(solved, model, rig, take, tmp_path):
-    from jaxface.blendshapes import write_truth
-    from jaxface.evaluate import evaluate
-    from jaxface.export import export
+    from jaxface.evaluate.truth import evaluate
+    from jaxface.io.export import export
     from jaxface.io.gltf import read_morph_targets
+    from jaxface.solve.blendshapes import write_truth
 
     d, sol, W = solved
     _, tk = take
-    from jaxface.blendshapes import SynthTake
+    from jaxface.solve.blendshapes import SynthTake
 
     write_truth(tmp_path / "truth.h5", model, SynthTake(tk, W, [], None, None), rig)
     r = evaluate(d / "s.h5", tmp_path / "truth.h5")
@@ -327,15 +327,15 @@ def test_evaluate_and_exports_of_a_solve(solved, model, rig, take, tmp_path):
     mesh, deltas, names, units, _ = read_morph_targets(tmp_path / "only.glb")
     assert names == model.names and units == "m"
     np.testing.assert_allclose(deltas * 100, model.deltas, atol=1e-6)
-    js, _ = jaxface.export.read_glb(tmp_path / "only.glb")
+    js, _ = jaxface.io.export.read_glb(tmp_path / "only.glb")
     assert js["meshes"][0]["extras"]["targetNames"] == list(model.names)
     with pytest.raises(JaxfaceError, match="not a blendshape solve"):
         export(tmp_path / "truth.h5", "gltf", tmp_path / "y.glb", shapes_only=True)
 
 
 def test_curves_csv_and_arkit_names(tmp_path):
+    from jaxface.face.shapenames import ARKIT_52, arkit_name, name_map
     from jaxface.io.curves import read_curves, write_curves
-    from jaxface.shapenames import ARKIT_52, arkit_name, name_map
 
     assert len(ARKIT_52) == 52 and len(set(ARKIT_52)) == 52
     assert arkit_name("eyeBlink_L") == "eyeBlinkLeft" == arkit_name("EyeBlinkLeft")
@@ -369,7 +369,7 @@ def _gltf_json(model, names, scale=1.0, sparse=False, primitives=1):
     its deltas as morph targets; ``sparse``: targets as sparse accessors; a node scale."""
     import base64
 
-    from jaxface.mesh import triangulate
+    from jaxface.face.mesh import triangulate
 
     X = (model.mesh.vertices / 100).astype(np.float32)
     tris = triangulate(model.mesh.faces)[0].astype(np.uint32)
@@ -421,7 +421,7 @@ def _gltf_json(model, names, scale=1.0, sparse=False, primitives=1):
 
 
 def test_gltf_characters_as_models(model, tmp_path):
-    from jaxface.blendshapes import load_blendshapes
+    from jaxface.solve.blendshapes import load_blendshapes
 
     names = ["JawOpen", "MouthSmile", "BrowUp", "EyeBlink"]
     for kw in ({}, {"sparse": True}, {"scale": 2.0}, {"primitives": 2}):
@@ -459,8 +459,8 @@ def test_gltf_characters_as_models(model, tmp_path):
 def test_retarget_to_another_character(solved, model, tmp_path):
     """The solve's curves on a character in metres with other spellings of the names and one
     shape the solve does not have: the dense frames are that character's neutral + B w."""
-    from jaxface.blendshapes import load_blendshapes
-    from jaxface.retarget import retarget
+    from jaxface.solve.blendshapes import load_blendshapes
+    from jaxface.solve.retarget import retarget
 
     d, sol, W = solved
     names = ["JawOpen", "Smile", "browUp", "Frown"]  # ARKit-less names: exact or by key
@@ -478,7 +478,7 @@ def test_retarget_to_another_character(solved, model, tmp_path):
     info = retarget(d / "s.h5", tmp_path / "char.gltf", tmp_path / "r.glb")
     mesh, deltas, n2, units, _ = jaxface.io.gltf.read_morph_targets(tmp_path / "r.glb")
     assert n2 == tuple(names)
-    js, binary = jaxface.export.read_glb(tmp_path / "r.glb")
+    js, binary = jaxface.io.export.read_glb(tmp_path / "r.glb")
     acc = js["accessors"][js["animations"][0]["samplers"][0]["output"]]
     view = js["bufferViews"][acc["bufferView"]]
     w = np.frombuffer(binary, np.float32, acc["count"], view["byteOffset"]).reshape(-1, 4)
@@ -541,7 +541,7 @@ def test_cli_solve_retarget_export(tmp_path, capsys):
 def test_ict_solve_in_span_and_model_choice(tmp_path):
     """ICT-FaceKit: the npz fits the mesh it is given (face region or whole head); a take made
     from its shapes solves back to them."""
-    from jaxface.blendshapes import load_blendshapes, preset_curves
+    from jaxface.solve.blendshapes import load_blendshapes, preset_curves
 
     full = load_blendshapes(ICT / "ict_face.npz", full_mesh=True)
     face = load_blendshapes(ICT / "ict_face.npz", n_vertices=9409)
@@ -568,7 +568,7 @@ def _blender():
 def test_blender_reads_the_solve_as_shape_keys(solved, tmp_path):
     """Blender 3.4's glTF importer: the model's shapes become shape keys with their names and
     the solved weights as their animation."""
-    from jaxface.export import export
+    from jaxface.io.export import export
 
     d, sol, W = solved
     export(d / "s.h5", "gltf", tmp_path / "s.glb", shapes_only=True)
@@ -595,7 +595,7 @@ def test_render_and_compare_a_solve(solved, tmp_path):
     comparison with the model-alone solve shows where the residual changed the face."""
     import imageio.v2 as imageio
 
-    from jaxface.render import render_result
+    from jaxface.viz.render import render_result
 
     d, sol, W = solved
     out = tmp_path / "s.png"
@@ -612,7 +612,7 @@ def test_render_and_compare_a_solve(solved, tmp_path):
     import io
     import re
 
-    from jaxface.report import build_report
+    from jaxface.viz.report import build_report
 
     held = build_report(d / "s.h5", tmp_path / "s.html", size=(200, 220), peaks=2)
     assert "Blendshape weights" in held["sections"]

@@ -34,7 +34,7 @@ def test_linear_motion_reproduced_away_from_borders(scene, surf, tension_mm, bou
     U = rec.W @ (C @ L.T)
     err = np.linalg.norm(U - X @ L.T, axis=1)
     # distance to the nearest border (outer, slit, eyes) over the surface
-    from jaxface.regions import geodesic_from
+    from jaxface.face.regions import geodesic_from
 
     border = np.concatenate(scene.mesh.boundary_loops)
     d = geodesic_from(scene.mesh, border)
@@ -122,7 +122,7 @@ def test_surface_singular_setups(scene):
 
 @needs_ict
 def test_ict_surface_beats_rbf_on_jaw_open(ict_face):
-    from jaxface.metrics import covered_mask, vertex_errors
+    from jaxface.evaluate.metrics import covered_mask, vertex_errors
 
     mesh, idx, names, deltas = ict_face
     rig = jaxface.Rig(tuple(f"LM{i:02d}" for i in range(68)), idx, units="cm")
@@ -152,8 +152,8 @@ def test_surface_variants_interpolate(scene, variant):
 def test_ict_default_surface_beats_rbf_on_every_expression(ict_face):
     """The default (thin plate in tension, 10 mm) beats Euclidean RBF on the mean and the p95
     of every preset expression over the covered face, 68 landmarks (docs/methods.md)."""
-    from jaxface.blendshapes import PRESET_GROUPS
-    from jaxface.metrics import covered_mask
+    from jaxface.evaluate.metrics import covered_mask
+    from jaxface.solve.blendshapes import PRESET_GROUPS
 
     mesh, idx, names, deltas = ict_face
     rig = jaxface.Rig(tuple(f"LM{i:02d}" for i in range(68)), idx, units="cm")
@@ -181,7 +181,7 @@ def test_surface_tension_errors(scene):
 def test_constrained_minimiser_matches_closed_form_and_diagnoses_singular():
     import scipy.sparse as sp
 
-    from jaxface.methods.surface import constrained_minimiser
+    from jaxface.deform.methods.surface import constrained_minimiser
 
     rng = np.random.default_rng(0)
     n, k = 12, 3

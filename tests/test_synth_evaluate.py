@@ -5,17 +5,17 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.blendshapes import (
+from jaxface.cli import main
+from jaxface.datasets.synth import procedural_rig
+from jaxface.evaluate.truth import evaluate
+from jaxface.io.h5 import write_arrays
+from jaxface.solve.blendshapes import (
     curves_from_json,
     demo_blendshapes,
     preset_curves,
     synthesize,
     write_truth,
 )
-from jaxface.cli import main
-from jaxface.evaluate import evaluate
-from jaxface.io.h5 import write_arrays
-from jaxface.synth import procedural_rig
 
 from .conftest import RENDER_PROBLEM
 
@@ -156,7 +156,7 @@ def test_write_truth_roundtrip(model, rig, tmp_path):
 def test_far_field_row_measures_the_vertices_away_from_every_marker():
     """evaluate's 'far' mask: vertices farther than far_mm from every control point; an error
     put only there shows in the far row and nowhere in the covered face."""
-    from jaxface.evaluate import evaluate_arrays, format_summary
+    from jaxface.evaluate.truth import evaluate_arrays, format_summary
 
     xs = np.arange(0.0, 20.01, 0.5)  # a 20 x 20 cm sheet of quads, cm
     X, Y = np.meshgrid(xs, xs, indexing="ij")

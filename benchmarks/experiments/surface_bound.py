@@ -43,7 +43,7 @@ from scipy.optimize import nnls
 from scipy.spatial import cKDTree
 
 import jaxface
-from jaxface.methods.surface import constrained_minimiser, laplacian
+from jaxface.deform.methods.surface import constrained_minimiser, laplacian
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from surface_jaw import mouth_slit, parse_case  # noqa: E402

@@ -25,9 +25,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import jaxface
-from jaxface.blendshapes import PRESET_GROUPS, load_blendshapes
-from jaxface.evaluate import covered_mask
-from jaxface.methods.surface import laplacian
+from jaxface.deform.methods.surface import laplacian
+from jaxface.evaluate.truth import covered_mask
+from jaxface.solve.blendshapes import PRESET_GROUPS, load_blendshapes
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 LOWER = ["LowerLipL2", "LowerLipL1", "LowerLipM", "LowerLipR1", "LowerLipR2", "InnerLowerL",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .files import (
+from ..utils.files import (
     atomic_output,
     check_input,
     check_output,
@@ -16,3 +16,14 @@ from .takes import FORMATS, load_take, save_take  # noqa: E402 - after the helpe
 
 __all__ = ["FORMATS", "atomic_output", "check_input", "check_output", "clean_coordinates",
            "load_take", "one_line", "partial_path", "read_text", "save_take", "sweep_partials"]
+
+
+def __getattr__(name: str):
+    """The readers and writers' modules on first use (``jaxface.io.export`` and so on)."""
+    import importlib
+
+    if name in {"c3d", "csv", "curves", "export", "gltf", "h5", "stream", "takes", "trc"}:
+        return importlib.import_module(f"{__name__}.{name}")
+    from .. import _moved
+
+    return _moved.moved_attribute(__name__, name)

@@ -10,10 +10,10 @@ import struct
 
 import numpy as np
 
+from ..capture.take import Take
 from ..errors import FileFormatError, MissingInfoError
-from ..take import Take
 from ..units import normalize_unit
-from .files import check_elements, check_input, clean_coordinates, read_in_child
+from ..utils.files import check_elements, check_input, clean_coordinates, read_in_child
 
 
 def _ezc3d():

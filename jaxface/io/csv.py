@@ -26,10 +26,10 @@ import re
 
 import numpy as np
 
+from ..capture.take import Take
 from ..errors import FileFormatError, JaxfaceError, MissingInfoError
-from ..take import Take
 from ..units import normalize_unit
-from .files import check_input, clean_coordinates, one_line, refuse_binary
+from ..utils.files import check_input, clean_coordinates, one_line, refuse_binary
 
 _AXIS = re.compile(r"^(.*?)[ _.:\-]?([XYZxyz])$")
 #: a unit after a column name: ``Chin_X (mm)`` or ``Chin_X [mm]`` (what write_csv writes)

@@ -1,7 +1,7 @@
 """Weight curves as CSV: ``frame,time_s,NAME,...``, one row per frame (frames from 0), one
 column per shape, weights as solved (``%.6g``). With ``names="arkit"`` the columns are Apple
-ARKit's 52 in Apple's order (:data:`jaxface.shapenames.ARKIT_52`), each the model's shape of
-that name (:func:`jaxface.shapenames.name_map`); ARKit shapes the model lacks are written as 0
+ARKit's 52 in Apple's order (:data:`jaxface.face.shapenames.ARKIT_52`), each the model's shape of
+that name (:func:`jaxface.face.shapenames.name_map`); ARKit shapes the model lacks are written as 0
 and reported."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from ..errors import FileFormatError, JaxfaceError
 
 def arkit_curves(weights, names):
     """(weights (T, 52), ARKit names, ARKit names the model lacks, model names unused)."""
-    from ..shapenames import ARKIT_52, name_map
+    from ..face.shapenames import ARKIT_52, name_map
 
     Mx, missing, unused = name_map(names, ARKIT_52)
     return np.asarray(weights, np.float64) @ Mx.T, list(ARKIT_52), missing, unused

@@ -21,7 +21,7 @@ import struct
 import numpy as np
 
 from ..errors import FileFormatError, JaxfaceError
-from ..mesh import Mesh
+from ..face.mesh import Mesh
 
 _COMPONENTS = {5120: (np.int8, 127.0), 5121: (np.uint8, 255.0), 5122: (np.int16, 32767.0),
                5123: (np.uint16, 65535.0), 5125: (np.uint32, None), 5126: (np.float32, None)}

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
+from ..capture.take import Take
 from ..errors import FileFormatError, JaxfaceError
-from ..take import Take
 
 FORMAT = "jaxface"
 VERSION = 1
@@ -59,8 +59,8 @@ class ResultWriter:
         chunk_frames: int | None = None,
         extra_bytes: int = 0,
     ):
-        from ..timing import phase
-        from .files import check_output, partial_path, sweep_partials
+        from ..utils.files import check_output, partial_path, sweep_partials
+        from ..utils.timing import phase
 
         self.path = check_output(os.fspath(path))
         sweep_partials(self.path)
@@ -129,7 +129,7 @@ class ResultWriter:
     def _reserve(self, extra_bytes: int) -> None:
         """Reserve the disk space the whole file will take (the frames, what is stored so far
         and ``extra_bytes`` written later, plus room for metadata)."""
-        from .files import check_file_limit, one_line, reserve_space
+        from ..utils.files import check_file_limit, one_line, reserve_space
 
         T, V, _ = self.dset.shape
         name = os.path.basename(self.path)
@@ -156,7 +156,7 @@ class ResultWriter:
     def write(self, start: int, block: np.ndarray) -> None:
         """Write frames [start, start + len(block)). Blocks that are whole HDF5 chunks (or the
         last, partial one) go straight to the file (``write_direct_chunk``, no chunk cache)."""
-        from ..timing import phase
+        from ..utils.timing import phase
 
         with phase("write"):
             self._write(start, block)
@@ -204,13 +204,13 @@ class ResultWriter:
         if not ok:
             self._discard()
             return
-        from ..timing import phase
+        from ..utils.timing import phase
 
         with phase("write"):
             self._close()
 
     def _close(self) -> None:
-        from .files import one_line, raise_if_interrupted
+        from ..utils.files import one_line, raise_if_interrupted
 
         for step in ("flush", "close"):  # the metadata flushed while the file can be abandoned
             try:
@@ -237,7 +237,7 @@ class ResultWriter:
     def __exit__(self, exc_type, exc, tb):
         self.close(ok=exc_type is None and self.written == self.dset.shape[0])
         if isinstance(exc, OSError):  # h5py's write errors: one line naming the output
-            from .files import one_line
+            from ..utils.files import one_line
 
             raise JaxfaceError(f"output: could not write {self.path} ({one_line(exc)}); "
                                "nothing was written") from None
@@ -291,7 +291,7 @@ PROBE_SECONDS = 20.0
 def probe(path) -> None:
     """Walk the file's metadata in a child process first (once per file version), so that a
     corrupt file that would hang or crash HDF5 is one :class:`FileFormatError`."""
-    from .files import read_in_child
+    from ..utils.files import read_in_child
 
     limit = float(os.environ.get("JAXFACE_H5_PROBE_S", PROBE_SECONDS))
     if limit <= 0:
@@ -305,7 +305,7 @@ def probe(path) -> None:
 
 
 def _open(path) -> h5py.File:
-    from .files import check_input, one_line
+    from ..utils.files import check_input, one_line
 
     path = os.fspath(path)
     # no size limit: results are read frame by frame; what is read whole is checked by shape
@@ -434,7 +434,7 @@ H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError)
 
 
 def _corrupt(path, exc) -> FileFormatError:
-    from .files import one_line
+    from ..utils.files import one_line
 
     return FileFormatError(f"{path}: corrupt or unreadable HDF5 file ({one_line(exc)})")
 
@@ -449,7 +449,7 @@ def read_take(path) -> Take:
 
 
 def _read_take(path) -> Take:
-    from .files import check_elements, clean_coordinates
+    from ..utils.files import check_elements, clean_coordinates
 
     with _open(path) as f:
         if "take" not in f or not isinstance(f["take"], h5py.Group) or "markers" not in f["take"]:
@@ -584,7 +584,7 @@ def _check_result(f, p, animation) -> tuple[str, float]:
     if faces.shape[0] == 0 or faces.shape[1] < 3:
         raise FileFormatError(f"{p}: /mesh/faces has shape {faces.shape}, expected (F>=1, "
                               "K>=3)")
-    from .files import check_elements
+    from ..utils.files import check_elements
 
     check_elements(faces.shape, 8, f"{p}: /mesh/faces")
     check_elements(rest.shape, 8, f"{p}: /mesh/vertices")

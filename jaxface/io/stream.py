@@ -55,8 +55,8 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
     and the mesh-space motion re-applied (``pt.head``) under /animation. ``extra``: more
     datasets {path: array}; ``linear``: store the operator, the marker motion and the base
     (``vertices = base + operator @ marker_motion``, plus ``/solve`` for a solve)."""
-    from ..timing import phase
     from ..units import scale_factor
+    from ..utils.timing import phase
     from .h5 import ResultWriter
 
     started = time.perf_counter() if started is None else started
@@ -71,7 +71,7 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
         extra["take/head_translation"] = (np.asarray(head.translation) * f).astype(np.float32)
         extra["take/head_residual"] = (np.asarray(head.rms) * f).astype(np.float32)
     if raw is not None:  # the take as read, where preprocessing changed it
-        from ..take import match_rig
+        from ..capture.take import match_rig
 
         r = match_rig(raw.to_units(rig.units), pt.take.names, warn=False).markers.astype(
             np.float32)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import importlib
 import os
 
+from ..capture.take import Take
 from ..errors import JaxfaceError
 from ..registry import TAKE_FORMATS as FORMATS  # extension -> (module, reader, writer, what)
 from ..registry import take_extensions
-from ..take import Take
 
 
 def _fn(ext: str, which: int):
@@ -20,7 +20,7 @@ def _fn(ext: str, which: int):
 
 def load_take(path: str | os.PathLike, **kwargs) -> Take:
     """Read a take, choosing the reader by extension (see :data:`FORMATS`)."""
-    from .files import check_input
+    from ..utils.files import check_input
 
     path = os.fspath(path)
     check_input(path, "take", max_bytes=1 << 62)  # exists, a regular file; sizes by reader

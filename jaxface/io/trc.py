@@ -6,10 +6,10 @@ import os
 
 import numpy as np
 
+from ..capture.take import Take
 from ..errors import FileFormatError, MissingInfoError
-from ..take import Take
 from ..units import normalize_unit
-from .files import check_input, clean_coordinates, one_line, refuse_binary
+from ..utils.files import check_input, clean_coordinates, one_line, refuse_binary
 
 
 def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:

@@ -1,0 +1,181 @@
+"""Take clean-up before reconstruction (shared by ``jaxface reconstruct`` and ``jaxface batch``).
+
+The steps run in one fixed order, which works for every combination of options:
+
+1. ``frames``: keep frames [start, stop) of the file;
+2. trimming: leading and trailing frames where every marker is missing are dropped (noted);
+3. ``spike_speed``: samples reached and left too fast become gaps;
+4. ``stabilize``: the rigid head motion is removed (per-frame fits on the stabilisers present;
+   gaps anywhere, the neutral frame included, are fine);
+5. ``fill``: gaps are filled *in the stabilised frame* (head motion removed, so interpolation
+   only carries the expression);
+6. ``filter_hz``: zero-phase low-pass;
+7. ``neutral_frame="auto"``: the most complete frame closest to the take's rest shape.
+
+Frame numbers (``neutral_frame``, the output) count the frames that remain after 1 and 2.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import JaxfaceError
+from .gaps import despike, fill_gaps, lowpass
+from .stabilize import auto_stabilizers
+from .stabilize import stabilize as stabilize_take
+
+
+class Preprocessed(NamedTuple):
+    take: object  # the cleaned take
+    head: object  # the Stabilization, or None
+    notes: list  # what was done, one line each
+    neutral_frame: int  # the neutral frame (resolved when "auto")
+    raw: object = None  # the take as read, on the output's frames (after --frames and the trim)
+
+
+def trim_empty(take):
+    """Drop the leading and trailing frames where every marker is missing; returns
+    (take, frames dropped at the start (= the first kept input frame), at the end)."""
+    seen = ~take.missing.all(axis=1)
+    if not seen.any():
+        raise JaxfaceError("take: every marker is missing in every frame")
+    first, last = int(np.argmax(seen)), int(len(seen) - np.argmax(seen[::-1]))
+    if first == 0 and last == take.n_frames:
+        return take, 0, 0
+    return take.frames(first, last), first, take.n_frames - last
+
+
+_FLAGS = {"spike_speed": "--spike-speed", "max_gap": "--max-gap", "filter_hz": "--filter-hz",
+          "stabilize_smooth_hz": "--stabilize-smooth"}
+
+
+def _positive(val, key: str) -> float:
+    """``val`` as a finite number > 0, or a :class:`JaxfaceError` naming ``key`` (and its
+    command-line flag)."""
+    ok = isinstance(val, int | float | np.integer | np.floating) and not isinstance(val, bool)
+    if not ok or not (np.isfinite(val) and val > 0):
+        raise JaxfaceError(f"{key} ({_FLAGS.get(key, key)}): expected a number > 0, got "
+                           f"{val!r}")
+    return float(val)
+
+
+def parse_frame_range(spec, n_frames: int | None = None, what: str = "frames"):
+    """``START:END`` (END exclusive, either may be empty) or a [start, stop] pair -> (a, b)."""
+    try:
+        if isinstance(spec, str):
+            a, b = spec.split(":")
+            a, b = int(a) if a.strip() else 0, int(b) if b.strip() else None
+        else:
+            a, b = spec
+            a, b = int(a), (None if b is None else int(b))
+    except (ValueError, TypeError):
+        raise JaxfaceError(f"{what}: expected START:END (END exclusive), got {spec!r}") from None
+    if a < 0 or (b is not None and b <= a):
+        raise JaxfaceError(f"{what}: expected 0 <= START < END, got {spec!r}")
+    if n_frames is not None and a >= n_frames:
+        raise JaxfaceError(f"{what}: START {a} is past the take's {n_frames} frames")
+    return a, b
+
+
+def rest_frame(take, candidates=None) -> int:
+    """The frame closest to the take's rest shape (each marker's median position) among the
+    most complete frames: a neutral frame for takes that start mid-expression or with gaps."""
+    A = take.markers.astype(np.float64)
+    present = ~take.missing
+    count = present.sum(1)
+    rows = np.nonzero(count == count.max())[0] if candidates is None else np.asarray(candidates)
+    med = np.nanmedian(A, axis=0)
+    d = np.linalg.norm(A[rows] - med[None], axis=-1)
+    score = np.nanmean(np.where(present[rows], d, np.nan), axis=1)
+    return int(rows[int(np.nanargmin(score))])
+
+
+def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, filter_hz=None,
+               stabilize=None, keep_head_motion=False, neutral_frame=0, frames=None,
+               trim=True, stabilize_smooth_hz=None) -> Preprocessed:
+    """Apply the asked steps in the order of this module's docstring.
+
+    ``stabilize``: ``"auto"`` (the most rigid subset of the rig's markers, jaw, chin, lip and
+    cheek markers left out), ``"auto:all"`` (any marker), ``"rig"`` (the rig's ``stabilize``
+    list) or comma-separated marker names. ``neutral_frame``: a frame number or ``"auto"``."""
+    for key, val in (("spike_speed", spike_speed), ("max_gap", max_gap),
+                     ("filter_hz", filter_hz), ("stabilize_smooth_hz", stabilize_smooth_hz)):
+        if val is not None:
+            _positive(val, key)
+    if fill not in (None, "linear", "cubic", "rigid"):
+        raise JaxfaceError(f"fill: expected 'linear', 'cubic' or 'rigid', got {fill!r}")
+    notes = []
+    if frames is not None:
+        a, b = parse_frame_range(frames, take.n_frames)
+        take = take.frames(a, b)
+        notes.append(f"frames {a}:{b if b is not None else take.n_frames + a} of the file kept")
+    if trim:
+        take, lead, tail = trim_empty(take)
+        if lead or tail:
+            notes.append(f"trimmed {lead} leading and {tail} trailing frame(s) where every "
+                         f"marker is missing: output frame 0 is input frame {lead}")
+    raw = take
+    if stabilize_smooth_hz and not stabilize:
+        raise JaxfaceError("stabilize_smooth_hz: smooths a stabilisation; give stabilize too "
+                           "(--stabilize-smooth needs --stabilize)")
+    auto_nf = neutral_frame == "auto"
+    if not auto_nf:
+        if not isinstance(neutral_frame, int | np.integer) or neutral_frame < 0:
+            raise JaxfaceError(f"neutral_frame: expected a frame number >= 0 or 'auto', got "
+                               f"{neutral_frame!r}")
+        if neutral_frame >= take.n_frames:
+            raise JaxfaceError(f"neutral_frame: frame {neutral_frame} requested but the take "
+                               f"has only {take.n_frames} frames")
+    if spike_speed:
+        take, r = despike(take, spike_speed)
+        notes.append(f"spikes: {r['spikes']} samples above {spike_speed:g} {take.units}/s "
+                     "treated as gaps")
+    head = None
+    nf = rest_frame(take) if auto_nf else int(neutral_frame)
+    if stabilize:
+        from ..utils.timing import phase
+
+        with phase("stabilize"):
+            if stabilize in ("auto", "auto:all"):
+                names = [n for n in (rig.marker_names if rig is not None else take.names)
+                         if n in take.names]
+                markers = auto_stabilizers(take, candidates=names,
+                                           include_moving=stabilize == "auto:all")
+                notes.append(f"stabilize {stabilize}: picked {', '.join(markers)}")
+            elif stabilize == "rig":
+                if rig is None or not rig.stabilize:
+                    raise JaxfaceError("--stabilize rig: the rig has no 'stabilize' marker list")
+                markers = list(rig.stabilize)
+            else:
+                markers = [m.strip() for m in stabilize.split(",") if m.strip()]
+            st = stabilize_take(take, markers, nf, smooth_hz=stabilize_smooth_hz)
+            if auto_nf:  # the rest shape judged with the head motion removed (the stabilised
+                nf = rest_frame(st.take)  # take stays in the first pick's head pose: consistent)
+            down = int((st.rejected >= 0).sum())
+            interp = int(st.interpolated.sum()) if st.interpolated is not None else 0
+            notes.append(f"stabilized on {len(markers)} markers: rigid-fit RMS "
+                         f"{np.nanmean(st.rms):.3f} {take.units}; a marker down-weighted in {down} "
+                         f"frames; {interp} frame(s) with an interpolated head pose"
+                         + (f"; head motion low-passed at {stabilize_smooth_hz:g} Hz"
+                            if stabilize_smooth_hz else ""))
+            take = st.take
+            head = st.keeping(bool(keep_head_motion))
+    if fill:
+        take, r = fill_gaps(take, fill, max_gap)
+        notes.append(f"fill ({fill}): {r['filled_samples']} samples filled, "
+                     f"{r['left_missing']} left missing"
+                     + (" (in the stabilised frame)" if head is not None else ""))
+    if filter_hz:
+        take, r = lowpass(take, filter_hz)
+        notes.append(f"low-pass {filter_hz:g} Hz (zero-phase Butterworth order {r['order']})")
+    if auto_nf:
+        notes.append(f"neutral frame auto: frame {nf} ({int((~take.missing[nf]).sum())} of "
+                     f"{take.n_markers} markers present)")
+    missing = int(take.missing[nf].sum())
+    if missing:
+        notes.append(f"neutral frame {nf}: {missing} marker(s) missing; their neutral "
+                     "positions come from the nearest frames where they are present")
+    return Preprocessed(take, head, notes, nf, raw)
+

@@ -1,0 +1,53 @@
+"""Rigid and similarity fits of point sets (Kabsch, Umeyama), shared by the head stabiliser,
+the rigid gap fill, the rig fit and the prepared take's head motion.
+
+``kabsch(P, Q)`` gives the rotation and translation with ``R @ p + t ~= q`` (least squares).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def kabsch_batch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
+    """Per-frame rigid (R (T,3,3), t (T,3)) minimising sum_n w |R p + t - q|^2 for point sets
+    P, Q (T, N, 3) (proper rotations, det = +1); ``w`` (T, N), 0 leaves a point out."""
+    P = np.asarray(P, np.float64)
+    Q = np.asarray(Q, np.float64)
+    w = np.ones(P.shape[:2]) if w is None else np.asarray(w, np.float64)
+    P = np.where(w[..., None] > 0, P, 0.0)  # left-out points may be NaN
+    Q = np.where(w[..., None] > 0, Q, 0.0)
+    ws = w.sum(1)[:, None, None]
+    cp = (w[..., None] * P).sum(1, keepdims=True) / ws
+    cq = (w[..., None] * Q).sum(1, keepdims=True) / ws
+    H = np.einsum("tn,tni,tnj->tij", w, P - cp, Q - cq)
+    U, _, Vt = np.linalg.svd(H)
+    V = np.swapaxes(Vt, 1, 2)
+    d = np.sign(np.linalg.det(V @ np.swapaxes(U, 1, 2)))
+    d[d == 0] = 1.0
+    R = V @ (np.stack([np.ones_like(d), np.ones_like(d), d], 1)[:, :, None]
+             * np.swapaxes(U, 1, 2))
+    return R, cq[:, 0] - np.einsum("tij,tj->ti", R, cp[:, 0])
+
+
+def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
+    """Rigid (R, t) minimising sum w |R p + t - q|^2 (proper rotation, det = +1)."""
+    R, t = kabsch_batch(np.asarray(P)[None], np.asarray(Q)[None],
+                        None if w is None else np.asarray(w)[None])
+    return R[0], t[0]
+
+
+def umeyama(P: np.ndarray, Q: np.ndarray):
+    """Similarity (s, R, t) minimising |s R p + t - q|^2 (Umeyama 1991)."""
+    P = np.asarray(P, np.float64)
+    Q = np.asarray(Q, np.float64)
+    cp, cq = P.mean(0), Q.mean(0)
+    Pc, Qc = P - cp, Q - cq
+    H = Pc.T @ Qc / len(P)
+    U, S, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    D = np.diag([1.0, 1.0, d])
+    R = Vt.T @ D @ U.T
+    var = (Pc**2).sum() / len(P)
+    s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
+    return s, R, cq - s * R @ cp

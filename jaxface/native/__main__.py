@@ -1,6 +1,0 @@
-"""``python -m jaxface.native``: build the kernel now (if it can be) and say which apply path
-jaxface uses, and why."""
-
-from . import status
-
-print(status())

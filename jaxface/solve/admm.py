@@ -1,0 +1,129 @@
+"""The weight solve of a whole take in one jitted call: consensus ADMM over the per-frame data
+terms (gaps masked), the temporal smoothness (diagonal in the DCT basis) and the bounds with the
+L1 term (a clip). The objective and its defaults are described in :mod:`jaxface.solve.solver`.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+#: defaults of the solve (measured in benchmarks/solve.py; docs/solve.md)
+SMOOTH = 2.0
+SPARSITY = 0.5
+RIDGE = 1e-4
+#: the solver stops when its residual (weight units) is at most TOL, or after ITERATIONS
+ITERATIONS = 1000
+TOL = 2e-4
+#: over-relaxation of the ADMM updates and the per-shape penalty (times the shape's mean
+#: data curvature)
+ALPHA = 1.6
+RHO = 0.2
+#: a solve whose residual (weight units) ends above this warns
+TOLERANCE = 2e-3
+
+
+def _soft(v, thr):
+    return jnp.sign(v) * jnp.maximum(jnp.abs(v) - thr, 0.0)
+
+
+def _smooth_filter(x, sfac):
+    """``(2 smooth L + rho)^-1 rho x`` along frames for the path Laplacian L (free ends), in
+    the basis that diagonalises L (DCT-II): ``IDCT(sfac * DCT(x))`` with ``sfac`` (T + 1, K)
+    the filter at frequencies 0..T. Both transforms by Makhoul's permutation and one real FFT
+    of length T (T even), which is faster here than ``jax.scipy.fft.dct``."""
+    N = x.shape[0]
+    v = jnp.concatenate([x[0::2], x[1::2][::-1]], axis=0)
+    F = jnp.fft.rfft(v, axis=0)  # (N/2 + 1, K)
+    a = (jnp.pi / (2 * N)) * jnp.arange(N // 2 + 1, dtype=x.dtype)[:, None]
+    c, s = jnp.cos(a), jnp.sin(a)
+    Fr, Fi = jnp.real(F), jnp.imag(F)
+    k = jnp.arange(N // 2 + 1)
+    lo = (c * Fr + s * Fi) * sfac[: N // 2 + 1]  # DCT bins k, filtered
+    hi = ((s * Fr - c * Fi) * sfac[N - k]).at[0].set(0.0)  # DCT bins N - k (bin N is 0)
+    y = jnp.fft.irfft(jax.lax.complex(c * lo + s * hi, s * lo - c * hi), n=N, axis=0)
+    return jnp.stack([y[: N // 2], y[N // 2 :][::-1]], axis=1).reshape(x.shape)
+
+
+@partial(jax.jit, static_argnames=("iterations", "smooth_on"))
+def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, tol, *,
+                  iterations: int, smooth_on: bool):
+    """Weights (T, K) for marker motion ``D`` (T, M, 3) with presence ``present`` (T, M).
+
+    ``Bm`` (M, 3, K) the marker basis (same units as D); ``valid`` (T,) frames that count
+    (padding: False); ``lo``/``hi`` (K,); ``smooth``: the temporal weight (per frame pair);
+    ``sparsity``: the L1 weight; ``ridge``: relative; ``gap_rows`` (G,) int: the frames that
+    miss a marker (padded with T, an index past the end): the other valid frames share one data
+    term, applied as one GEMM. Iterates until the residual (the largest primal residual
+    |x - z| and step of z, in weight units) is at most ``tol``, or ``iterations`` times.
+    Returns (weights, residual, iterations run)."""
+    dt = D.dtype
+    T = present.shape[0]
+    p = (present & valid[:, None]).astype(dt)
+    g = jnp.einsum("tm,mak,tma->tk", p, Bm, D)
+    G_full = jnp.einsum("mak,mal->kl", Bm, Bm)
+    pg = p.at[gap_rows].get(mode="fill", fill_value=0.0)  # (G, M)
+    H_gap = jnp.einsum("gm,mak,mal->gkl", pg, Bm, Bm)
+    nvalid = jnp.maximum(jnp.sum(valid.astype(dt)), 1.0)
+    n_gap = jnp.sum(gap_rows < T).astype(dt)
+    diag = ((nvalid - n_gap) * jnp.diagonal(G_full)
+            + jnp.sum(jnp.diagonal(H_gap, axis1=1, axis2=2), axis=0)) / nvalid  # (K,)
+    scale = jnp.maximum(jnp.mean(diag), jnp.asarray(1e-12, dt))
+    floor = diag + 1e-3 * scale  # each shape's data curvature (with a floor for unseen ones)
+    rho = RHO * floor  # per-shape penalty
+    reg = jnp.diag(2.0 * ridge * floor + rho)
+    M_full = jnp.linalg.inv(2.0 * G_full + reg)
+    M_gap = jnp.linalg.inv(2.0 * H_gap + reg[None])
+    g2 = 2.0 * g
+    n_copies = 2.0 if smooth_on else 1.0
+    thr = sparsity * valid.astype(dt)[:, None] / (n_copies * rho[None, :])
+    if smooth_on:
+        mu = 2.0 - 2.0 * jnp.cos(jnp.pi * jnp.arange(T + 1, dtype=dt) / T)
+        sfac = rho[None, :] / (rho[None, :] + 2.0 * smooth * mu[:, None])
+
+    def x1_step(z, u1):
+        rhs = g2 + rho[None] * (z - u1)
+        x = rhs @ M_full  # symmetric
+        xg = jnp.einsum("gkl,gl->gk", M_gap, rhs.at[gap_rows].get(mode="fill", fill_value=0))
+        # padding frames have no data term (and no ridge): their step is the identity
+        return jnp.where(valid[:, None], x.at[gap_rows].set(xg, mode="drop"), z - u1)
+
+    ok = valid[:, None]
+
+    def vmax(a):
+        return jnp.max(jnp.where(ok, jnp.abs(a), 0.0))
+
+    def body(state):
+        i, z, u1, u2, _r = state
+        x1 = ALPHA * x1_step(z, u1) + (1 - ALPHA) * z
+        if smooth_on:
+            x2 = ALPHA * _smooth_filter(z - u2, sfac) + (1 - ALPHA) * z
+            zn = jnp.clip(_soft((x1 + u1 + x2 + u2) / 2.0, thr), lo[None], hi[None])
+            r = jnp.maximum(jnp.maximum(vmax(x1 - zn), vmax(x2 - zn)), vmax(zn - z))
+            return i + 1, zn, u1 + x1 - zn, u2 + x2 - zn, r
+        zn = jnp.clip(_soft(x1 + u1, thr), lo[None], hi[None])
+        return i + 1, zn, u1 + x1 - zn, u2, jnp.maximum(vmax(x1 - zn), vmax(zn - z))
+
+    def cond(state):
+        return (state[0] < iterations) & (state[4] > tol)
+
+    zero = jnp.zeros_like(g)
+    z0 = jnp.clip(x1_step(zero, zero), lo[None], hi[None])  # warm start: frames alone, clipped
+    inf = jnp.asarray(jnp.inf, dt)
+    n, z, u1, _u2, r = jax.lax.while_loop(cond, body, (0, z0, zero, zero, inf))
+    return z, r, n
+
+
+@jax.jit
+def marker_rms(Bm, D, present, w):
+    e = jnp.einsum("mak,tk->tma", Bm, w) - D
+    e2 = jnp.where(present, jnp.sum(e * e, axis=-1), 0.0)
+    n = jnp.maximum(jnp.sum(present, axis=1), 1).astype(e2.dtype)
+    return jnp.sqrt(jnp.sum(e2, axis=1) / n)
+
+
+def pad_frames(T: int, step: int = 256) -> int:
+    """Frames a take of T is padded to (compiled shapes: multiples of ``step``)."""
+    return max(step, -(-int(T) // step) * step)
