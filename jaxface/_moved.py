@@ -59,6 +59,10 @@ NAMES = {
     ("jaxface.take", "save_take"): "jaxface.io.save_take",  # moved in 0.3 without a notice
     ("jaxface.take", "load_take"): "jaxface.io.load_take",
     ("jaxface.evaluate", "heatmap"): "jaxface.viz.heatmap",
+    **{("jaxface.io.files", n): f"jaxface.utils.outputs.{n}" for n in (
+        "atomic_output", "check_file_limit", "check_output", "check_writes", "interrupted",
+        "note_signal", "partial_path", "raise_if_interrupted", "reserve_space", "same_file",
+        "sweep_partials")},
 }
 
 

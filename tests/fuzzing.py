@@ -1,4 +1,4 @@
-"""A small mutational fuzzer for jaxface's readers (used by tests/test_hostile.py and
+"""A small mutational fuzzer for jaxface's readers (used by tests/io/test_hostile.py and
 scripts/fuzz_readers.py).
 
 Each trial mutates a valid file (byte flips, cuts, deleted or repeated spans, and for text

@@ -76,7 +76,7 @@ def sidecar(out_path: str) -> str:
 
 def record_output(out_path: str) -> str:
     """Write the sidecar checksum of a completed output; returns the digest."""
-    from ..utils.files import atomic_output
+    from ..utils.outputs import atomic_output
 
     digest = sha256_file(out_path)
     with atomic_output(sidecar(out_path)) as tmp, open(tmp, "w") as fh:
@@ -310,7 +310,7 @@ def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | Non
         from ..viz.report import write_index
 
         summary["index"] = write_index(outdir, results)
-    from ..utils.files import atomic_output
+    from ..utils.outputs import atomic_output
 
     with atomic_output(os.path.join(outdir, "batch_summary.json")) as tmp, open(tmp, "w") as fh:
         json.dump(summary, fh, indent=1)

@@ -200,7 +200,7 @@ class Rig:
         return d
 
     def save(self, path: str | os.PathLike) -> None:
-        from ..io import atomic_output
+        from ..utils.outputs import atomic_output
 
         with atomic_output(path) as tmp, open(tmp, "w") as fh:
             json.dump(self.to_dict(), fh, indent=1)

@@ -2,16 +2,8 @@
 
 from __future__ import annotations
 
-from ..utils.files import (
-    atomic_output,
-    check_input,
-    check_output,
-    clean_coordinates,
-    one_line,
-    partial_path,
-    read_text,
-    sweep_partials,
-)
+from ..utils.files import check_input, clean_coordinates, one_line, read_text
+from ..utils.outputs import atomic_output, check_output, partial_path, sweep_partials
 from .takes import FORMATS, load_take, save_take  # noqa: E402 - after the helpers they use
 
 __all__ = ["FORMATS", "atomic_output", "check_input", "check_output", "clean_coordinates",

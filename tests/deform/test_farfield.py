@@ -8,7 +8,7 @@ import pytest
 import jaxface
 from jaxface.deform.farfield import falloff, plan
 
-from .conftest import needs_ict
+from ..conftest import needs_ict
 
 METHODS = [dict(method="rbf"), dict(method="regions"), dict(method="onering"),
            dict(method="onering", reading="smooth", iterations=2, apply="sparse"),
@@ -249,7 +249,7 @@ def test_ict_full_head_far_field(ict):
     from jaxface.evaluate.metrics import covered_mask
     from jaxface.solve.blendshapes import load_blendshapes
 
-    from .conftest import ICT, ROOT
+    from ..conftest import ICT, ROOT
 
     model = load_blendshapes(ICT / "ict_face.npz", full_mesh=True)
     mesh = model.mesh

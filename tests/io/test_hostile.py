@@ -18,9 +18,9 @@ from jaxface.errors import FileFormatError, JaxfaceError, RigError
 from jaxface.face.mesh import save_obj
 from jaxface.io import atomic_output, load_take, partial_path, save_take, sweep_partials
 from jaxface.io.h5 import open_result, write_arrays
-from jaxface.utils.files import _HOST
+from jaxface.utils.outputs import _HOST
 
-from .conftest import ROOT
+from ..conftest import ROOT
 
 # ----------------------------------------------------------------------------- fixtures
 
@@ -564,7 +564,7 @@ def test_batch_workers_end_with_their_parent(tmp_path):
                                           ("qualisys", 200), ("rig", 250), ("h5", 30),
                                           ("c3d", 12), ("glb", 250)])
 def test_fuzzed_files_end_in_a_clear_error_or_a_correct_read(tmp_path, name, trials):
-    from .fuzzing import fuzz, seeds
+    from ..fuzzing import fuzz, seeds
 
     fn, path, data, text, check = seeds(str(tmp_path))[name]
     assert check(fn(path)) is None  # the seed reads

@@ -12,9 +12,9 @@ import jaxface
 from jaxface.io.h5 import write_arrays
 from jaxface.viz.takeview import ResultView, pick_peaks
 
-from .conftest import needs_render
+from ..conftest import needs_render
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 W, H = 320, 360  # panel size used here (small: fast)
 
 

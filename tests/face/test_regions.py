@@ -9,7 +9,7 @@ from jaxface.datasets.synth import DEMO_REGIONS, LOWER_LIP_MARKERS, MOUTH_Y
 from jaxface.evaluate.metrics import border_steps
 from jaxface.face.regions import REGION_NAMES, build_regions, region_labels
 
-from .conftest import RENDER_PROBLEM, needs_ict
+from ..conftest import RENDER_PROBLEM, needs_ict
 
 
 @pytest.fixture(scope="module")
@@ -224,7 +224,7 @@ def test_mouth_slit_found_by_the_lip_markers_on_the_full_head():
     """On the full ICT OBJ the mouth slit is the longest boundary loop (74 edges; the neck cut
     has 54): the slit is chosen by where the lip markers are, so the lower lip is the same as
     on the face region alone."""
-    from .conftest import ICT, ROOT
+    from ..conftest import ICT, ROOT
 
     layout = ROOT / "docs" / "examples" / "ict_landmarks68.json"
     full = jaxface.load_mesh(ICT / "ict_face_neutral.obj")

@@ -11,9 +11,9 @@ import jaxface
 from jaxface.batch.runner import load_manifest, run_batch
 from jaxface.face.mesh import save_obj
 from jaxface.io import save_take
-from jaxface.utils.files import _HOST
+from jaxface.utils.outputs import _HOST
 
-from .conftest import RENDER_PROBLEM
+from ..conftest import RENDER_PROBLEM
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,7 @@ import pytest
 
 import jaxface
 
-from .conftest import needs_ict
+from ..conftest import needs_ict
 
 
 @pytest.fixture(scope="module")

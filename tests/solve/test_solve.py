@@ -17,7 +17,7 @@ from jaxface.errors import FileFormatError, JaxfaceError
 from jaxface.solve.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
 from jaxface.solve.solver import Solver, parse_ranges, shape_ranges, solve_weights
 
-from .conftest import ICT, ROOT, needs_ict, needs_render
+from ..conftest import ICT, ROOT, needs_ict, needs_render
 
 
 def _curves(T=150, K=4, seed=0):

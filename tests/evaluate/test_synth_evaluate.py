@@ -17,7 +17,7 @@ from jaxface.solve.blendshapes import (
     write_truth,
 )
 
-from .conftest import RENDER_PROBLEM
+from ..conftest import RENDER_PROBLEM
 
 
 def test_zero_weights_neutral_and_unit_weight_is_the_shape(model):

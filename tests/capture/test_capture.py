@@ -15,7 +15,7 @@ from jaxface.face.rigfit import closest_point_triangles, fit_rig
 from jaxface.io import save_take
 from jaxface.io.csv import read_csv
 
-from .conftest import RENDER_PROBLEM, needs_animface, needs_ict
+from ..conftest import RENDER_PROBLEM, needs_animface, needs_ict
 
 
 def _take(T=50, M=6, seed=0, gaps=True):
@@ -385,7 +385,7 @@ def test_reconstruct_cli_with_preprocessing(tmp_path, demo, capsys):
 @needs_ict
 @needs_animface
 def test_real_animface_take_end_to_end():
-    from .conftest import ANIMFACE, ICT, ROOT
+    from ..conftest import ANIMFACE, ICT, ROOT
 
     d = np.load(ICT / "ict_face.npz")
     mesh = jaxface.Mesh(d["neutral"][:9409], d["faces"][:9230])

@@ -6,7 +6,7 @@ import pytest
 import jaxface
 from jaxface.evaluate.metrics import covered_mask, summarize, vertex_errors
 
-from .conftest import needs_ict
+from ..conftest import needs_ict
 
 pytestmark = needs_ict
 

@@ -13,9 +13,9 @@ from jaxface.cli import main
 from jaxface.io.export import export, read_glb, read_mdd, read_pc2
 from jaxface.io.h5 import write_arrays
 
-from .conftest import RENDER_PROBLEM
+from ..conftest import RENDER_PROBLEM
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 @pytest.fixture(scope="module")

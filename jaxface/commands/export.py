@@ -1,0 +1,57 @@
+"""``jaxface export``: export a result for Blender, Maya, ParaView and glTF viewers."""
+
+from __future__ import annotations
+
+from ..registry import EXPORT_FORMATS
+from ._args import NONNEG_FLOAT, _listing, _sub
+from ._common import write_curves
+
+
+def add_parser(sub) -> None:
+    p = _sub(sub, "export", "export a result for Blender, Maya, ParaView and glTF viewers",
+             "jaxface export out.h5 --format pc2 -o out.pc2\n"
+             "jaxface export out.h5 --format gltf -o out.glb\n"
+             "jaxface export out.h5 --format obj -o frames/")
+    p.add_argument("result", help="result file (.h5)")
+    p.add_argument("--format", required=True, choices=list(EXPORT_FORMATS), metavar="FORMAT",
+                   help="one of " + _listing(EXPORT_FORMATS))
+    p.add_argument("-o", "--output", required=True,
+                   help="file, or folder for the obj and vtk series (frames numbered from 0)")
+    p.add_argument("--up", choices=["y", "z"], default="y",
+                   help="axis convention of pc2, mdd, obj and vtk: y (as stored, default; "
+                        "Blender's OBJ import turns Y up to its Z up itself) or z ((x, y, z) -> "
+                        "(x, -z, y)); glTF and USD are always Y up, as their files say")
+    p.add_argument("--start-frame", type=NONNEG_FLOAT, default=0.0,
+                   help="pc2: the start frame written in the header (default 0; Blender's "
+                        "Mesh Cache ignores it, scripts/blender_import.py sets the scene)")
+    p.add_argument("--shapes-only", action="store_true",
+                   help="gltf of a solve: the model's named shapes only, without the "
+                        "interpolated residual's targets (what a rig's shape keys carry)")
+    p.add_argument("--names", choices=["model", "arkit"], default="model",
+                   help="curves: columns named as the model's shapes (default) or ARKit's 52")
+    p.set_defaults(func="export")
+
+
+def run(a) -> int:
+    from ..io.export import export
+
+    if a.format == "curves":
+        from ..solve.retarget import read_solve
+
+        write_curves(a.output, *read_solve(a.result), a.names)
+        return 0
+    info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
+                  shapes_only=a.shapes_only)
+    extra = ""
+    if a.format == "gltf":
+        extra = (f"; in metres; {info['targets']} morph targets ({info['basis']} basis), "
+                 f"{info['bytes'] / 1e6:.1f} MB vs {info['pc2_bytes'] / 1e6:.1f} MB as PC2, "
+                 f"max error {info['max_abs_error']:.2e} mesh units")
+        if info.get("residual_dropped"):
+            extra += (" (the model's shapes with the solved weights: the dense frames' "
+                      "interpolated residual and gate are left out)")
+    elif a.format == "usd":
+        extra = f"; {info['metres_per_unit']:g} m per unit, {info['bytes'] / 1e6:.1f} MB"
+    print(f"{a.output}: {a.format}, {info['frames']} frames x {info['vertices']} vertices "
+          f"({info['dropped_unused_vertices']} unused vertices left out), up {a.up}{extra}")
+    return 0
