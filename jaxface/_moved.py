@@ -11,7 +11,6 @@ of jaxface until an old name is used, and nothing in the package imports an old 
 from __future__ import annotations
 
 import importlib
-import importlib.abc
 import importlib.machinery
 import sys
 import types
@@ -114,7 +113,7 @@ class _OldModule(types.ModuleType):
         return dir(importlib.import_module(self.__dict__["_jaxface_target"]))
 
 
-class _Loader(importlib.abc.Loader):
+class _Loader:  # the loader protocol (importlib.abc costs 18 ms of start-up to import)
     def __init__(self, target: str):
         self.target = target
 
@@ -133,7 +132,7 @@ class _Loader(importlib.abc.Loader):
         return compile(src, f"<{fullname}>", "exec")
 
 
-class _Finder(importlib.abc.MetaPathFinder):
+class _Finder:  # the meta path finder protocol
     def find_spec(self, fullname, path=None, target=None):
         new = new_path(fullname)
         if new is None:
