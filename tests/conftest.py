@@ -102,3 +102,20 @@ def _render_problem():
 
 RENDER_PROBLEM = _render_problem()
 needs_render = pytest.mark.skipif(RENDER_PROBLEM is not None, reason=str(RENDER_PROBLEM))
+
+
+#: the longest tests (seconds on 2 cores, from ``--durations``): started first, so that the
+#: two xdist workers do not end with one of them running a long test alone
+LONGEST_FIRST = (
+    "tests/test_readme.py::test_readme_blocks_run_as_written",
+    "tests/test_readme.py::test_readme_blocks_on_real_data_run_as_written",
+    "tests/batch/test_batch.py::test_batch_runs_resumes_and_reports_failures",
+    "tests/commands/test_cli.py::test_installed_command_persists_compiled_code",
+    "tests/batch/test_batch.py::test_process_pool_and_dask_give_the_same_files",
+    "tests/io/test_hostile.py::test_disk_full_is_one_line_and_leaves_nothing",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {nodeid: i for i, nodeid in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(it.nodeid, len(rank)))  # stable: the rest keep order

@@ -116,10 +116,12 @@ def test_process_pool_and_dask_give_the_same_files(day, tmp_path):
     pytest.importorskip("dask.distributed")
     from dask.distributed import LocalCluster
 
-    a = run_batch(day / "m.toml", tmp_path / "pool", workers=2, progress=False)
+    # the reports are the resume test's; here only the reconstructions are compared
+    a = run_batch(day / "m.toml", tmp_path / "pool", workers=2, progress=False, report=False)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster:
-        b = run_batch(day / "m.toml", tmp_path / "dask", cluster=cluster, progress=False)
+        b = run_batch(day / "m.toml", tmp_path / "dask", cluster=cluster, progress=False,
+                      report=False)
     assert a["done"] == b["done"] == 3 and "dask" in b["mode"]
     for t in ("t0", "t1", "t2"):
         with jaxface.open_result(tmp_path / "pool" / f"{t}.h5") as r1, \

@@ -55,7 +55,7 @@ def test_installed_command_persists_compiled_code(tmp_path):
     cache = tmp_path / "xla"
     env = dict(os.environ, JAXFACE_XLA_CACHE=str(cache))
     cmd = [sys.executable, "-m", "jaxface.cli", "demo", "-o", str(tmp_path / "d.h5"),
-           "--frames", "60", "--no-progress"]
+           "--frames", "60", "--no-progress", "--method", "rbf"]  # rbf: the quickest build
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert cache.is_dir() and any(cache.iterdir())
