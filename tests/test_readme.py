@@ -23,6 +23,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+#: one worker runs this file, in order: the export check reads what the walkthrough wrote
+#: (README's test command schedules by these groups, ``--dist loadgroup``)
+pytestmark = pytest.mark.xdist_group("readme")
 README = ROOT / "README.md"
 SHARED_FILES = {"ict_face_neutral.obj": "ict/ict_face_neutral.obj",
                 "ict_face.npz": "ict/ict_face.npz", "JawMoCap.trc": "animface/JawMoCap.trc"}

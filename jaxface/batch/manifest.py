@@ -15,6 +15,7 @@ from ..errors import JaxfaceError
 KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir",
          "report"}
 TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill", "max_gap",
+             "model_from",
              "filter_hz", "spike_speed", "units", "fps", "stabilize_smooth_hz"}
 
 
@@ -112,6 +113,9 @@ def load_manifest(path) -> Manifest:
             bad = set(o) - TAKE_KEYS
             if bad:
                 raise JaxfaceError(f"manifest: take {name!r}: unknown option(s) {sorted(bad)}")
+            if "model_from" in o:  # files relative to the manifest, like the takes
+                mf = o["model_from"]
+                o["model_from"] = [rel(x) for x in ([mf] if isinstance(mf, str) else mf)]
             if "frames" in o:
                 from ..capture.preprocess import parse_frame_range
 

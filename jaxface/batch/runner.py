@@ -147,6 +147,10 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         steps = {k: o.get(k) for k in ("spike_speed", "fill", "max_gap", "filter_hz",
                                        "stabilize", "keep_head_motion", "frames",
                                        "stabilize_smooth_hz")}
+        if o.get("model_from"):
+            from ..io.models import read_model_sources
+
+            steps["model_from"] = read_model_sources(o["model_from"], units=o.get("units"))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             take, head, notes, nf, raw = preprocess(take, rig=st["rig"], neutral_frame=nf,

@@ -19,16 +19,32 @@ def _runs(mask: np.ndarray):
     return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
 
 
+#: the fills of ``fill_gaps``
+FILLS = ("linear", "cubic", "rigid", "model", "auto")
+#: ``auto``: gaps up to this long (s) get the cubic spline, longer ones the marker-space model
+#: (the crossing of the two on the real takes, benchmarks/gaps.py)
+AUTO_SWITCH_S = 0.25
+
+
 def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None,
-              neighbours: int = 6) -> tuple[Take, dict]:
-    """Fill interior gaps up to ``max_gap_s`` seconds (None: any length).
+              neighbours: int = 6, model=None, switch_s: float = AUTO_SWITCH_S
+              ) -> tuple[Take, dict]:
+    """Fill gaps up to ``max_gap_s`` seconds (None: any length).
 
     ``linear`` / ``cubic`` interpolate each marker over time; ``rigid`` moves the marker's
-    neutral position with the rigid motion of its nearest present neighbours in that frame.
-    Gaps at the start or end of a take are left (nothing to interpolate from).
+    neutral position with the rigid motion of its nearest present neighbours in that frame;
+    ``model`` fills from the marker-space model of the actor (:mod:`jaxface.capture.model`:
+    ``model``, or one learned from this take); ``auto`` uses the cubic spline for gaps up to
+    ``switch_s`` seconds and the model beyond. The take should be stabilised (the fills work
+    in its frame). Gaps at the start or end of a take are left to the model alone (nothing to
+    interpolate from). The report holds ``filled`` (T, M) and, where a model filled,
+    ``expected_error`` (T, M, take units; NaN elsewhere).
     """
-    if method not in ("linear", "cubic", "rigid"):
-        raise JaxfaceError(f"fill: expected linear, cubic or rigid, got {method!r}")
+    if method not in FILLS:
+        raise JaxfaceError(f"fill: expected 'linear', 'cubic', 'rigid', 'model' or 'auto', got "
+                           f"{method!r}")
+    if method in ("model", "auto"):
+        return _model_fills(take, method, max_gap_s, model, switch_s)
     A = take.markers.astype(np.float64).copy()
     T, M, _ = A.shape
     miss = np.isnan(A).any(axis=2)
@@ -76,7 +92,28 @@ def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None
             filled[s:e, m] = True
     out = Take(A.astype(np.float32), take.names, take.fps, take.units, dict(take.meta))
     return out, {"filled_samples": int(filled.sum()), "left_missing": int(out.missing.sum()),
-                 "method": method, "max_gap_s": max_gap_s}
+                 "method": method, "max_gap_s": max_gap_s, "filled": filled,
+                 "expected_error": np.full(filled.shape, np.nan)}
+
+
+def _model_fills(take, method, max_gap_s, model, switch_s):
+    from .model import fit_model, model_fill
+
+    if not take.missing.any():
+        return take, {"filled_samples": 0, "left_missing": 0, "method": method,
+                      "max_gap_s": max_gap_s, "filled": np.zeros(take.missing.shape, bool),
+                      "expected_error": np.full(take.missing.shape, np.nan)}
+    if model is None:
+        model = fit_model(take)
+    short = np.zeros(take.missing.shape, bool)
+    if method == "auto" and switch_s > 0:
+        take, r = fill_gaps(take, "cubic", min(switch_s, max_gap_s or np.inf))
+        short = r["filled"]
+    out, filled, err = model_fill(take, model, max_gap_s, min_gap_s=0.0)
+    filled = filled | short
+    return out, {"filled_samples": int(filled.sum()), "left_missing": int(out.missing.sum()),
+                 "method": method, "max_gap_s": max_gap_s, "filled": filled,
+                 "expected_error": err, "model": model}
 
 
 def repair_sparse_frames(take: Take, need: int | None = None, protect: int | None = None,

@@ -25,6 +25,7 @@ from ..errors import JaxfaceError
 from .gaps import despike, fill_gaps, lowpass
 from .stabilize import auto_stabilizers
 from .stabilize import stabilize as stabilize_take
+from .take import Take
 
 
 class Preprocessed(NamedTuple):
@@ -94,18 +95,30 @@ def rest_frame(take, candidates=None) -> int:
 
 def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, filter_hz=None,
                stabilize=None, keep_head_motion=False, neutral_frame=0, frames=None,
-               trim=True, stabilize_smooth_hz=None) -> Preprocessed:
+               trim=True, stabilize_smooth_hz=None, model_from=None,
+               save_model=None) -> Preprocessed:
     """Apply the asked steps in the order of this module's docstring.
 
     ``stabilize``: ``"auto"`` (the most rigid subset of the rig's markers, jaw, chin, lip and
     cheek markers left out), ``"auto:all"`` (any marker), ``"rig"`` (the rig's ``stabilize``
-    list) or comma-separated marker names. ``neutral_frame``: a frame number or ``"auto"``."""
+    list) or comma-separated marker names. ``neutral_frame``: a frame number or ``"auto"``.
+    ``fill``: ``linear``, ``cubic``, ``rigid``, ``model`` or ``auto`` (see
+    :func:`jaxface.capture.gaps.fill_gaps`); ``model_from``: a
+    :class:`~jaxface.capture.model.MarkerModel`, or takes of the same actor and marker set to
+    learn it from (stabilised on the same markers), instead of this take; ``save_model``: write
+    the model used to this ``.npz``."""
     for key, val in (("spike_speed", spike_speed), ("max_gap", max_gap),
                      ("filter_hz", filter_hz), ("stabilize_smooth_hz", stabilize_smooth_hz)):
         if val is not None:
             _positive(val, key)
-    if fill not in (None, "linear", "cubic", "rigid"):
-        raise JaxfaceError(f"fill: expected 'linear', 'cubic' or 'rigid', got {fill!r}")
+    from .gaps import FILLS
+
+    if fill not in (None, *FILLS):
+        raise JaxfaceError(f"fill: expected 'linear', 'cubic', 'rigid', 'model' or 'auto', got "
+                           f"{fill!r}")
+    if (model_from or save_model) and fill not in ("model", "auto"):
+        raise JaxfaceError("model_from/save_model: the marker model fills gaps; give fill "
+                           "'model' or 'auto' too (--fill auto)")
     notes = []
     if frames is not None:
         a, b = parse_frame_range(frames, take.n_frames)
@@ -163,10 +176,27 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
             take = st.take
             head = st.keeping(bool(keep_head_motion))
     if fill:
-        take, r = fill_gaps(take, fill, max_gap)
+        model = None
+        if model_from:
+            from .model import model_from_sources
+
+            srcs = model_from if isinstance(model_from, list | tuple) else [model_from]
+            if head is not None:  # other takes in their own head frame, on the same markers
+                srcs = [stabilize_take(s, head.markers, 0).take if isinstance(s, Take) else s
+                        for s in srcs]
+            model = model_from_sources(srcs, take.names)
+        take, r = fill_gaps(take, fill, max_gap, model=model)
+        if save_model and r.get("model") is not None:
+            r["model"].save(save_model)
+            notes.append(f"marker model ({r['model'].rank} components) saved to {save_model}")
+        err = r["expected_error"][r["filled"]]
         notes.append(f"fill ({fill}): {r['filled_samples']} samples filled, "
                      f"{r['left_missing']} left missing"
-                     + (" (in the stabilised frame)" if head is not None else ""))
+                     + (" (in the stabilised frame)" if head is not None else "")
+                     + (f"; expected error {np.nanmean(err):.2g} {take.units} mean"
+                        if err.size and np.isfinite(err).any() else ""))
+        take = take.with_meta(filled=r["filled"], fill_error=r["expected_error"],
+                              filled_names=take.names)
     if filter_hz:
         take, r = lowpass(take, filter_hz)
         notes.append(f"low-pass {filter_hz:g} Hz (zero-phase Butterworth order {r['order']})")

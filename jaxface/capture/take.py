@@ -93,6 +93,10 @@ class Take:
             object.__setattr__(out, k, v)
         return out
 
+    def with_meta(self, **items) -> Take:
+        """The same take with ``items`` added to its ``meta``."""
+        return Take(self.markers, self.names, self.fps, self.units, {**self.meta, **items})
+
     def select(self, names, *, what: str = "rig") -> Take:
         """Reorder/subset to ``names``. Missing names are an error that lists them."""
         if tuple(names) == self.names:

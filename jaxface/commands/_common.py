@@ -12,10 +12,12 @@ def method_options(a) -> dict:
             opts[key] = val
     return opts
 
+
 def rec_kwargs(a):
     return dict(method=a.method, kernel=a.kernel, epsilon=a.epsilon, smoothing=a.smoothing,
                 neutral_frame=a.neutral_frame, cross_map=not a.no_cross_map,
                 far_field_mm=a.far_field, **method_options(a))
+
 
 def read_take_args(path, a):
     """Read a take with the CLI's ``--units`` and ``--fps`` (which override what the file
@@ -27,18 +29,25 @@ def read_take_args(path, a):
         print("  " + note.replace("units: the", "--units: the").replace("fps: the", "--fps: the"))
     return take
 
+
 def preprocess_args(take, rig, a):
     """:func:`jaxface.capture.preprocess.preprocess` with the preprocessing flags of ``reconstruct``
     and ``solve``; prints its notes. Returns (take, head, notes, neutral frame, raw take)."""
     from ..capture.preprocess import preprocess
+    from ..io.models import read_model_sources
 
+    sources = None
+    if getattr(a, "model_from", None):
+        sources = read_model_sources(a.model_from, units=getattr(a, "units", None))
     out = preprocess(
         take, rig=rig, spike_speed=a.spike_speed, fill=a.fill, max_gap=a.max_gap,
         filter_hz=a.filter_hz, stabilize=a.stabilize, keep_head_motion=a.keep_head_motion,
-        neutral_frame=a.neutral_frame, frames=a.frames, stabilize_smooth_hz=a.stabilize_smooth)
+        neutral_frame=a.neutral_frame, frames=a.frames, stabilize_smooth_hz=a.stabilize_smooth,
+        model_from=sources, save_model=getattr(a, "save_model", None))
     for n in out[2]:
         print(f"  {n}")
     return out
+
 
 def load_model_and_mesh(a):
     """The blendshape model of ``--blendshapes`` on the mesh of ``--mesh`` (when given: the
@@ -64,6 +73,7 @@ def load_model_and_mesh(a):
         model = load_blendshapes(a.blendshapes, full_mesh=getattr(a, "full_mesh", False))
     return model
 
+
 def write_curves(path, w, names, fps, convention):
     from ..io.curves import write_curves
 
@@ -76,6 +86,7 @@ def write_curves(path, w, names, fps, convention):
         line += ("; model shape(s) without an ARKit name, left out: "
                  + ", ".join(info["unused"]))
     print(line)
+
 
 def head_motion_note(take, neutral_frame: int) -> str | None:
     """A note when an unstabilised take's head moves: the far field holds still in the take's
@@ -107,6 +118,7 @@ def head_motion_note(take, neutral_frame: int) -> str | None:
     return (f"--far-field: the head moves the markers up to {mm:.0f} mm ({np.nanmax(ang):.1f} "
             "deg) in this take, and the far field holds still in the take's frame; "
             "--stabilize auto removes the head motion first (--keep-head-motion puts it back)")
+
 
 def apply_kind(rec) -> str:
     """'native' or 'XLA': which apply kernel ran (jaxface.deform.native)."""

@@ -82,6 +82,16 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
             raise JaxfaceError(f"raw: {r.shape} markers for a take of {m.shape}")
         if not np.array_equal(r, m, equal_nan=True):
             extra["take/raw_markers"] = r
+    meta = getattr(pt.take, "meta", {}) or {}
+    if "filled" in meta:  # the samples a fill made (and their expected error), in rig order
+        pos = {n: i for i, n in enumerate(meta["filled_names"])}
+        sel = [pos[n] for n in pt.take.names]
+        filled = np.asarray(meta["filled"], bool)[:, sel]
+        if filled.shape == pt.take.markers.shape[:2]:
+            f = scale_factor(pt.take.units, rig.units)
+            extra["take/filled"] = filled
+            extra["take/fill_error"] = (np.asarray(meta["fill_error"])[:, sel] * f).astype(
+                np.float32)
     if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
         extra["animation/head_rotation"] = pt.head[0]
         extra["animation/head_translation"] = pt.head[1]

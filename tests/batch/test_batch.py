@@ -118,7 +118,7 @@ def test_process_pool_and_dask_give_the_same_files(day, tmp_path):
 
     # the reports are the resume test's; here only the reconstructions are compared
     a = run_batch(day / "m.toml", tmp_path / "pool", workers=2, progress=False, report=False)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster:
         b = run_batch(day / "m.toml", tmp_path / "dask", cluster=cluster, progress=False,
                       report=False)

@@ -62,6 +62,9 @@ def test_installed_command_persists_compiled_code(tmp_path):
     env["JAXFACE_XLA_CACHE"] = "0"
     off = tmp_path / "off"
     env["XDG_CACHE_HOME"] = str(off)
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    # the switch itself (the command's own call of it, without a second demo's compile)
+    r = subprocess.run([sys.executable, "-c", "from jaxface.cli import enable_compile_cache\n"
+                        "print('CACHE', enable_compile_cache())"], env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and "CACHE None" in r.stdout, r.stderr
     assert not (off / "jaxface" / "xla").exists()

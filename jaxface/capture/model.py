@@ -1,0 +1,305 @@
+"""A marker-space model of the actor: the low-rank structure of every marker's trajectory in
+the head frame, learned from the take itself (gaps and all), used to fill long gaps.
+
+The model is probabilistic PCA of the stacked coordinates ``x_t`` (3M,) of a stabilised take:
+``x = mean + U c + noise``, with ``c ~ N(0, diag(s^2))``. It is fitted by EM for PCA with
+missing values (Tipping & Bishop 1999; Roweis 1998): start from a time interpolation of the
+gaps, then alternate a rank-K eigendecomposition of the covariance with the conditional mean of
+the missing coordinates, so that gaps do not bias it toward what was there before. Every step
+is a (3M x 3M) product of the whole take, so the fit is linear in T: a 10-minute 60 fps take of
+41 markers fits in about a second.
+
+A frame's missing coordinates are their conditional mean given the coordinates present in
+that frame (a K x K solve per frame with a gap, batched). The fill then adds a correction that
+is linear over the gap and meets the marker's own samples at both ends: the model's error
+changes slowly, so its offset at the gap's edges is the best guess of its offset inside
+(the distance-weighted fill of Gløersen & Federolf 2016 lacks this, and misses by the model's
+bias at the edges). Each filled sample gets an expected error from the model's posterior
+variance and the length of the gap.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import JaxfaceError
+from .take import Take
+
+#: the rank keeps this fraction of the variance (at most MAX_RANK components)
+ENERGY = 0.999
+MAX_RANK = 24
+#: a gap is filled trusting each other marker by exp(-d^2 / (2 L^2)) of its distance d (mm)
+#: to the missing one (None: every marker alike)
+LOCALITY_MM = None
+#: EM iterations of the fit (it stops earlier when the filled values settle)
+ITERATIONS = 60
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerModel:
+    """A PPCA model of a marker set in the head frame (see the module's docstring)."""
+
+    names: tuple[str, ...]
+    mean: np.ndarray  # (3M,) float64
+    basis: np.ndarray  # (3M, K) orthonormal columns
+    scale: np.ndarray  # (K,) standard deviation of each component's coefficient
+    noise: float  # residual standard deviation per coordinate (take units)
+    units: str
+    frames: int = 0  # frames it was learned from
+
+    @property
+    def rank(self) -> int:
+        return int(self.basis.shape[1])
+
+    def __repr__(self) -> str:
+        return (f"MarkerModel({len(self.names)} markers, rank {self.rank}, noise "
+                f"{self.noise:.3g} {self.units}, {self.frames} frames)")
+
+    def save(self, path: str | os.PathLike) -> None:
+        from ..utils.outputs import atomic_output
+
+        with atomic_output(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, names=np.array(self.names), mean=self.mean, basis=self.basis,
+                     scale=self.scale, noise=np.float64(self.noise), units=np.array(self.units),
+                     frames=np.int64(self.frames), kind=np.array("jaxface-marker-model"))
+
+    def predict(self, X: np.ndarray, present: np.ndarray, variance: bool = True,
+                chunk: int = 2048) -> tuple[np.ndarray, np.ndarray | None]:
+        """Conditional means of every coordinate of frames ``X`` (T, M, 3) given the samples
+        ``present`` (T, M), and (``variance``) their posterior standard deviation per marker
+        (T, M), in blocks of ``chunk`` frames."""
+        X = np.asarray(X, np.float64)
+        T, M, _ = X.shape
+        present = np.asarray(present, bool)
+        pred = np.empty((T, M, 3))
+        sd = np.empty((T, M)) if variance else None
+        for a in range(0, T, chunk):
+            p, v = _conditional(self.mean, self.basis, self.scale**2, self.noise**2,
+                                X[a:a + chunk].reshape(-1, 3 * M),
+                                np.repeat(present[a:a + chunk], 3, axis=1), variance)
+            pred[a:a + chunk] = p.reshape(-1, M, 3)
+            if variance:
+                sd[a:a + chunk] = np.sqrt(v.reshape(-1, M, 3).sum(2))
+        return pred, sd
+
+
+def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
+    """PPCA conditional mean of rows X (T, D) given the coordinates ``obs`` (T, D), and the
+    posterior variance of each coordinate (with the noise) when ``variance``. ``trust`` (D,):
+    a weight per coordinate (the inverse of its noise variance relative to ``n2``)."""
+    n2 = max(float(n2), 1e-12)
+    Xc = np.where(obs, X - mean, 0.0)
+    w = obs if trust is None else obs * trust[None]
+    Xc = Xc * (1.0 if trust is None else trust[None])
+    Uo = w[:, :, None] * U[None]  # (T, D, K)
+    A = np.swapaxes(Uo, 1, 2) @ (obs[:, :, None] * U[None]) / n2  # U^T diag(w) U / n2
+    K = U.shape[1]
+    A[:, np.arange(K), np.arange(K)] += 1.0 / s2
+    L = np.linalg.cholesky(A)
+    b = (Xc @ U) / n2
+    c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
+    pred = c @ U.T + mean
+    if not variance:
+        return pred, None
+    V = U[None] @ np.swapaxes(np.linalg.inv(L), 1, 2)  # (T, D, K): U L^-T
+    return pred, np.sum(V * V, axis=2) + n2
+
+
+def load_model(path: str | os.PathLike) -> MarkerModel:
+    """A model saved by :meth:`MarkerModel.save`."""
+    from ..utils.files import check_input
+
+    check_input(path, "marker model")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["kind"]) != "jaxface-marker-model":
+                raise KeyError("kind")
+            return MarkerModel(tuple(str(n) for n in z["names"]), z["mean"], z["basis"],
+                               z["scale"], float(z["noise"]), str(z["units"]), int(z["frames"]))
+    except (KeyError, ValueError, OSError) as exc:
+        raise JaxfaceError(f"marker model: {os.fspath(path)} is not a jaxface marker model "
+                           f"({exc})") from None
+
+
+def _interpolated(X: np.ndarray, miss: np.ndarray) -> np.ndarray:
+    """Gaps filled by linear interpolation in time (held at the ends): the EM's start."""
+    X = X.copy()
+    t = np.arange(len(X))
+    for m in range(X.shape[1]):
+        gone = miss[:, m]
+        if gone.all():
+            raise JaxfaceError(f"marker model: marker {m} is missing in every frame")
+        if gone.any():
+            for k in range(3):
+                X[gone, m, k] = np.interp(t[gone], t[~gone], X[~gone, m, k])
+    return X
+
+
+def _rank(X: np.ndarray, obs: np.ndarray, energy: float) -> int:
+    """The fewest components that keep ``energy`` of the variance, from the covariance of the
+    samples present (each pair over the frames that have both): an interpolation of the gaps
+    would add variance of its own and ask for components that then keep it."""
+    W = obs.astype(np.float64)
+    n = np.maximum(W.sum(0), 1.0)
+    mean = np.where(obs, X, 0.0).sum(0) / n
+    Xc = np.where(obs, X - mean, 0.0)
+    C = (Xc.T @ Xc) / np.maximum(W.T @ W, 1.0)
+    ev = np.linalg.eigvalsh((C + C.T) / 2)[::-1].clip(0)
+    return int(np.searchsorted(np.cumsum(ev) / max(ev.sum(), 1e-300), energy) + 1)
+
+
+def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
+              iterations: int = ITERATIONS, tol: float = 1e-4) -> MarkerModel:
+    """Learn a :class:`MarkerModel` from one take or several of the same marker set (the takes
+    should be stabilised: the model is of the face in the head frame). ``rank``: the number of
+    components (default: the fewest that keep ``energy`` of the variance, at most
+    :data:`MAX_RANK`)."""
+    takes = [takes] if isinstance(takes, Take) else list(takes)
+    if not takes:
+        raise JaxfaceError("marker model: no take to learn from")
+    names, units = takes[0].names, takes[0].units
+    from ..units import scale_factor
+
+    blocks = []
+    for tk in takes:
+        missing = [n for n in names if n not in tk.names]
+        if missing:
+            raise JaxfaceError(f"marker model: a take lacks marker(s) {', '.join(missing[:5])}")
+        blocks.append(tk.select(names).markers.astype(np.float64)
+                      * scale_factor(tk.units, units))
+    X = np.concatenate(blocks)
+    T, M, _ = X.shape
+    miss = ~np.isfinite(X).all(2)
+    seen = (~miss).sum(0)
+    if (seen < 2).any():
+        bad = [names[m] for m in np.nonzero(seen < 2)[0]]
+        raise JaxfaceError(f"marker model: marker(s) {', '.join(bad[:5])} seen in fewer than "
+                           "2 frames")
+    Xf = _interpolated(X, miss).reshape(T, -1)
+    obs = np.repeat(~miss, 3, axis=1)
+    D = 3 * M
+    K = rank or _rank(X.reshape(T, -1), obs, energy)
+    K = int(min(K, MAX_RANK, D - 1, max(T - 1, 1)))
+    Xo = X.reshape(T, -1)
+    gap_rows = np.nonzero(~obs.all(1))[0]
+    for _ in range(max(1, iterations)):
+        mean = Xf.mean(0)
+        Xc = Xf - mean
+        ev, U = np.linalg.eigh(Xc.T @ Xc / T)
+        ev, U = ev[::-1].clip(0), U[:, ::-1]
+        n2 = max(ev[K:].mean() if K < D else 0.0, 1e-12)
+        s2 = np.maximum(ev[:K] - n2, n2)
+        # E-step: each gap frame's missing coordinates from its own samples only (a fill
+        # that fed on its own values would keep the interpolation's artefacts)
+        change = 0.0
+        for a0 in range(0, gap_rows.size, 2048):
+            r = gap_rows[a0:a0 + 2048]
+            p, _ = _conditional(mean, U[:, :K], s2, n2, Xo[r], obs[r], False)
+            new = np.where(obs[r], Xo[r], p)
+            change = max(change, float(np.abs(new - Xf[r]).max()))
+            Xf[r] = new
+        if change < tol:
+            break
+    mean = Xf.mean(0)
+    Xc = Xf - mean
+    ev, U = np.linalg.eigh(Xc.T @ Xc / T)
+    ev, U = ev[::-1].clip(0), U[:, ::-1]
+    noise = float(np.sqrt(max(ev[K:].mean() if K < D else 0.0, 1e-12)))
+    scale = np.sqrt(np.maximum(ev[:K] - noise**2, noise**2))
+    return MarkerModel(tuple(names), mean, U[:, :K].copy(), scale, noise, units, T)
+
+
+def _runs(mask: np.ndarray):
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
+
+
+def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
+               min_gap_s: float = 0.0, locality_mm: float | None = LOCALITY_MM
+               ) -> tuple[Take, np.ndarray, np.ndarray]:
+    """Fill the gaps of ``take`` (in the head frame, as the model) that last at least
+    ``min_gap_s`` and at most ``max_gap_s`` seconds: the model's conditional mean given the
+    frame's other markers, corrected linearly over the gap so that it meets the marker's own
+    samples at both ends (at one end for a gap at the take's start or end). Returns the take,
+    the filled mask (T, M) and the expected error of each filled sample (T, M; take units,
+    NaN where nothing was filled). Markers the model lacks are left as they are."""
+    from ..units import scale_factor
+
+    f = scale_factor(take.units, model.units)
+    idx = [take.names.index(n) for n in model.names if n in take.names]
+    if len(idx) < len(model.names):
+        lacking = [n for n in model.names if n not in take.names]
+        raise JaxfaceError(f"marker model: the take lacks marker(s) {', '.join(lacking[:5])} "
+                           "of the model")
+    A = take.markers.astype(np.float64)
+    X = A[:, idx] * f
+    T, M, _ = X.shape
+    miss = ~np.isfinite(X).all(2)
+    lo = max(1, int(np.ceil(min_gap_s * take.fps - 1e-9)))
+    hi = np.inf if max_gap_s is None else max_gap_s * take.fps
+    gaps = [(m, s, e) for m in range(M) for s, e in _runs(miss[:, m]) if lo <= e - s <= hi]
+    filled = np.zeros((T, M), bool)
+    err = np.full((T, M), np.nan)
+    if not gaps:
+        return take, np.zeros(A.shape[:2], bool), np.full(A.shape[:2], np.nan)
+    ref = model.mean.reshape(M, 3)
+    out = X.copy()
+    for m, s, e in gaps:
+        trust = None
+        if locality_mm:
+            d = np.linalg.norm(ref - ref[m], axis=1) * scale_factor(model.units, "mm")
+            trust = np.repeat(np.maximum(np.exp(-0.5 * (d / locality_mm) ** 2), 1e-4), 3)
+        rows = np.arange(max(s - 1, 0), min(e + 1, T))
+        pres = ~miss[rows]
+        pres[:, m] = False  # the marker itself is hidden at the edges too
+        p, v = _conditional(model.mean, model.basis, model.scale**2, model.noise**2,
+                            X[rows].reshape(len(rows), -1), np.repeat(pres, 3, axis=1), True,
+                            trust)
+        p = p.reshape(len(rows), M, 3)[:, m]
+        v = np.sqrt(v.reshape(len(rows), M, 3)[:, m].sum(1))
+        inside = (rows >= s) & (rows < e)
+        a = X[s - 1, m] - p[0] if s > 0 else None
+        b = X[e, m] - p[-1] if e < T else None
+        if a is None and b is None:
+            a = b = np.zeros(3)
+        a = b if a is None else a
+        b = a if b is None else b
+        u = (np.arange(s, e) - (s - 1))[:, None] / (e - s + 1)
+        out[s:e, m] = p[inside] + (1 - u) * a + u * b
+        filled[s:e, m] = True
+        err[s:e, m] = v[inside]
+    A[:, idx] = np.where(filled[..., None], out / f, A[:, idx])
+    full = np.zeros(A.shape[:2], bool)
+    full[:, idx] = filled
+    ferr = np.full(A.shape[:2], np.nan)
+    ferr[:, idx] = err / f
+    return Take(A.astype(np.float32), take.names, take.fps, take.units, dict(take.meta)), \
+        full, ferr
+
+
+def model_from_sources(sources, names) -> MarkerModel:
+    """The model of ``sources``: a :class:`MarkerModel` (checked against ``names``), or takes
+    of the same actor and marker set (a range-of-motion take, other takes of the day, each in
+    its head frame) learned from together."""
+    sources = list(sources) if isinstance(sources, list | tuple) else [sources]
+    models = [s for s in sources if isinstance(s, MarkerModel)]
+    if models:
+        if len(sources) > 1:
+            raise JaxfaceError("model_from: give one saved marker model, or takes to learn "
+                               "one from, not both")
+        lacking = [n for n in models[0].names if n not in names]
+        if lacking:
+            raise JaxfaceError(f"model_from: the take lacks marker(s) {', '.join(lacking[:5])} "
+                               "of the saved model")
+        return models[0]
+    takes = []
+    for tk in sources:
+        if not isinstance(tk, Take):
+            raise JaxfaceError(f"model_from: expected takes or a MarkerModel, got "
+                               f"{type(tk).__name__}")
+        takes.append(tk.select([n for n in names if n in tk.names], what="model"))
+    common = [n for n in names if all(n in t.names for t in takes)]
+    return fit_model([t.select(common) for t in takes])

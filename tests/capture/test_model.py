@@ -1,0 +1,197 @@
+"""The marker-space model (PPCA learned from the take by EM) and the fills that use it."""
+
+import numpy as np
+import pytest
+
+from jaxface.capture.gaps import fill_gaps
+from jaxface.capture.model import fit_model, load_model, model_fill
+from jaxface.capture.take import Take
+
+from ..conftest import ANIMFACE, needs_animface
+
+
+def _low_rank_take(T=600, M=20, K=3, noise=0.0, seed=0):
+    """Markers that move in a K-dimensional subspace (plus noise): what the model assumes."""
+    rng = np.random.default_rng(seed)
+    rest = rng.normal(0, 30, (M, 3))
+    modes = rng.normal(0, 1, (K, M, 3))
+    t = np.arange(T) / 60.0
+    c = np.stack([3 * np.sin(2 * np.pi * (0.3 + 0.4 * k) * t + k) for k in range(K)], 1)
+    X = rest + np.einsum("tk,kmi->tmi", c, modes) + rng.normal(0, noise, (T, M, 3))
+    return Take(X.astype(np.float32), tuple(f"m{i}" for i in range(M)), 60.0, "mm")
+
+
+def _drop(take, spans):
+    X = take.markers.copy()
+    for m, s, e in spans:
+        X[s:e, m] = np.nan
+    return Take(X, take.names, take.fps, take.units)
+
+
+def test_model_recovers_a_low_rank_take_exactly():
+    full = _low_rank_take()
+    gappy = _drop(full, [(0, 100, 400), (5, 50, 350), (7, 0, 30), (9, 580, 600)])
+    model = fit_model(gappy)
+    assert model.rank >= 3 and model.noise < 1e-3
+    out, filled, err = model_fill(gappy, model)
+    assert filled.sum() == 300 + 300 + 30 + 20 and not out.missing.any()
+    np.testing.assert_allclose(out.markers, full.markers, atol=2e-3)  # float32 take
+    assert np.isfinite(err[filled]).all() and np.isnan(err[~filled]).all()
+
+
+def test_model_fill_meets_the_marker_at_the_gap_edges_and_beats_cubic_on_long_gaps():
+    full = _low_rank_take(noise=0.05, K=5, seed=1)
+    spans = [(m, 60 + 35 * m, 180 + 35 * m) for m in range(0, 12, 2)]  # 2 s gaps
+    gappy = _drop(full, spans)
+    out, rep = fill_gaps(gappy, "model")
+    cubic, _ = fill_gaps(gappy, "cubic")
+    mask = rep["filled"]
+    e_model = np.linalg.norm(out.markers[mask] - full.markers[mask], axis=1).mean()
+    e_cubic = np.linalg.norm(cubic.markers[mask] - full.markers[mask], axis=1).mean()
+    assert e_model < 0.3 * e_cubic, (e_model, e_cubic)
+    for m, s, e in spans:  # no step where the fill meets the samples
+        step_in = np.linalg.norm(out.markers[s, m] - out.markers[s - 1, m])
+        step_out = np.linalg.norm(out.markers[e, m] - out.markers[e - 1, m])
+        typical = np.median(np.linalg.norm(np.diff(full.markers[:, m], axis=0), axis=1))
+        assert max(step_in, step_out) < 2 * typical + 0.3  # the gap itself misses by mm
+
+
+def test_auto_uses_the_spline_for_short_gaps_and_the_model_for_long_ones():
+    full = _low_rank_take(noise=0.02, seed=2)
+    gappy = _drop(full, [(1, 100, 105), (2, 200, 400)])
+    auto, rep = fill_gaps(gappy, "auto", switch_s=0.25)
+    cubic, _ = fill_gaps(gappy, "cubic")
+    model, _ = fill_gaps(gappy, "model")
+    np.testing.assert_allclose(auto.markers[100:105, 1], cubic.markers[100:105, 1], atol=1e-5)
+    np.testing.assert_allclose(auto.markers[200:400, 2], model.markers[200:400, 2], atol=1e-4)
+    assert rep["filled"].sum() == 205 and np.isnan(rep["expected_error"][100:105, 1]).all()
+    assert np.isfinite(rep["expected_error"][200:400, 2]).all()
+
+
+def test_max_gap_bounds_the_model_fill():
+    full = _low_rank_take()
+    gappy = _drop(full, [(0, 100, 110), (3, 200, 500)])
+    out, rep = fill_gaps(gappy, "model", max_gap_s=1.0)
+    assert rep["filled"][:, 0].sum() == 10 and out.missing[200:500, 3].all()
+
+
+def test_model_from_other_takes_saved_and_loaded(tmp_path):
+    rom = _low_rank_take(T=900, seed=3)
+    model = fit_model([rom, rom.frames(0, 300)])
+    model.save(tmp_path / "actor.npz")
+    again = load_model(tmp_path / "actor.npz")
+    assert again.names == model.names and again.rank == model.rank
+    np.testing.assert_array_equal(again.basis, model.basis)
+    gappy = _drop(rom, [(4, 10, 800)])
+    out, _, _ = model_fill(gappy, again)
+    np.testing.assert_allclose(out.markers, rom.markers, atol=2e-3)
+
+
+def test_model_errors(tmp_path):
+    t = _low_rank_take()
+    X = t.markers.copy()
+    X[:, 2] = np.nan
+    with pytest.raises(ValueError, match="m2 seen in fewer than 2 frames"):
+        fit_model(Take(X, t.names, 60.0, "mm"))
+    with pytest.raises(ValueError, match="the take lacks marker"):
+        model_fill(t.select(t.names[:5]), fit_model(t))
+    (tmp_path / "x.npz").write_bytes(b"nope")
+    with pytest.raises(ValueError, match="not a jaxface marker model"):
+        load_model(tmp_path / "x.npz")
+    with pytest.raises(ValueError, match="fill: expected linear, cubic, rigid, model, auto"):
+        fill_gaps(t, "magic")
+
+
+@needs_animface
+def test_real_take_long_gaps_model_beats_cubic():
+    from jaxface.capture.stabilize import auto_stabilizers, stabilize
+    from jaxface.io import load_take
+
+    take = load_take(ANIMFACE / "JawMoCap.trc")
+    st = stabilize(take, auto_stabilizers(take), 0).take
+    rng = np.random.default_rng(0)
+    spans = [(int(m), int(rng.integers(60, 1400)), 0) for m in rng.choice(41, 6, False)]
+    spans = [(m, s, s + 120) for m, s, _ in spans]  # 2 s
+    gappy = _drop(st, spans)
+    mask = gappy.missing
+    errs = {}
+    for k in ("cubic", "auto"):
+        out, _ = fill_gaps(gappy, k)
+        errs[k] = np.linalg.norm(out.markers[mask] - st.markers[mask], axis=1).mean()
+    assert errs["auto"] < 0.6 * errs["cubic"], errs
+
+
+def _gappy_demo(demo, tmp_path):
+    import json
+
+    from jaxface.face.mesh import save_obj
+    from jaxface.io import save_take
+
+    full = demo.take
+    X = full.markers.copy()
+    X[20:100, 3] = np.nan  # 1.3 s
+    X[30:34, 7] = np.nan
+    save_take(tmp_path / "gappy.trc", Take(X, full.names, full.fps, full.units))
+    save_take(tmp_path / "full.trc", full)
+    save_obj(tmp_path / "face.obj", demo.mesh.vertices, demo.mesh.faces)
+    (tmp_path / "rig.json").write_text(json.dumps(demo.rig.to_dict()))
+    return full, X
+
+
+def test_convert_fill_writes_the_take_back_in_its_own_coordinates(demo, tmp_path, capsys):
+    from jaxface.cli import main
+    from jaxface.io import load_take
+
+    full, X = _gappy_demo(demo, tmp_path)
+    assert main(["convert", str(tmp_path / "gappy.trc"), str(tmp_path / "filled.trc"),
+                 "--fill", "auto", "--save-model", str(tmp_path / "actor.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "fill (auto): 84 samples filled" in out and "saved to" in out
+    got = load_take(tmp_path / "filled.trc").markers
+    ok = ~np.isnan(X)
+    np.testing.assert_allclose(got[ok], X[ok], atol=2e-3)  # the samples present unchanged
+    assert not np.isnan(got).any()
+    err = np.linalg.norm(got[20:100, 3] - full.markers[20:100, 3], axis=1).mean()
+    lin = np.linalg.norm(np.linspace(X[19, 3], X[100, 3], 82)[1:-1] - full.markers[20:100, 3],
+                         axis=1).mean()
+    assert err < 0.8 * lin, (err, lin)  # in the capture's coordinates, better than a line
+    assert main(["convert", str(tmp_path / "gappy.trc"), str(tmp_path / "f2.trc"), "--fill",
+                 "model", "--model-from", str(tmp_path / "actor.npz")]) == 0
+    assert main(["convert", str(tmp_path / "gappy.trc"), str(tmp_path / "f3.trc"),
+                 "--model-from", str(tmp_path / "actor.npz")]) == 2
+    assert "give --fill model or --fill auto" in capsys.readouterr().err
+
+
+def test_reconstruct_fill_auto_marks_the_filled_samples(demo, tmp_path):
+    import h5py
+
+    from jaxface.cli import main
+
+    _gappy_demo(demo, tmp_path)
+    assert main(["reconstruct", str(tmp_path / "gappy.trc"), "--mesh", str(tmp_path / "face.obj"),
+                 "--rig", str(tmp_path / "rig.json"), "-o", str(tmp_path / "r.h5"),
+                 "--stabilize", "auto", "--fill", "auto", "--model-from",
+                 str(tmp_path / "full.trc"), "--no-progress", "--method", "rbf"]) == 0
+    with h5py.File(tmp_path / "r.h5") as f:
+        names = [n.decode() if isinstance(n, bytes) else n for n in f["take/names"][()]]
+        filled, err = f["take/filled"][()], f["take/fill_error"][()]
+    m3, m7 = names.index(demo.take.names[3]), names.index(demo.take.names[7])
+    assert filled.sum() == 84 and filled[20:100, m3].all() and filled[30:34, m7].all()
+    assert np.isfinite(err[20:100, m3]).all() and np.isnan(err[~filled]).all()
+    assert np.isnan(err[30:34, m7]).all()  # the spline's short gap: no model estimate
+
+
+def test_batch_manifest_fills_with_a_model(demo, tmp_path):
+    from jaxface.batch import run_batch
+
+    _gappy_demo(demo, tmp_path)
+    (tmp_path / "day.toml").write_text(
+        'mesh = "face.obj"\nrig = "rig.json"\nmethod = "rbf"\ntakes = ["gappy.trc"]\n'
+        '[defaults]\nstabilize = "auto"\nfill = "auto"\nmodel_from = ["full.trc"]\n')
+    s = run_batch(tmp_path / "day.toml", tmp_path / "out", workers=1, progress=False,
+                  report=False)
+    assert s["done"] == 1, s
+    import h5py
+
+    with h5py.File(tmp_path / "out" / "gappy.h5") as f:
+        assert f["take/filled"][()].sum() == 84
