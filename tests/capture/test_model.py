@@ -98,7 +98,8 @@ def test_model_errors(tmp_path):
     (tmp_path / "x.npz").write_bytes(b"nope")
     with pytest.raises(ValueError, match="not a jaxface marker model"):
         load_model(tmp_path / "x.npz")
-    with pytest.raises(ValueError, match="fill: expected linear, cubic, rigid, model, auto"):
+    with pytest.raises(ValueError, match="fill: expected 'linear', 'cubic', 'rigid', 'model' "
+                                         "or 'auto'"):
         fill_gaps(t, "magic")
 
 
