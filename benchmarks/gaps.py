@@ -20,7 +20,15 @@ draw, three markers each lose one gap at a random place; then all 8 mouth marker
 * ``auto``: cubic for gaps up to the switch, the model beyond (``fill_gaps(method="auto")``).
 
 Error: the distance of every filled sample to the complete take, mean and p95 in mm; time per
-fill in seconds. Prints markdown tables and writes JSON.
+fill in seconds.
+
+Then the head (``--stabilisation``, on by default): each take on the ICT face (rig fitted from
+docs/examples/animface_landmarks.json, the default method), reconstructed complete and with
+30 % of its raw samples dropped (the neutral frame's too), both with ``--stabilize auto``; the
+covered face's distance between the two (mean / p95 mm) without a fill and with
+``--fill auto``, and on the complete take the largest frame-to-frame step of the covered face
+beyond 1.5 x the raw markers' largest step at that frame (+ 0.5 mm), for the head's temporal
+prior on and off. Prints markdown tables and writes JSON.
 """
 
 from __future__ import annotations
@@ -183,6 +191,65 @@ def table(res) -> str:
     return "\n".join(out)
 
 
+def _covered(mesh, rig, mm=15.0):
+    cp = rig.control_points(mesh.vertices)
+    d = np.linalg.norm(mesh.vertices[:, None] - cp[None], axis=-1).min(1) * 10.0  # cm -> mm
+    return d <= mm
+
+
+def stabilisation(path, shared, seed=0):
+    """The head pose with and without gaps, and its steps (see the module's docstring)."""
+    import jaxface
+    import jaxface.capture.stabilize as S
+    from jaxface.capture.preprocess import preprocess
+    from jaxface.face.rigfit import fit_rig
+
+    d = np.load(shared / "ict" / "ict_face.npz")
+    nv, nf = int(d["face_region_nverts"]), int(d["face_region_nfaces"])
+    mesh = jaxface.Mesh(d["neutral"][:nv], d["faces"][:nf])
+    lm = json.loads((ROOT / "docs" / "examples" / "animface_landmarks.json").read_text())
+    take = load_take(path)
+    rig, _ = fit_rig(mesh, take, lm["markers"])
+    take = take.select(rig.marker_names)
+    rec = jaxface.Reconstructor(mesh, rig)
+    cov = _covered(mesh, rig)
+    rng = np.random.default_rng(seed)
+    X = take.markers.copy()
+    X[rng.uniform(size=X.shape[:2]) < 0.3] = np.nan
+    gappy = Take(X, take.names, take.fps, take.units)
+    out = {"take": pathlib.Path(path).stem}
+
+    def run(tk, **kw):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            pp = preprocess(tk, rig=rig, stabilize="auto", **kw)
+            return rec.reconstruct(pp.take), pp
+
+    default = S.stabilize.__defaults__
+    for prior in (S.POSE_PRIOR, 0.0):
+        names = list(S.stabilize.__code__.co_varnames[:S.stabilize.__code__.co_argcount])
+        S.stabilize.__defaults__ = tuple(prior if n == "prior" else v for n, v in
+                                         zip(names[-len(default):], default, strict=True))
+        try:
+            P0, pp0 = run(take)
+            raw = take.markers.astype(np.float64)
+            rs = np.linalg.norm(np.diff(raw, axis=0), axis=-1).max(1)  # raw markers' step
+            fs = np.linalg.norm(np.diff(P0[:, cov].astype(np.float64), axis=0),
+                                axis=-1).max(1) * 10.0
+            key = "prior" if prior else "no prior"
+            out[f"step beyond 1.5 raw + 0.5 mm ({key})"] = float(np.max(fs - 1.5 * rs - 0.5))
+            out[f"largest face step where raw < 0.3 mm ({key})"] = float(
+                np.max(np.where(rs < 0.3, fs, 0.0)))
+            for label, kw in (("no fill", {}), ("fill auto", {"fill": "auto"})):
+                P1, _ = run(gappy, **kw)
+                e = np.linalg.norm(P1[:, cov] - P0[:, cov], axis=-1).ravel() * 10.0
+                out[f"30 % dropped, {label} ({key})"] = {"mean": float(e.mean()),
+                                                         "p95": float(np.percentile(e, 95))}
+        finally:
+            S.stabilize.__defaults__ = default
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "data"))
@@ -190,18 +257,30 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="cubic, R2, model and auto only")
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "gaps.json"))
+    ap.add_argument("--no-fills", action="store_true", help="only the stabilisation tables")
+    ap.add_argument("--no-stabilisation", action="store_true", help="only the fill tables")
     a = ap.parse_args(argv)
     takes = sorted(pathlib.Path(a.shared, "animface").glob("*.trc"))
     if not takes:
         print(f"no takes under {a.shared}/animface", file=sys.stderr)
         return 2
-    results = []
-    for p in takes:
+    results, heads = [], []
+    for p in takes if not a.no_fills else []:
         r = run_take(p, a.draws, a.seed, a.quick)
         results.append(r)
         print(table(r), "\n", flush=True)
+    ict = pathlib.Path(a.shared, "ict", "ict_face.npz")
+    if not a.no_stabilisation and ict.exists():
+        print("### The head pose on the ICT face (covered face, mm)\n")
+        for p in takes:
+            h = stabilisation(p, pathlib.Path(a.shared), a.seed)
+            heads.append(h)
+            for k, v in h.items():
+                if k != "take":
+                    val = f"{v['mean']:.2f} / {v['p95']:.2f}" if isinstance(v, dict) else f"{v:.2f}"
+                    print(f"| {h['take']} | {k} | {val} |", flush=True)
     pathlib.Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    pathlib.Path(a.json).write_text(json.dumps({"fills": results}, indent=1))
+    pathlib.Path(a.json).write_text(json.dumps({"fills": results, "head": heads}, indent=1))
     return 0
 
 

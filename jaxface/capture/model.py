@@ -33,7 +33,7 @@ ENERGY = 0.999
 MAX_RANK = 24
 #: a gap is filled trusting each other marker by exp(-d^2 / (2 L^2)) of its distance d (mm)
 #: to the missing one (None: every marker alike)
-LOCALITY_MM = None
+LOCALITY_MM = 25.0
 #: EM iterations of the fit (it stops earlier when the filled values settle)
 ITERATIONS = 60
 

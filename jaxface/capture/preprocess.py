@@ -164,6 +164,13 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
             else:
                 markers = [m.strip() for m in stabilize.split(",") if m.strip()]
             st = stabilize_take(take, markers, nf, smooth_hz=stabilize_smooth_hz)
+            model = None
+            if fill in ("model", "auto"):
+                model = _model_for(model_from, take.names, st.markers)
+                if st.take.select(list(st.markers)).missing.any():
+                    st = _restabilize(take, st, model, nf, stabilize_smooth_hz)
+                    notes.append("stabilize: the stabilisers' gaps filled by the marker model "
+                                 "and the head pose fitted again on complete sets")
             if auto_nf:  # the rest shape judged with the head motion removed (the stabilised
                 nf = rest_frame(st.take)  # take stays in the first pick's head pose: consistent)
             down = int((st.rejected >= 0).sum())
@@ -176,15 +183,10 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
             take = st.take
             head = st.keeping(bool(keep_head_motion))
     if fill:
-        model = None
-        if model_from:
-            from .model import model_from_sources
-
-            srcs = model_from if isinstance(model_from, list | tuple) else [model_from]
-            if head is not None:  # other takes in their own head frame, on the same markers
-                srcs = [stabilize_take(s, head.markers, 0).take if isinstance(s, Take) else s
-                        for s in srcs]
-            model = model_from_sources(srcs, take.names)
+        if head is None and model_from:
+            model = _model_for(model_from, take.names, None)
+        elif head is None or not model_from:
+            model = None  # learned from this take as it is now (after the last stabilisation)
         take, r = fill_gaps(take, fill, max_gap, model=model)
         if save_model and r.get("model") is not None:
             r["model"].save(save_model)
@@ -209,3 +211,41 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
                      "positions come from the nearest frames where they are present")
     return Preprocessed(take, head, notes, nf, raw)
 
+
+def _model_for(model_from, names, stabilizers):
+    """The marker model of ``model_from`` (a model, or takes stabilised on ``stabilizers``), or
+    None (the take's own)."""
+    if not model_from:
+        return None
+    from .model import model_from_sources
+
+    srcs = model_from if isinstance(model_from, list | tuple) else [model_from]
+    if stabilizers is not None:  # other takes in their own head frame, on the same markers
+        srcs = [stabilize_take(s, stabilizers, 0).take if isinstance(s, Take) else s
+                for s in srcs]
+    return model_from_sources(srcs, names)
+
+
+def _restabilize(raw, st, model, nf, smooth_hz, rounds: int = 2):
+    """Stabilise again with the stabilisers' gaps filled: the model fills them in the head
+    frame of the last fit, they go back into the capture's frame, and every frame's pose is
+    fitted on the same complete set (a set that changes from frame to frame moves the pose by
+    whatever its members do non-rigidly). The take itself keeps its gaps."""
+    from .model import fit_model, model_fill
+
+    idx = [raw.names.index(m) for m in st.markers]
+    A = raw.markers.astype(np.float64)
+    for _ in range(rounds):
+        filled, _, _ = model_fill(st.take, model if model is not None else fit_model(st.take))
+        S = filled.markers[:, idx].astype(np.float64)
+        back = np.einsum("tij,tnj->tni", st.rotation, S) + st.translation[:, None]
+        B = A.copy()
+        B[:, idx] = np.where(np.isnan(A[:, idx]), back, A[:, idx])
+        new = stabilize_take(Take(B.astype(np.float32), raw.names, raw.fps, raw.units),
+                             st.markers, nf, smooth_hz=smooth_hz)
+        out = np.einsum("tmj,tji->tmi", A - new.translation[:, None], new.rotation)
+        from dataclasses import replace
+
+        st = replace(new, take=Take(out.astype(np.float32), raw.names, raw.fps, raw.units,
+                                    dict(raw.meta)), interpolated=st.interpolated)
+    return st

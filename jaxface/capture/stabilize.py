@@ -211,9 +211,72 @@ def smooth_transforms(R, t, fps: float, cutoff_hz: float, order: int = 2):
     return Rotation.from_quat(q).as_matrix(), filtfilt(b, a, t, axis=0)
 
 
+#: the head's temporal prior (see :func:`smooth_poses`): the typical frame-to-frame step of
+#: the head pose at 60 fps (mm; about a head's radius turns rotation into displacement)
+POSE_PRIOR = 0.3
+HEAD_RADIUS_MM = 80.0
+
+
+def _pose_information(R, ref, w, length):
+    """Each frame's 6 x 6 information of its rigid fit in (length * rotation vector, centre)
+    coordinates: sum_n w_n J_n^T J_n with J_n = [-[q_n]_x / length, I] at q_n = R (p_n - c),
+    c the centroid of the reference points ``ref``."""
+    q = np.einsum("tij,nj->tni", R, ref - ref.mean(0))
+    T, N, _ = q.shape
+    J = np.zeros((T, N, 3, 6))
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    # -[q]_x = [[0, z, -y], [-z, 0, x], [y, -x, 0]]
+    J[..., 0, 1], J[..., 0, 2] = z, -y
+    J[..., 1, 0], J[..., 1, 2] = -z, x
+    J[..., 2, 0], J[..., 2, 1] = y, -x
+    J[..., :, :3] /= length
+    J[..., 0, 3] = J[..., 1, 4] = J[..., 2, 5] = 1.0
+    return np.einsum("tn,tnai,tnaj->tij", w, J, J)
+
+
+def smooth_poses(R, t, centre, info, stiffness: float, length: float):
+    """The head poses that balance each frame's own fit (``info``: its 6 x 6 information, see
+    :func:`_pose_information`) against a frame-to-frame step of stiffness ``stiffness``:
+
+        min sum_t (x_t - x^_t)^T H_t (x_t - x^_t) + stiffness * sum_t |x_t - x_(t-1)|^2
+
+    with x = (length * rotation vector, the head's centre R_t c + t_t for the stabilisers'
+    centroid c = ``centre``), solved as one sparse block-tridiagonal
+    system (linear in T). A pose the frame's markers fix well stays where they put it; a
+    direction they barely fix (three stabilisers nearly in a row, a frame with too few) follows
+    its neighbours instead of jumping. Rotation vectors are taken relative to the take's mean
+    rotation, so turns of tens of degrees stay in the linear range."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+    from scipy.spatial.transform import Rotation
+
+    T = len(R)
+    if T < 2 or stiffness <= 0:
+        return R, t
+    rot = Rotation.from_matrix(R)
+    mean = rot.mean()
+    phi = (mean.inv() * rot).as_rotvec()  # R_t = M exp(phi_t)
+    ct = np.einsum("tij,j->ti", R, centre) + t  # where the head's centre goes
+    xh = np.concatenate([phi * length, ct], axis=1)  # (T, 6)
+    Hm = info.copy()
+    # the information is of world-frame rotations about the head; phi is about the mean's
+    # frame: rotate the rotation block (the mean rotation is the same for every frame)
+    Mm = mean.as_matrix()
+    B = np.eye(6)
+    B[:3, :3] = Mm
+    Hm = np.einsum("ai,tab,bj->tij", B, Hm, B)
+    eye = sp.identity(6, format="csr")
+    D = sp.diags([np.ones(T - 1), -np.ones(T - 1)], [0, 1], shape=(T - 1, T))  # x_t - x_(t+1)
+    L = stiffness * sp.kron(D.T @ D, eye, format="csr")
+    H = sp.block_diag(list(Hm), format="csr")
+    x = spsolve((H + L).tocsc(), H @ xh.ravel()).reshape(T, 6)
+    Rs = (mean * Rotation.from_rotvec(x[:, :3] / length)).as_matrix()
+    return Rs, x[:, 3:] - np.einsum("tij,j->ti", Rs, centre)
+
+
 def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
               outlier_mm: float = 1.0, smooth_hz: float | None = None,
-              iterations: int = 6) -> Stabilization:
+              iterations: int = 6, prior: float = POSE_PRIOR) -> Stabilization:
     """Remove the rigid head motion of ``markers`` (names) from every marker of ``take``.
 
     Each frame is a weighted rigid fit (Kabsch) of the stabilisers present in it (>= 3, not
@@ -224,9 +287,14 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
     transform never jumps when it starts or stops drifting.
 
     A stabiliser missing in the neutral frame gets its neutral position from the frames nearest
-    to it where it is present (in the stabilised frame). Frames with too few stabilisers get a
-    transform interpolated from their neighbours (slerp), with a warning. ``smooth_hz``: low-pass
-    the head motion (zero-phase) before removing it."""
+    to it where it is present (in the stabilised frame). ``prior``: the head's temporal prior,
+    its typical frame-to-frame step in mm at 60 fps (:func:`smooth_poses`; 0 turns it off):
+    each frame's pose is balanced against its neighbours' by how well its own stabilisers fix
+    it (their fit's information over its residual), so a pose never jumps where the markers
+    do not, and directions that three nearly collinear stabilisers barely fix follow the
+    neighbouring frames. Frames with too few stabilisers are interpolated (slerp), with a
+    warning. ``smooth_hz``: low-pass the head motion
+    (zero-phase) before removing it."""
     from ..units import scale_factor
 
     floor = outlier_mm * scale_factor("mm", take.units)
@@ -287,6 +355,16 @@ def stabilize(take: Take, markers, neutral_frame: int = 0, outlier: float = 3.0,
                       "non-collinear stabilisers; their head motion was interpolated from "
                       "the neighbouring frames", stacklevel=2)
         Rs, ts = _interpolate(Rs, ts, usable)
+    if prior and prior > 0:
+        mm = scale_factor("mm", take.units)
+        length = HEAD_RADIUS_MM * mm
+        # the fit's information in units of its own residual (noise-free markers: a fit the
+        # prior cannot move), the prior's stiffness from the head's typical step
+        res2 = np.nanmedian(np.where(w0 > 0, r, np.nan)[usable] ** 2) if usable.any() else 0.0
+        sigma2 = max(float(res2), (1e-4 * mm) ** 2)
+        info = _pose_information(Rs, ref, np.where(usable[:, None], wt, 0.0), length) / sigma2
+        step = prior * mm * 60.0 / take.fps
+        Rs, ts = smooth_poses(Rs, ts, ref.mean(0), info, 1.0 / step**2, length)
     if smooth_hz:
         Rs, ts = smooth_transforms(Rs, ts, take.fps, smooth_hz)
     # express everything in the neutral frame's head pose: R_neutral = I
