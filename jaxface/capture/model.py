@@ -34,6 +34,11 @@ MAX_RANK = 24
 #: a gap is filled trusting each other marker by exp(-d^2 / (2 L^2)) of its distance d (mm)
 #: to the missing one (None: every marker alike)
 LOCALITY_MM = 25.0
+#: the model's offset from the marker is measured over up to this many samples at each edge
+EDGE_FRAMES = 1
+#: and fades toward the model alone with this time constant (s) inside long gaps (None: a
+#: straight line between the edges)
+DECAY_S = None
 #: EM iterations of the fit (it stops earlier when the filled values settle)
 ITERATIONS = 60
 
@@ -218,8 +223,8 @@ def _runs(mask: np.ndarray):
 
 
 def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
-               min_gap_s: float = 0.0, locality_mm: float | None = LOCALITY_MM
-               ) -> tuple[Take, np.ndarray, np.ndarray]:
+               min_gap_s: float = 0.0, locality_mm: float | None = LOCALITY_MM,
+               decay_s: float | None = DECAY_S) -> tuple[Take, np.ndarray, np.ndarray]:
     """Fill the gaps of ``take`` (in the head frame, as the model) that last at least
     ``min_gap_s`` and at most ``max_gap_s`` seconds: the model's conditional mean given the
     frame's other markers, corrected linearly over the gap so that it meets the marker's own
@@ -252,7 +257,14 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
         if locality_mm:
             d = np.linalg.norm(ref - ref[m], axis=1) * scale_factor(model.units, "mm")
             trust = np.repeat(np.maximum(np.exp(-0.5 * (d / locality_mm) ** 2), 1e-4), 3)
-        rows = np.arange(max(s - 1, 0), min(e + 1, T))
+        # the gap and up to EDGE_FRAMES samples of the marker on either side
+        lo_t = s
+        while lo_t > 0 and s - lo_t < EDGE_FRAMES and not miss[lo_t - 1, m]:
+            lo_t -= 1
+        hi_t = e
+        while hi_t < T and hi_t - e < EDGE_FRAMES and not miss[hi_t, m]:
+            hi_t += 1
+        rows = np.arange(lo_t, hi_t)
         pres = ~miss[rows]
         pres[:, m] = False  # the marker itself is hidden at the edges too
         p, v = _conditional(model.mean, model.basis, model.scale**2, model.noise**2,
@@ -261,14 +273,21 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
         p = p.reshape(len(rows), M, 3)[:, m]
         v = np.sqrt(v.reshape(len(rows), M, 3)[:, m].sum(1))
         inside = (rows >= s) & (rows < e)
-        a = X[s - 1, m] - p[0] if s > 0 else None
-        b = X[e, m] - p[-1] if e < T else None
+        before, after = rows < s, rows >= e
+        a = (X[rows[before], m] - p[before]).mean(0) if before.any() else None
+        b = (X[rows[after], m] - p[after]).mean(0) if after.any() else None
         if a is None and b is None:
             a = b = np.zeros(3)
         a = b if a is None else a
         b = a if b is None else b
-        u = (np.arange(s, e) - (s - 1))[:, None] / (e - s + 1)
-        out[s:e, m] = p[inside] + (1 - u) * a + u * b
+        tt = np.arange(s, e)
+        u = ((tt - (s - 1)) / (e - s + 1))[:, None]
+        corr = (1 - u) * a + u * b
+        if decay_s:  # far from both edges the offsets say less: fade them toward the model
+            k = decay_s * take.fps
+            fade = np.maximum(np.exp(-(tt - s + 1) / k), np.exp(-(e - tt) / k))[:, None]
+            corr = corr * fade
+        out[s:e, m] = p[inside] + corr
         filled[s:e, m] = True
         err[s:e, m] = v[inside]
     A[:, idx] = np.where(filled[..., None], out / f, A[:, idx])
