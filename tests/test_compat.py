@@ -1,6 +1,7 @@
 """The module paths of 0.2 and 0.3 keep importing in 0.4, each with a DeprecationWarning that
 names the new path, and give the very objects of the new modules."""
 
+import json
 import subprocess
 import sys
 import warnings
@@ -11,14 +12,22 @@ import jaxface
 from jaxface import _moved
 
 
-@pytest.mark.parametrize("old", sorted(_moved.MODULES))
-def test_old_module_paths_import_with_a_warning(old):
-    new = _moved.MODULES[old]
-    code = (f"import warnings, importlib\nwarnings.simplefilter('error', DeprecationWarning)\n"
-            f"try:\n    importlib.import_module({old!r})\nexcept DeprecationWarning as w:\n"
-            f"    print('WARNED', w)\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert f"WARNED {old} moved to {new}" in r.stdout, r.stdout + r.stderr
+def test_old_module_paths_import_with_a_warning():
+    """Every old path, imported once in a fresh interpreter (one for all: each path is new to
+    it), warns with its new path."""
+    code = ("import importlib, json, warnings\nfrom jaxface import _moved\nout = {}\n"
+            "for old in sorted(_moved.MODULES):\n"
+            "    with warnings.catch_warnings(record=True) as w:\n"
+            "        warnings.simplefilter('always')\n"
+            "        importlib.import_module(old)\n"
+            "    out[old] = [str(x.message) for x in w if x.category is DeprecationWarning]\n"
+            "print(json.dumps(out))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.splitlines()[-1])
+    assert sorted(got) == sorted(_moved.MODULES)
+    for old, new in _moved.MODULES.items():
+        assert f"{old} moved to {new}" in " ".join(got[old]), (old, got[old])
 
 
 def test_old_paths_give_the_new_objects():

@@ -239,7 +239,8 @@ def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | Non
     t0 = time.perf_counter()
     key = _prebuild(man)
     build_s = time.perf_counter() - t0
-    workers = workers or max(1, min(len(man.jobs), os.cpu_count() or 1))
+    # never more workers than takes (one take runs here, without a pool to start)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(man.jobs)))
     from tqdm import tqdm
 
     bar = tqdm(total=len(man.jobs), unit="take", desc="batch", disable=not progress)

@@ -244,7 +244,7 @@ def test_stabilisation_with_the_model_holds_when_stabilisers_drop():
     and every frame's pose comes from the same complete set."""
     from jaxface.capture.preprocess import preprocess
 
-    full, _ = _head_take(seed=1, brows=3.0)
+    full, _ = _head_take(T=200, seed=1, brows=3.0)
     X = full.markers.copy()
     rng = np.random.default_rng(2)
     X[rng.uniform(size=X.shape[:2]) < 0.3] = np.nan
