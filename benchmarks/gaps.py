@@ -2,6 +2,7 @@
 """Gap fills on every real take in ../shared/data, against the published intercorrelation fill.
 
     python benchmarks/gaps.py [--shared ../shared/data] [--draws 6] [--json PATH] [--quick]
+                              [--no-fills] [--no-stabilisation] [--long]
 
 Each take (every ``*.trc`` under ``animface/``) is stabilised once, complete; the fills work in
 that head frame, as ``reconstruct`` does. For each gap length (0.1, 0.5, 1, 2 and 5 s) and each
@@ -250,6 +251,30 @@ def stabilisation(path, shared, seed=0):
     return out
 
 
+def long_take(path, repeats: int = 23, seed: int = 0) -> dict:
+    """A 10-minute take (the stabilised take repeated) with 0.2 % of the samples starting a gap of
+    0.2-2 s: the time of ``fill_gaps(auto)``, of the model's fit and of the model's fill."""
+    from jaxface.capture.model import fit_model as fit
+
+    take = load_take(path)
+    st = stabilize(take, auto_stabilizers(take)).take
+    X = np.concatenate([st.markers] * repeats)
+    rng = np.random.default_rng(seed)
+    for m in range(X.shape[1]):
+        for s0 in rng.choice(len(X) - 130, int(len(X) * 0.002), replace=False):
+            X[s0:s0 + rng.integers(12, 120), m] = np.nan
+    g = Take(X, st.names, st.fps, st.units)
+    t0 = time.perf_counter()
+    fill_gaps(g, "auto")
+    t1 = time.perf_counter()
+    model = fit(g)
+    t2 = time.perf_counter()
+    model_fill(g, model)
+    t3 = time.perf_counter()
+    return {"frames": len(X), "missing": float(np.isnan(X[..., 0]).mean()),
+            "auto_s": t1 - t0, "fit_s": t2 - t1, "model_fill_s": t3 - t2}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "data"))
@@ -259,6 +284,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=str(ROOT / "benchmarks" / "results" / "gaps.json"))
     ap.add_argument("--no-fills", action="store_true", help="only the stabilisation tables")
     ap.add_argument("--no-stabilisation", action="store_true", help="only the fill tables")
+    ap.add_argument("--long", action="store_true",
+                    help="also time the fill of a 10-minute take (JawMoCap repeated)")
     a = ap.parse_args(argv)
     takes = sorted(pathlib.Path(a.shared, "animface").glob("*.trc"))
     if not takes:
@@ -279,8 +306,15 @@ def main(argv=None) -> int:
                 if k != "take":
                     val = f"{v['mean']:.2f} / {v['p95']:.2f}" if isinstance(v, dict) else f"{v:.2f}"
                     print(f"| {h['take']} | {k} | {val} |", flush=True)
+    long = None
+    if a.long:
+        long = long_take(takes[-1])
+        print(f"\n10-minute take ({long['frames']} frames, {long['missing']:.1%} missing): "
+              f"auto fill {long['auto_s']:.1f} s (model fit {long['fit_s']:.1f} s, model fill "
+              f"{long['model_fill_s']:.1f} s)")
     pathlib.Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    pathlib.Path(a.json).write_text(json.dumps({"fills": results, "head": heads}, indent=1))
+    pathlib.Path(a.json).write_text(json.dumps({"fills": results, "head": heads,
+                                                "long_take": long}, indent=1))
     return 0
 
 

@@ -6,8 +6,8 @@ The model is probabilistic PCA of the stacked coordinates ``x_t`` (3M,) of a sta
 missing values (Tipping & Bishop 1999; Roweis 1998): start from a time interpolation of the
 gaps, then alternate a rank-K eigendecomposition of the covariance with the conditional mean of
 the missing coordinates, so that gaps do not bias it toward what was there before. Every step
-is a (3M x 3M) product of the whole take, so the fit is linear in T: a 10-minute 60 fps take of
-41 markers fits in about a second.
+costs a K x K solve per frame with a gap, and the fit learns from at most 3,000 frames spread
+over the take, so its cost does not grow with the take; the fill is linear in the gaps.
 
 A frame's missing coordinates are their conditional mean given the coordinates present in
 that frame (a K x K solve per frame with a gap, batched). The fill then adds a correction that
@@ -39,6 +39,9 @@ EDGE_FRAMES = 1
 #: and fades toward the model alone with this time constant (s) inside long gaps (None: a
 #: straight line between the edges)
 DECAY_S = None
+#: the fit learns from at most this many frames, spread evenly over the takes (linear in T
+#: beyond: only the fill then visits every frame)
+FIT_FRAMES = 3000
 #: EM iterations of the fit (it stops earlier when the filled values settle)
 ITERATIONS = 60
 
@@ -96,21 +99,45 @@ def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
     posterior variance of each coordinate (with the noise) when ``variance``. ``trust`` (D,):
     a weight per coordinate (the inverse of its noise variance relative to ``n2``)."""
     n2 = max(float(n2), 1e-12)
-    Xc = np.where(obs, X - mean, 0.0)
-    w = obs if trust is None else obs * trust[None]
-    Xc = Xc * (1.0 if trust is None else trust[None])
-    Uo = w[:, :, None] * U[None]  # (T, D, K)
-    A = np.swapaxes(Uo, 1, 2) @ (obs[:, :, None] * U[None]) / n2  # U^T diag(w) U / n2
-    K = U.shape[1]
+    w = obs.astype(np.float64) if trust is None else obs * trust[None]
+    Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
+    D, K = U.shape
+    # U^T diag(w_t) U for every frame as one GEMM: (T, D) x (D, K*K)
+    A = (w @ (U[:, :, None] * U[:, None, :]).reshape(D, K * K)).reshape(-1, K, K) / n2
     A[:, np.arange(K), np.arange(K)] += 1.0 / s2
-    L = np.linalg.cholesky(A)
     b = (Xc @ U) / n2
-    c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
-    pred = c @ U.T + mean
     if not variance:
-        return pred, None
+        c = np.linalg.solve(A, b[..., None])[..., 0]
+        return c @ U.T + mean, None
+    L = np.linalg.cholesky(A)
+    c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
     V = U[None] @ np.swapaxes(np.linalg.inv(L), 1, 2)  # (T, D, K): U L^-T
-    return pred, np.sum(V * V, axis=2) + n2
+    return c @ U.T + mean, np.sum(V * V, axis=2) + n2
+
+
+def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
+    """The conditional mean (n, 3) of marker ``m`` in rows X (n, D) given ``obs``, and its
+    posterior standard deviation (n,), in blocks of ``chunk`` rows."""
+    U, mean = model.basis, model.mean
+    n2 = max(float(model.noise) ** 2, 1e-12)
+    D, K = U.shape
+    UU = (U[:, :, None] * U[:, None, :]).reshape(D, K * K)
+    Um = U[3 * m:3 * m + 3]  # (3, K)
+    P = np.empty((len(X), 3))
+    S = np.empty(len(X))
+    for a in range(0, len(X), chunk):
+        o = obs[a:a + chunk]
+        w = o.astype(np.float64) if trust is None else o * trust[None]
+        Xc = np.where(o, X[a:a + chunk] - mean, 0.0) * (1.0 if trust is None else trust[None])
+        A = (w @ UU).reshape(-1, K, K) / n2
+        A[:, np.arange(K), np.arange(K)] += 1.0 / model.scale**2
+        L = np.linalg.cholesky(A)
+        c = np.linalg.solve(np.swapaxes(L, 1, 2),
+                            np.linalg.solve(L, (Xc @ U / n2)[..., None]))[..., 0]
+        P[a:a + chunk] = c @ Um.T + mean[3 * m:3 * m + 3]
+        Z = np.linalg.solve(L, np.broadcast_to(Um.T, (len(L), K, 3)))  # L^-1 U_m^T
+        S[a:a + chunk] = np.sqrt(np.sum(Z * Z, axis=(1, 2)) + 3 * n2)
+    return P, S
 
 
 def load_model(path: str | os.PathLike) -> MarkerModel:
@@ -176,6 +203,9 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
         blocks.append(tk.select(names).markers.astype(np.float64)
                       * scale_factor(tk.units, units))
     X = np.concatenate(blocks)
+    frames = len(X)
+    if len(X) > FIT_FRAMES:  # a long take: frames spread over all of it teach the same model
+        X = X[np.unique(np.linspace(0, len(X) - 1, FIT_FRAMES).round().astype(int))]
     T, M, _ = X.shape
     miss = ~np.isfinite(X).all(2)
     seen = (~miss).sum(0)
@@ -214,7 +244,7 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
     ev, U = ev[::-1].clip(0), U[:, ::-1]
     noise = float(np.sqrt(max(ev[K:].mean() if K < D else 0.0, 1e-12)))
     scale = np.sqrt(np.maximum(ev[:K] - noise**2, noise**2))
-    return MarkerModel(tuple(names), mean, U[:, :K].copy(), scale, noise, units, T)
+    return MarkerModel(tuple(names), mean, U[:, :K].copy(), scale, noise, units, frames)
 
 
 def _runs(mask: np.ndarray):
@@ -252,44 +282,52 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
         return take, np.zeros(A.shape[:2], bool), np.full(A.shape[:2], np.nan)
     ref = model.mean.reshape(M, 3)
     out = X.copy()
+    by_marker: dict[int, list] = {}
     for m, s, e in gaps:
+        by_marker.setdefault(m, []).append((s, e))
+    for m, spans in by_marker.items():
         trust = None
         if locality_mm:
             d = np.linalg.norm(ref - ref[m], axis=1) * scale_factor(model.units, "mm")
             trust = np.repeat(np.maximum(np.exp(-0.5 * (d / locality_mm) ** 2), 1e-4), 3)
-        # the gap and up to EDGE_FRAMES samples of the marker on either side
-        lo_t = s
-        while lo_t > 0 and s - lo_t < EDGE_FRAMES and not miss[lo_t - 1, m]:
-            lo_t -= 1
-        hi_t = e
-        while hi_t < T and hi_t - e < EDGE_FRAMES and not miss[hi_t, m]:
-            hi_t += 1
-        rows = np.arange(lo_t, hi_t)
+        # every gap of this marker with up to EDGE_FRAMES of its samples on either side, in one
+        # batched conditional (the marker itself hidden at the edges too)
+        pieces = []
+        for s, e in spans:
+            lo_t = s
+            while lo_t > 0 and s - lo_t < EDGE_FRAMES and not miss[lo_t - 1, m]:
+                lo_t -= 1
+            hi_t = e
+            while hi_t < T and hi_t - e < EDGE_FRAMES and not miss[hi_t, m]:
+                hi_t += 1
+            pieces.append(np.arange(lo_t, hi_t))
+        rows = np.concatenate(pieces)
         pres = ~miss[rows]
-        pres[:, m] = False  # the marker itself is hidden at the edges too
-        p, v = _conditional(model.mean, model.basis, model.scale**2, model.noise**2,
-                            X[rows].reshape(len(rows), -1), np.repeat(pres, 3, axis=1), True,
-                            trust)
-        p = p.reshape(len(rows), M, 3)[:, m]
-        v = np.sqrt(v.reshape(len(rows), M, 3)[:, m].sum(1))
-        inside = (rows >= s) & (rows < e)
-        before, after = rows < s, rows >= e
-        a = (X[rows[before], m] - p[before]).mean(0) if before.any() else None
-        b = (X[rows[after], m] - p[after]).mean(0) if after.any() else None
-        if a is None and b is None:
-            a = b = np.zeros(3)
-        a = b if a is None else a
-        b = a if b is None else b
-        tt = np.arange(s, e)
-        u = ((tt - (s - 1)) / (e - s + 1))[:, None]
-        corr = (1 - u) * a + u * b
-        if decay_s:  # far from both edges the offsets say less: fade them toward the model
-            k = decay_s * take.fps
-            fade = np.maximum(np.exp(-(tt - s + 1) / k), np.exp(-(e - tt) / k))[:, None]
-            corr = corr * fade
-        out[s:e, m] = p[inside] + corr
-        filled[s:e, m] = True
-        err[s:e, m] = v[inside]
+        pres[:, m] = False
+        P, V = _marker_conditional(model, X[rows].reshape(len(rows), -1),
+                                   np.repeat(pres, 3, axis=1), m, trust)
+        at = 0
+        for (s, e), r in zip(spans, pieces, strict=True):
+            p, v = P[at:at + len(r)], V[at:at + len(r)]
+            at += len(r)
+            inside = (r >= s) & (r < e)
+            before, after = r < s, r >= e
+            a = (X[r[before], m] - p[before]).mean(0) if before.any() else None
+            b = (X[r[after], m] - p[after]).mean(0) if after.any() else None
+            if a is None and b is None:
+                a = b = np.zeros(3)
+            a = b if a is None else a
+            b = a if b is None else b
+            tt = np.arange(s, e)
+            u = ((tt - (s - 1)) / (e - s + 1))[:, None]
+            corr = (1 - u) * a + u * b
+            if decay_s:  # far from both edges the offsets say less: fade toward the model
+                k = decay_s * take.fps
+                fade = np.maximum(np.exp(-(tt - s + 1) / k), np.exp(-(e - tt) / k))[:, None]
+                corr = corr * fade
+            out[s:e, m] = p[inside] + corr
+            filled[s:e, m] = True
+            err[s:e, m] = v[inside]
     A[:, idx] = np.where(filled[..., None], out / f, A[:, idx])
     full = np.zeros(A.shape[:2], bool)
     full[:, idx] = filled
