@@ -10,14 +10,7 @@ import numpy as np
 
 from ..errors import JaxfaceError
 from .rigid import kabsch
-from .take import Take
-
-
-def _runs(mask: np.ndarray):
-    """(start, stop) of the True runs of a 1-D bool array."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
-
+from .take import Take, runs
 
 #: the fills of ``fill_gaps``
 FILLS = ("linear", "cubic", "rigid", "model", "auto")
@@ -59,7 +52,7 @@ def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None
             present0 = np.ones(M, bool)
         dist = np.linalg.norm(ref[:, None] - ref[None], axis=-1)
     for m in range(M):
-        for s, e in _runs(miss[:, m]):
+        for s, e in runs(miss[:, m]):
             if s == 0 or e == T or (e - s) > max_len:
                 continue
             if method == "rigid":
@@ -156,7 +149,7 @@ def lowpass(take: Take, cutoff_hz: float, order: int = 4) -> tuple[Take, dict]:
     miss = np.isnan(A).any(axis=2)
     skipped = 0
     for m in range(A.shape[1]):
-        for s, e in _runs(~miss[:, m]):
+        for s, e in runs(~miss[:, m]):
             if e - s <= pad:
                 skipped += e - s
                 continue

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import JaxfaceError
-from .take import Take
+from .take import Take, runs
 
 #: the rank keeps this fraction of the variance (at most MAX_RANK components)
 ENERGY = 0.999
@@ -94,21 +94,26 @@ class MarkerModel:
         return pred, sd
 
 
-def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
-    """PPCA conditional mean of rows X (T, D) given the coordinates ``obs`` (T, D), and the
-    posterior variance of each coordinate (with the noise) when ``variance``. ``trust`` (D,):
-    a weight per coordinate (the inverse of its noise variance relative to ``n2``)."""
-    n2 = max(float(n2), 1e-12)
+def _system(mean, U, s2, n2, X, obs, trust):
+    """The normal equations of the PPCA posterior of each row of X (T, D) given the coordinates
+    ``obs`` (T, D): ``A`` (T, K, K) = U^T diag(w) U / n2 + diag(1/s2) and ``b`` (T, K), with
+    ``w`` the presence times ``trust`` (D,; a weight per coordinate, None: 1)."""
     w = obs.astype(np.float64) if trust is None else obs * trust[None]
     Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
     D, K = U.shape
-    # U^T diag(w_t) U for every frame as one GEMM: (T, D) x (D, K*K)
+    # U^T diag(w_t) U for every row as one GEMM: (T, D) x (D, K*K)
     A = (w @ (U[:, :, None] * U[:, None, :]).reshape(D, K * K)).reshape(-1, K, K) / n2
     A[:, np.arange(K), np.arange(K)] += 1.0 / s2
-    b = (Xc @ U) / n2
+    return A, (Xc @ U) / n2
+
+
+def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
+    """PPCA conditional mean of rows X (T, D) given the coordinates ``obs`` (T, D), and the
+    posterior variance of each coordinate (with the noise) when ``variance``."""
+    n2 = max(float(n2), 1e-12)
+    A, b = _system(mean, U, s2, n2, X, obs, trust)
     if not variance:
-        c = np.linalg.solve(A, b[..., None])[..., 0]
-        return c @ U.T + mean, None
+        return np.linalg.solve(A, b[..., None])[..., 0] @ U.T + mean, None
     L = np.linalg.cholesky(A)
     c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
     V = U[None] @ np.swapaxes(np.linalg.inv(L), 1, 2)  # (T, D, K): U L^-T
@@ -120,20 +125,14 @@ def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
     posterior standard deviation (n,), in blocks of ``chunk`` rows."""
     U, mean = model.basis, model.mean
     n2 = max(float(model.noise) ** 2, 1e-12)
-    D, K = U.shape
-    UU = (U[:, :, None] * U[:, None, :]).reshape(D, K * K)
+    K = U.shape[1]
     Um = U[3 * m:3 * m + 3]  # (3, K)
     P = np.empty((len(X), 3))
     S = np.empty(len(X))
     for a in range(0, len(X), chunk):
-        o = obs[a:a + chunk]
-        w = o.astype(np.float64) if trust is None else o * trust[None]
-        Xc = np.where(o, X[a:a + chunk] - mean, 0.0) * (1.0 if trust is None else trust[None])
-        A = (w @ UU).reshape(-1, K, K) / n2
-        A[:, np.arange(K), np.arange(K)] += 1.0 / model.scale**2
+        A, b = _system(mean, U, model.scale**2, n2, X[a:a + chunk], obs[a:a + chunk], trust)
         L = np.linalg.cholesky(A)
-        c = np.linalg.solve(np.swapaxes(L, 1, 2),
-                            np.linalg.solve(L, (Xc @ U / n2)[..., None]))[..., 0]
+        c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
         P[a:a + chunk] = c @ Um.T + mean[3 * m:3 * m + 3]
         Z = np.linalg.solve(L, np.broadcast_to(Um.T, (len(L), K, 3)))  # L^-1 U_m^T
         S[a:a + chunk] = np.sqrt(np.sum(Z * Z, axis=(1, 2)) + 3 * n2)
@@ -247,11 +246,6 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
     return MarkerModel(tuple(names), mean, U[:, :K].copy(), scale, noise, units, frames)
 
 
-def _runs(mask: np.ndarray):
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
-
-
 def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
                min_gap_s: float = 0.0, locality_mm: float | None = LOCALITY_MM,
                decay_s: float | None = DECAY_S) -> tuple[Take, np.ndarray, np.ndarray]:
@@ -275,7 +269,7 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
     miss = ~np.isfinite(X).all(2)
     lo = max(1, int(np.ceil(min_gap_s * take.fps - 1e-9)))
     hi = np.inf if max_gap_s is None else max_gap_s * take.fps
-    gaps = [(m, s, e) for m in range(M) for s, e in _runs(miss[:, m]) if lo <= e - s <= hi]
+    gaps = [(m, s, e) for m in range(M) for s, e in runs(miss[:, m]) if lo <= e - s <= hi]
     filled = np.zeros((T, M), bool)
     err = np.full((T, M), np.nan)
     if not gaps:

@@ -13,6 +13,12 @@ from ..units import normalize_unit, scale_factor
 from ..utils._typing import Markers
 
 
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of the True runs of a 1-D bool array (a marker's gaps, its seen spans)."""
+    d = np.diff(np.concatenate([[0], np.asarray(mask).astype(np.int8), [0]]))
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0], strict=True))
+
+
 @dataclass(frozen=True, eq=False)
 class Take:
     """A marker take. ``markers`` (T,M,3) float32 with NaN for missing samples."""
