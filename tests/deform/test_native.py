@@ -10,8 +10,11 @@ import pytest
 import jaxface
 from jaxface.deform import native
 
-pytestmark = pytest.mark.skipif(not native.available(),
-                                reason=f"native kernel unavailable: {native.status()}")
+pytestmark = [pytest.mark.skipif(not native.available(),
+                                reason=f"native kernel unavailable: {native.status()}"),
+              # one worker, in order: the compile counts depend on the shapes the module's
+              # reconstructors compiled before (README's test command: --dist loadgroup)
+              pytest.mark.xdist_group("native")]
 
 # the two paths sum the 60 marker terms in another order: float32 rounding, in cm
 ATOL = 2e-5
