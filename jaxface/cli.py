@@ -219,7 +219,9 @@ def _main(argv=None) -> int:
     ap = build_parser()
     args = sys.argv[1:] if argv is None else list(argv)
     try:
-        a = ap.parse_args(args)
+        a, extra = ap.parse_known_args(args)
+        if extra:  # named in the command's terms, with the closest of its flags
+            (_command_parser(ap, a) if a.cmd else ap).unrecognized(extra)
     except SystemExit as exc:  # --help, --version, a usage error: its exit status
         return exc.code if isinstance(exc.code, int) else 2
     a.started = STARTED  # this module's stamp (python -m jaxface.cli imports it twice)
@@ -233,10 +235,12 @@ def _main(argv=None) -> int:
             check_writes(*writes(a))
             if argv is None and a.func in COMPUTES:  # the installed command (in-process
                 enable_compile_cache()               # callers keep their JAX settings)
-            warnings.simplefilter("default")
             module = "rig" if a.func == "rig_fit" else a.func
-            command = importlib.import_module(f".commands.{module}", __package__)
-            code = int(command.run(a) or 0)
+            with warnings.catch_warnings():
+                warnings.simplefilter("default")
+                warnings.showwarning = _show_warning
+                command = importlib.import_module(f".commands.{module}", __package__)
+                code = int(command.run(a) or 0)
             if not sig.received:
                 return code
         except KeyboardInterrupt:
@@ -252,13 +256,27 @@ def _main(argv=None) -> int:
         return sig.code()
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """A warning on one line, ``jaxface: warning: ...``: no file, line number or source line
+    (other than a UserWarning, its category: ``(RuntimeWarning)``)."""
+    from .utils.files import one_line
+
+    text = one_line(message)
+    if not issubclass(category, UserWarning):
+        text += f" ({category.__name__})"
+    try:
+        print(f"jaxface: warning: {text}", file=file or sys.stderr)
+    except (OSError, ValueError):  # stderr gone: warnings are not worth a failure
+        pass
+
+
 def _name(a) -> str:
     return f"{a.cmd} {a.rig_cmd}" if a.cmd == "rig" else a.cmd
 
 
 def _command_parser(ap, a):
     sub = ap._subparsers._group_actions[0].choices[a.cmd]
-    if a.cmd == "rig":
+    if a.cmd == "rig" and getattr(a, "rig_cmd", None):
         sub = sub._subparsers._group_actions[0].choices[a.rig_cmd]
     return sub
 

@@ -2,14 +2,14 @@
 """Export a result in every format and have the real consumers check them.
 
     python scripts/check_exports.py RESULT.h5 OUTDIR [--blender blender] [--validator NODE_DIR]
-        [--bpy PYTHON]
+        [--bpy PYTHON] [--strict]
 
 Writes PC2, MDD, OBJ mesh, GLB and USD into OUTDIR, then runs Blender headless
 (scripts/blender_check.py, clean environment, --python-exit-code 1: the caches and the glTF,
 read back and set up by scripts/blender_import.py), Blender 4.2's USD importer through the PyPI
 bpy module (scripts/usd_check.py) and the Khronos glTF validator (npm gltf-validator, via
-scripts/validate_gltf.js). Exits non-zero when any finds a problem. Tools that are not
-installed are reported and counted as failures unless --allow-missing is given.
+scripts/validate_gltf.js). Exits non-zero when any finds a problem. A consumer that is not
+installed is skipped with a line that names it and how to get it (a failure with --strict).
 """
 
 import argparse
@@ -37,7 +37,8 @@ def main(argv=None):
     ap.add_argument("--bpy", default=os.path.join(HERE, "..", ".ci", "bpy", "bin", "python"),
                     help="a Python with the PyPI bpy (Blender 4.2) and usd-core, for the USD "
                          "check (.ci/run makes one in .ci/bpy)")
-    ap.add_argument("--allow-missing", action="store_true")
+    ap.add_argument("--strict", action="store_true",
+                    help="count a consumer that is not installed as a failure (CI)")
     a = ap.parse_args(argv)
     os.makedirs(a.outdir, exist_ok=True)
     out = {f: os.path.join(a.outdir, f"take.{e}") for f, e in
@@ -56,7 +57,7 @@ def main(argv=None):
     fps = src.fps
     src.close()
     exp.astype("<f4").tofile(os.path.join(a.outdir, "expected.f32"))
-    rc = 0
+    rc, missing = 0, []
 
     def consumer(cmd, env=None, keep=None):
         """Run one consumer; print its report lines; 1 when it failed."""
@@ -77,24 +78,29 @@ def main(argv=None):
              ",".join(map(str, frames)), str(fps), repr(to_m)],
             keep=("OBJ", "PC2", "MDD", "glTF", "BLENDER"))
     else:
-        print(f"blender not found at {a.blender}")
-        rc = rc if a.allow_missing else 1
+        missing.append(f"Blender ({a.blender} not found; apt install blender): the OBJ, PC2, "
+                       "MDD and glTF imports")
     if os.path.exists(a.bpy):
         rc |= consumer([a.bpy, os.path.join(HERE, "usd_check.py"), out["usd"],
                         os.path.join(a.outdir, "expected.f32"), ",".join(map(str, frames)),
                         str(fps), repr(to_m)], keep=("USD",))
     else:
-        print(f"no bpy at {a.bpy}: the USD import is not checked")
-        rc = rc if a.allow_missing else 1
+        missing.append(f"the PyPI bpy ({a.bpy} not found; .ci/run makes it): the USD import")
     node = shutil.which("node")
     modules = os.path.join(a.validator, "node_modules")
     if node and os.path.isdir(os.path.join(modules, "gltf-validator")):
         rc |= consumer([node, os.path.join(HERE, "validate_gltf.js"), out["gltf"]],
                        env={**os.environ, "NODE_PATH": modules})
+    elif not node:
+        missing.append("node (not on PATH; apt install nodejs npm): the glTF validation")
     else:
-        print(f"gltf-validator not installed under {a.validator} (npm install gltf-validator)")
-        rc = rc if a.allow_missing else 1
-    return rc
+        missing.append(f"the npm gltf-validator (not under {a.validator}; npm install --prefix "
+                       f"{a.validator} gltf-validator): the glTF validation")
+    for what in missing:
+        print(f"skipped: {what}")
+    print("EXPORT CHECK " + ("FAILED" if rc else "OK") +
+          (f" ({len(missing)} consumer(s) not installed, skipped)" if missing else ""))
+    return rc or int(bool(missing and a.strict))
 
 
 if __name__ == "__main__":

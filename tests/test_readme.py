@@ -172,9 +172,18 @@ def test_readme_blocks_on_real_data_run_as_written(checkout):
         assert (checkout / name).is_file(), name
 
 
+def _missing() -> str:
+    """What of Blender and the npm gltf-validator is not installed ('' when both are)."""
+    gone = [what for what, ok in (
+        ("Blender", shutil.which("blender")),
+        ("the npm gltf-validator", (ROOT / ".ci" / "node" / "node_modules").is_dir()))
+        if not ok]
+    return " and ".join(gone)
+
+
 def test_readme_export_check_runs_as_written(checkout):
-    if not shutil.which("blender") or not (ROOT / ".ci" / "node" / "node_modules").is_dir():
-        pytest.skip("Blender and the npm gltf-validator not installed (.ci/run installs them)")
+    if _missing():
+        pytest.skip(f"{_missing()} not installed (.ci/run installs them)")
     if not (checkout / "demo" / "surface.h5").is_file():
         test_readme_blocks_run_as_written(checkout)
     lines = [ln for _, lang, text in blocks() if lang == "bash" for ln in text.splitlines()

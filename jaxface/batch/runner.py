@@ -227,7 +227,7 @@ def _prebuild(man: Manifest) -> str:
 
 
 def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | None = None,
-              progress: bool = True, cluster=None, report: bool | None = None) -> dict:
+              progress: bool | str = "auto", cluster=None, report: bool | None = None) -> dict:
     """Process every take of ``manifest`` into ``outdir``; returns the summary dict.
     ``report``: write the HTML reports and index (default: the manifest's ``report``)."""
     man = load_manifest(manifest) if not isinstance(manifest, Manifest) else manifest
@@ -243,7 +243,10 @@ def run_batch(manifest, outdir, workers: int | None = None, scheduler: str | Non
     workers = max(1, min(workers or os.cpu_count() or 1, len(man.jobs)))
     from tqdm import tqdm
 
-    bar = tqdm(total=len(man.jobs), unit="take", desc="batch", disable=not progress)
+    from ..utils.progress import progress_bar
+
+    bar = (progress_bar(progress, len(man.jobs), "batch", unit="take", leave=True)
+           or tqdm(disable=True))
     results, frames = [], 0
 
     def record(r):

@@ -115,7 +115,16 @@ def _add_rbf_args(p):
                         "(default auto)")
     g.add_argument("--blend-width", type=POS_FLOAT, default=None,
                    help="regions: seam blend band width in mesh units (default 0: hard borders)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
+
+
+
+def add_progress(p):
+    """``--progress`` / ``--no-progress``; without either, a bar only on a terminal."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--progress", action="store_true",
+                   help="draw progress bars even when stderr is not a terminal")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _take_args(p, what="take"):
@@ -181,9 +190,37 @@ def _columns() -> int:
 
 
 class _Parser(argparse.ArgumentParser):
+    """A usage error on one line, with the command's name and where its help is (argparse
+    would print the whole usage first), and the closest flag or command for a misspelled one."""
+
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("formatter_class", _Formatter)
         super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        import re
+
+        m = re.search(r"invalid choice: '([^']*)'", message)
+        if m and "choose from" in message:
+            close = _closest(m[1], re.findall(r"'([^']*)'", message.split("choose from")[1]))
+            message += f"; did you mean {close}?" if close else ""
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+    def unrecognized(self, extra):
+        """Refuse arguments the command does not take, suggesting the closest of its flags."""
+        flags = [o for a in self._actions for o in a.option_strings]
+        first = next((x for x in extra if x.startswith("-")), extra[0])
+        close = _closest(first.split("=")[0], flags) if first.startswith("-") else None
+        what = "unrecognized argument" + ("s" if len(extra) > 1 else "")
+        self.error(f"{what}: {' '.join(extra)}" +
+                   (f"; did you mean {close}?" if close else ""))
+
+
+def _closest(word, options):
+    import difflib
+
+    hit = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+    return hit[0] if hit else None
 
 
 def _sub(sub, name, help, example, **kw):

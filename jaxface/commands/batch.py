@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from ._args import POS_INT, _sub
+from ..utils.progress import cli_progress
+from ._args import POS_INT, _sub, add_progress
 
 
 def add_parser(sub) -> None:
@@ -15,7 +16,7 @@ def add_parser(sub) -> None:
                    help="run on this Dask distributed scheduler instead")
     p.add_argument("--no-report", action="store_true",
                    help="no HTML report per take and no index.html")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
     p.set_defaults(func="batch")
 
 
@@ -23,7 +24,7 @@ def run(a) -> int:
     from ..batch.runner import format_summary, run_batch
 
     s = run_batch(a.manifest, a.output, workers=a.workers, scheduler=a.scheduler,
-                  progress=not a.no_progress, report=False if a.no_report else None)
+                  progress=cli_progress(a), report=False if a.no_report else None)
     print(format_summary(s))
     print(f"summary: {s['outdir']}/batch_summary.json")
     if "index" in s:

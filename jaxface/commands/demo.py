@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from ..utils.progress import cli_progress
 from ._args import NONNEG_FLOAT, POS_INT, _add_rbf_args, _sub
 from ._common import apply_kind, method_options
 
@@ -39,7 +40,7 @@ def run(a) -> int:
                         cross_map=not a.no_cross_map, far_field_mm=a.far_field,
                         **method_options(a))
     t1 = time.perf_counter()
-    rec.reconstruct_to_h5(sc.take, a.output, progress=not a.no_progress)
+    rec.reconstruct_to_h5(sc.take, a.output, progress=cli_progress(a))
     t2 = time.perf_counter()
     from ..io.h5 import open_result
 

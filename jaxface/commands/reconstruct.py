@@ -6,6 +6,7 @@ import json
 import time
 
 from ..registry import MESH_FORMATS, take_extensions
+from ..utils.progress import cli_progress
 from ._args import _add_rbf_args, _preprocess_args, _sub, _take_args
 from ._common import apply_kind, head_motion_note, preprocess_args, read_take_args, rec_kwargs
 
@@ -59,7 +60,7 @@ def _reconstruct(a, ph) -> int:
     with phase("build"):
         rec = Reconstructor(mesh, rig, **rec_kwargs(a))
     t1 = time.perf_counter()
-    rec.reconstruct_to_h5(take, a.output, progress=not a.no_progress, head=head, raw=raw,
+    rec.reconstruct_to_h5(take, a.output, progress=cli_progress(a), head=head, raw=raw,
                           extra_attrs={"build_seconds": t1 - t0, "notes": json.dumps(notes)})
     t2 = time.perf_counter()
     print(f"{a.output}: {take.n_frames} frames x {mesh.n_vertices} vertices, method {a.method}, "

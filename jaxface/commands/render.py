@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from ..registry import RENDER_FORMATS
-from ._args import POS_FLOAT, POS_INT, _sub
+from ..utils.progress import cli_progress
+from ._args import POS_FLOAT, POS_INT, _sub, add_progress
 
 
 def add_parser(sub) -> None:
@@ -35,7 +36,7 @@ def add_parser(sub) -> None:
     p.add_argument("--compare", default=None, metavar="RESULT",
                    help="a second result, side by side, with a map of the distance between them")
     p.add_argument("--truth", default=None, help="colour by error against this truth (mm)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
     p.set_defaults(func="render")
 
 
@@ -43,7 +44,7 @@ def run(a) -> int:
     from ..viz.render import render_result
 
     info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare, a.truth,
-                         progress=not a.no_progress, color=a.color, framing=a.framing,
+                         progress=cli_progress(a), color=a.color, framing=a.framing,
                          peaks=a.peaks, labels=a.labels or None, max_mm=a.max_mm)
     fl = info["frames"]
     shown = ", ".join(map(str, fl[:12])) + (" ..." if len(fl) > 12 else "")

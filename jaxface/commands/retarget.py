@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from ._args import _sub
+from ..utils.progress import cli_progress
+from ._args import _sub, add_progress
 from ._common import write_curves
 
 
@@ -23,7 +24,7 @@ def add_parser(sub) -> None:
                    help="also write the retargeted curves as CSV")
     p.add_argument("--names", choices=["model", "arkit"], default="model",
                    help="the CSV's columns: the character's names (default) or ARKit's 52")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
     p.set_defaults(func="retarget")
 
 
@@ -31,7 +32,7 @@ def run(a) -> int:
     from ..solve.retarget import retarget
 
     info = retarget(a.result, a.blendshapes, a.output, full_mesh=a.full_mesh,
-                    progress=not a.no_progress)
+                    progress=cli_progress(a))
     print(f"{a.output}: {info['frames']} frames of {info['shapes']} shapes on "
           f"{info['vertices']} vertices ({info['matched']} matched by name)")
     if info["missing"]:

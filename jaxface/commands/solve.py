@@ -6,6 +6,7 @@ import json
 import time
 
 from ..registry import METHODS, take_extensions
+from ..utils.progress import cli_progress
 from ._args import (
     NONNEG_FLOAT,
     POS_INT,
@@ -14,6 +15,7 @@ from ._args import (
     _preprocess_args,
     _sub,
     _take_args,
+    add_progress,
 )
 from ._common import (
     head_motion_note,
@@ -68,7 +70,7 @@ def add_parser(sub) -> None:
     _neutral_args(g)
     g.add_argument("--far-field", type=_far_arg, default="auto", metavar="MM|auto|off",
                    help="the residual's far field (see reconstruct --help)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_progress(p)
     p.set_defaults(func="solve")
 
 
@@ -94,7 +96,7 @@ def run(a) -> int:
                     iterations=a.solver_iterations or ITERATIONS, neutral_frame=nf,
                     far_field_mm=a.far_field, cross_map=not a.no_cross_map)
     t1 = time.perf_counter()
-    sol = solver.solve_to_h5(take, a.output, progress=not a.no_progress, head=head, raw=raw,
+    sol = solver.solve_to_h5(take, a.output, progress=cli_progress(a), head=head, raw=raw,
                              extra_attrs={"build_seconds": t1 - t0,
                                           "notes": json.dumps(notes)})
     t2 = time.perf_counter()

@@ -133,7 +133,7 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
             with atomic_output(out) as tmp:
                 imageio.imwrite(tmp, strip, format="png")
             return {"frames": fl, "shape": strip.shape}
-        from tqdm import tqdm
+        from ..utils.progress import progress_bar
 
         step = fl[1] - fl[0] if len(fl) > 1 and fl[1] > fl[0] else 1
         fps = A.fps / step
@@ -142,10 +142,15 @@ def render_result(result, out, frames=None, view="front", markers=False, compare
         shape = None
         with atomic_output(out) as tmp:
             with imageio.get_writer(tmp, **kw) as w:
-                for t in tqdm(fl, unit="frame", desc="render", disable=not progress):
+                bar = progress_bar(progress, len(fl), "render")
+                for t in fl:
                     img = image(t)
                     shape = img.shape
                     w.append_data(img)
+                    if bar is not None:
+                        bar.update(1)
+                if bar is not None:
+                    bar.close()
             check_movie(tmp, ext, out)  # ffmpeg can fail on close (a full disk) and exit 0
         return {"frames": fl, "shape": shape}
     finally:

@@ -170,10 +170,13 @@ def test_export_errors(result, tmp_path, capsys):
     assert "/mesh/vertices is missing" in capsys.readouterr().err
 
 
-def _have_consumers():
-    node = shutil.which("node")
+def _missing_consumers() -> str:
+    """What of Blender, node and the npm gltf-validator is not installed ('' when all are)."""
     val = os.path.join(ROOT, ".ci", "node", "node_modules", "gltf-validator")
-    return shutil.which("blender") is not None and node is not None and os.path.isdir(val)
+    gone = [what for what, ok in (("Blender", shutil.which("blender")),
+                                  ("node", shutil.which("node")),
+                                  ("the npm gltf-validator", os.path.isdir(val))) if not ok]
+    return " and ".join(gone)
 
 
 def test_usd_import_in_blender_4(result, tmp_path):
@@ -196,8 +199,8 @@ def test_usd_import_in_blender_4(result, tmp_path):
     assert f"scene {fps:g} fps, frames 0-{P.shape[0] - 1}" in p.stdout
 
 
-@pytest.mark.skipif(not _have_consumers(),
-                    reason="Blender and npm gltf-validator not installed (.ci/run installs them)")
+@pytest.mark.skipif(bool(_missing_consumers()),
+                    reason=f"{_missing_consumers()} not installed (.ci/run installs them)")
 def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
     p = subprocess.run(["python", os.path.join(ROOT, "scripts", "check_exports.py"),
                         str(result), str(tmp_path)], capture_output=True, text=True,
@@ -305,3 +308,29 @@ def test_usd_carries_its_own_speed_scale_and_axis(result, tmp_path, ext):
     np.testing.assert_array_equal(np.array(m.GetFaceVertexIndicesAttr().Get()),
                                   faces[faces >= 0])
     del pxr
+
+
+def test_export_check_skips_what_is_not_installed(result, tmp_path):
+    """A consumer that is not installed is skipped with a line naming it; the check passes
+    unless --strict."""
+    gone = str(tmp_path / "nothing")
+    cmd = [os.sys.executable, os.path.join(ROOT, "scripts", "check_exports.py"), str(result),
+           str(tmp_path / "out"), "--blender", gone, "--bpy", gone, "--validator", gone]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    skipped = [ln for ln in p.stdout.splitlines() if ln.startswith("skipped: ")]
+    assert len(skipped) == 3, p.stdout
+    assert "Blender" in skipped[0] and "bpy" in skipped[1] and (
+        "gltf-validator" in skipped[2] or "node" in skipped[2])
+    assert "EXPORT CHECK OK (3 consumer(s) not installed, skipped)" in p.stdout
+    assert (tmp_path / "out" / "take.glb").is_file()
+    p = subprocess.run(cmd + ["--strict"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1 and "skipped: " in p.stdout
+
+
+def test_skip_reason_names_what_is_missing(monkeypatch):
+    monkeypatch.setattr(shutil, "which", lambda n: "/usr/bin/blender" if n == "blender" else None)
+    missing = _missing_consumers()
+    assert "Blender" not in missing and missing.startswith("node")
+    monkeypatch.setattr(shutil, "which", lambda n: None)
+    assert _missing_consumers().startswith("Blender and node")

@@ -7,14 +7,11 @@ from collections import deque
 
 import numpy as np
 
+from ...utils.progress import progress_bar as _bar
+
 
 def progress_bar(progress, total, desc: str = "reconstruct"):
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="frame", desc=desc, leave=False,
-                disable=None if progress == "auto" else False)
+    return _bar(progress, total, desc)
 
 
 def block_inputs(pt, start: int, n: int, Tb: int):
