@@ -91,6 +91,34 @@ def loo(mesh, rig, take, kw, truth_take=None, reconstruct=None):
     return out
 
 
+FILLED, RAW_FILLED = "fill", "raw fill"
+
+
+def fill_for(kind, stabilizers):
+    """``take -> filled take`` without the left-out marker: ``FILLED`` fills a stabilised take
+    (``--fill auto``); ``RAW_FILLED`` stabilises a raw one on the stabilisers it still has and
+    fills it (``--stabilize A,B,.. --fill auto``), as ``reconstruct`` does."""
+    from jaxface.capture.gaps import fill_gaps
+    from jaxface.capture.preprocess import preprocess
+
+    def fill(t):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if kind == FILLED:
+                return fill_gaps(t, "auto")[0]
+            keep = ",".join(n for n in stabilizers if n in t.names)
+            return preprocess(t, stabilize=keep, fill="auto").take
+    return fill
+
+
+def fill_reconstruct(mesh, kw, kind, stabilizers):
+    """A ``reconstruct(sub_rig, take)`` for :func:`loo` that fills the take without the
+    left-out marker first, so that its samples do not help fill the others."""
+    fill = fill_for(kind, stabilizers)
+    return lambda sub, t: jaxface.Reconstructor(mesh, sub, **kw).reconstruct(
+        fill(t.select(sub.marker_names)))
+
+
 def drop(take, frac, seed, neutral=False):
     """Drop a fraction of the samples at random (the neutral frame 0 too when ``neutral``)."""
     rng = np.random.default_rng(seed)
@@ -256,6 +284,9 @@ def main(argv=None):
                 warnings.simplefilter("ignore")
                 conds["raw drop 30% + neutral"] = stabilize(drop(take, 0.30, 2, neutral=True),
                                                             st_names).take
+            conds["drop 30% + fill auto"] = FILLED, drop(st.take, 0.30, 2)
+            conds["raw drop 30% + neutral + fill auto"] = (
+                RAW_FILLED, drop(take, 0.30, 2, neutral=True))
         if a.conditions:
             conds = {k: v for k, v in conds.items() if k in a.conditions.split(",")}
         if a.full_mesh:
@@ -264,7 +295,10 @@ def main(argv=None):
             res["methods"][mname] = {}
             for cname, t in conds.items():
                 t0 = time.perf_counter()
-                per = loo(mesh, rig, t, kw, truth_take=st.take)
+                rec = None
+                if isinstance(t, tuple):
+                    rec, t = fill_reconstruct(mesh, kw, t[0], st_names), t[1]
+                per = loo(mesh, rig, t, kw, truth_take=st.take, reconstruct=rec)
                 mean = float(np.mean([v[0] for v in per.values()]))
                 p95 = float(np.mean([v[1] for v in per.values()]))
                 res["methods"][mname][cname] = {"mean_mm": mean, "p95_mm": p95,

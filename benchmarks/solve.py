@@ -164,7 +164,7 @@ def lobo(model, out, quick):
 
 
 def real(model, shared, out, quick):
-    from real_takes import drop, loo
+    from real_takes import FILLED, drop, fill_reconstruct, loo
 
     from jaxface.capture.stabilize import auto_stabilizers, stabilize
     from jaxface.face.rigfit import fit_rig
@@ -178,11 +178,15 @@ def real(model, shared, out, quick):
         rig = jaxface.Rig(rig.marker_names, rig.marker_vertices, rig.marker_weights, units="cm")
         take = take.select(rig.marker_names)
         st = stabilize(take, auto_stabilizers(take)).take
-        conds = {"clean": st} if quick else {"clean": st, "drop 30%": drop(st, 0.30, 2)}
+        conds = {"clean": st} if quick else {"clean": st, "drop 30%": drop(st, 0.30, 2),
+                                             "drop 30% + fill auto": (FILLED, drop(st, 0.30, 2))}
         res[name] = {}
         for label, kw in (("rbf", {"method": "rbf"}), ("surface", {"method": "surface"})):
             for cn, t in conds.items():
-                per = loo(mesh, rig, t, kw, truth_take=st)
+                rec = None
+                if isinstance(t, tuple):
+                    rec, t = fill_reconstruct(mesh, kw, t[0], ()), t[1]
+                per = loo(mesh, rig, t, kw, truth_take=st, reconstruct=rec)
                 res[name].setdefault(label, {})[cn] = _loo_summary(per)
         for label, kw in VARIANTS.items():
             for cn, t in conds.items():
@@ -209,12 +213,16 @@ def _loo_summary(per):
 
 def loo_solve(model, rig, take, kw, truth_take):
     """Per-marker leave-one-out (mean, p95 mm) of a solve: the marker's true position (the
-    cross map of all markers) against the surface point of the solve without it."""
-    from real_takes import loo
+    cross map of all markers) against the surface point of the solve without it. ``take`` may
+    be ``(real_takes.FILLED, take)``: filled by ``--fill auto`` without the left-out marker."""
+    from real_takes import fill_for, loo
 
+    fill = lambda t: t  # noqa: E731
+    if isinstance(take, tuple):
+        fill, take = fill_for(take[0], ()), take[1]
     return loo(model.mesh, rig, take, {"method": "rbf"}, truth_take=truth_take,
                reconstruct=lambda sub, t: Solver(model, sub, **kw).reconstruct(
-                   t.select(sub.marker_names)))
+                   fill(t.select(sub.marker_names))))
 
 
 def _median(fn, n=3):

@@ -83,6 +83,7 @@ def writes(a) -> tuple[list, list]:
         "synth": [("--output", g("output"), H5), ("--take-out", g("take_out"), take_w)],
         "evaluate": [("--json", g("json"), (".json",)), ("--png", g("png"), (".png",))],
         "convert": [("output", g("output"), take_w)],
+        "label": [("--output", g("output"), take_w), ("--json", g("json"), (".json",))],
         "rig_fit": [("--output", g("output"), (".json",)), ("--png", g("png"), (".png",))],
         "render": [("--output", g("output"), RENDER_FORMATS)],
         "report": [("--output", g("output"), (".html", ".htm"))],
@@ -95,7 +96,7 @@ def writes(a) -> tuple[list, list]:
         ("take", "take"), ("mesh", "mesh"), ("rig", "rig"), ("result", "result"),
         ("truth", "truth"), ("compare", "compare"), ("input", "input"), ("layout", "layout"),
         ("blendshapes", "blendshapes"), ("landmarks", "landmarks"), ("manifest", "manifest"),
-        ("region mask", "region_mask"), ("curves", "curves"))]
+        ("region mask", "region_mask"), ("curves", "curves"), ("template", "template"))]
     if cmd in ("solve", "retarget"):  # --curves is an output there
         ins = [i for i in ins if i[0] != "curves"]
     if cmd == "rig_fit":

@@ -99,11 +99,21 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
     if n == 0:
         raise FileFormatError(f"{path}: the C3D file holds no 3-D points")
     labels = [s.strip() for s in labels[:n]]
-    if len(labels) < n or any(not s for s in labels):
-        raise FileFormatError(
-            f"{path}: the C3D file has {n} points but {sum(bool(s) for s in labels)} labels "
-            "(POINT:LABELS); unlabelled points cannot be matched to a rig"
-        )
+    labels += [""] * (n - len(labels))
+    blank = [i for i, s in enumerate(labels) if not s]
+    if blank:  # unlabelled point slots: named, for jaxface label
+        import warnings
+
+        have = set(labels)
+        for i in blank:
+            name, k = f"Unlabeled {i + 1}", 1
+            while name in have:
+                name, k = f"Unlabeled {i + 1}.{k}", k + 1
+            labels[i] = name
+            have.add(name)
+        warnings.warn(f"{path}: {len(blank)} of {n} point slots have no label (POINT:LABELS); "
+                      "they are named 'Unlabeled N' (jaxface label names them after a "
+                      "labelled take)", stacklevel=2)
     unit = str(z["units"]).strip() or units  # units=: where the file has none
     if not unit:
         raise MissingInfoError(f"{path}: no POINT:UNITS; pass units='mm' (or cm, m)", "units")

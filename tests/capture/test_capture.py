@@ -93,7 +93,7 @@ def test_reader_errors(tmp_path):
         read_csv(tmp_path / "d.csv", units="mm")
     with pytest.raises(ValueError, match="unknown unit 'parsec'"):
         read_csv(tmp_path / "b.csv", units="parsec")
-    # a C3D without labels
+    # a C3D without labels: unlabelled slots, named for jaxface label
     import ezc3d
 
     c = ezc3d.c3d()
@@ -103,8 +103,8 @@ def test_reader_errors(tmp_path):
     c["data"]["points"] = p
     c.add_parameter("POINT", "UNITS", "mm")
     c.write(str(tmp_path / "nolabel.c3d"))
-    with pytest.raises(jaxface.FileFormatError, match="labels"):
-        jaxface.load_take(tmp_path / "nolabel.c3d")
+    with pytest.warns(UserWarning, match="1 of 1 point slots have no label"):
+        assert jaxface.load_take(tmp_path / "nolabel.c3d").names == ("Unlabeled 1",)
 
 
 def test_corrupt_files_give_messages_not_tracebacks(tmp_path, capsys):

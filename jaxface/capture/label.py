@@ -1,0 +1,381 @@
+"""Labelling: unlabelled 3-D points (ghosts, occlusions, slots that change meaning from frame to
+frame) named after the markers of a labelled take of the same actor.
+
+The template is a deformable face: the marker model (:mod:`jaxface.capture.model`, PPCA of the
+labelled take in its head frame) placed by a rigid head pose. Every frame of the unlabelled take
+is labelled in three steps:
+
+1. **Predict** each marker from the previous frame's fit (a frame without one, the first, or
+   one where tracking was lost, is registered globally: the template's mean shape from several
+   head turns, each refined by assignment and pose fits, the best kept).
+2. **Assign** points to markers by an optimal one-to-one assignment (Hungarian) with a null
+   choice for every marker: a marker takes a point only if it is closer than the marker's gate
+   (what its prediction is worth: tight for a marker fitted in the previous frame, wider for
+   one coming back from a gap), so a point that is no marker (a ghost, a reflection a few
+   millimetres off) is left out, and a marker without its point is a gap.
+3. **Fit** the head pose and the model's shape to the assigned points, predict every marker
+   again from that fit, and assign once more (a marker seen again after a gap is found where the
+   face says it is).
+
+Then **tracklets**: points that continue from frame to frame without ambiguity are chained,
+and a chain whose labels disagree takes its majority label (a frame where two neighbours
+swapped is mended; a chain that is mostly no marker is left out as a whole). A label that is
+still doubtful (its point is near the gate, or a second point is almost as close) is
+**uncertain** and left out by default: a wrong label is worse than a gap, which the gap fill
+handles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..errors import JaxfaceError
+from ..units import scale_factor
+from .rigid import kabsch
+from .take import Take
+from .tracklets import vote
+
+#: gates in mm (scaled to the take's units): a marker fitted in the previous frame, and one
+#: predicted from the others only (back from a gap)
+GATE_TRACKED_MM = 3.0
+GATE_PREDICTED_MM = 2.5
+#: a lost marker is looked for this far from its guess, and taken back when the same point
+#: stays its nearest for this many frames; a point this close to a labelled one is its
+#: reflection
+GATE_REID_MM = 15.0
+REID_FRAMES = 10
+REFLECTION_MM = 6.5
+#: the gate of a frame registered on its own (``independent``)
+GATE_SINGLE_MM = 5.0
+#: the neighbours that carry a marker back from a gap
+NEIGHBOURS = 4
+#: the fit's noise floor (mm per coordinate): a capture's own noise
+NOISE_MM = 0.3
+#: a label is uncertain when its point is farther than this fraction of its gate, or a second
+#: point is within this factor of the first's distance
+UNCERTAIN_GATE = 0.85
+UNCERTAIN_RATIO = 1.25
+#: tracking is lost (a global registration follows) when fewer than this fraction of the
+#: markers are assigned
+LOST = 0.5
+#: a tracklet link (:func:`jaxface.capture.tracklets.vote`): the nearest point in the next
+#: frame, within this (mm), and clearly nearer than the second nearest (ratio)
+LINK_MM = 3.0
+LINK_RATIO = 2.0
+
+
+@dataclass(frozen=True)
+class Template:
+    """A labelled take's markers as a deformable template: the model's mean shape (M, 3) and
+    basis, in the template's head frame and units."""
+
+    names: tuple[str, ...]
+    mean: np.ndarray  # (M, 3)
+    basis: np.ndarray  # (3M, K)
+    scale: np.ndarray  # (K,)
+    units: str
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.names)
+
+
+def build_template(take: Take, model=None) -> Template:
+    """A :class:`Template` from a labelled take (stabilised on its most rigid markers, the
+    marker model learned from it), or from a saved ``model``."""
+    if model is None:
+        from .model import fit_model
+        from .stabilize import auto_stabilizers, stabilize
+
+        if take.n_markers < 4:
+            raise JaxfaceError(f"template: expected a labelled take of at least 4 markers, got "
+                               f"{take.n_markers}")
+        seen = ~take.missing.all(0)
+        if not seen.all():
+            gone = [n for n, s in zip(take.names, seen, strict=True) if not s]
+            raise JaxfaceError(f"template: marker(s) {', '.join(gone[:5])} are never seen in the "
+                               "labelled take; a template needs every marker in some frame")
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                st = stabilize(take, auto_stabilizers(take, include_moving=True),
+                               neutral_frame=int(np.argmin(take.missing.sum(1)))).take
+            except JaxfaceError:
+                st = take
+            model = fit_model(st)
+    M = len(model.names)
+    return Template(tuple(model.names), model.mean.reshape(M, 3), model.basis,
+                    np.asarray(model.scale, np.float64), model.units)
+
+
+@dataclass
+class _Fit:
+    R: np.ndarray
+    t: np.ndarray
+    S: np.ndarray  # (M, 3) the model's shape in the head frame
+    sd: np.ndarray  # (M,) posterior standard deviation of each marker (units)
+
+    def place(self, off=None) -> np.ndarray:
+        """Every marker where the fit puts it (M, 3), with per-marker head-frame ``off``sets."""
+        return (self.S if off is None else self.S + off) @ self.R.T + self.t
+
+
+def _fit(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> _Fit | None:
+    """Head pose and shape from the assigned points: ``idx`` (M,) point index or -1; ``off``
+    (M, 3): what each marker is known to differ from the model by, in the head frame."""
+    obs = idx >= 0
+    if obs.sum() < 3:
+        return None
+    off = np.zeros_like(tpl.mean) if off is None else off
+    S = tpl.mean
+    P = Y[idx[obs]]
+    K = tpl.basis.shape[1]
+    R, t = kabsch((S + off)[obs], P)
+    n2 = noise**2
+    U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
+    A = U.T @ U / n2 + np.diag(1.0 / tpl.scale**2)
+    for _ in range(2 if shape else 0):
+        local = (P - t) @ R - off[obs]  # R^T (p - t), less the known offsets
+        c = np.linalg.solve(A, U.T @ (local - tpl.mean[obs]).ravel() / n2)
+        S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
+        R, t = kabsch((S + off)[obs], P)
+    # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
+    Ai = np.linalg.inv(A)
+    Ub = tpl.basis.reshape(-1, 3, K)
+    var = np.einsum("mik,kl,mil->m", Ub, Ai, Ub) + 3 * n2
+    return _Fit(R, t, S, np.sqrt(var))
+
+
+def _assign(pred, Y, gate):
+    """Optimal one-to-one assignment of points Y (n, 3) to markers at ``pred`` (M, 3) with a
+    null choice per marker at its ``gate`` (M,): (idx (M,), d (M,) distances, second (M,) the
+    distance of the second nearest point)."""
+    M, n = len(pred), len(Y)
+    D = np.linalg.norm(pred[:, None] - Y[None], axis=2) if n else np.zeros((M, 0))
+    C = np.full((M, n + M), 1e9)
+    C[:, :n] = np.where(D < gate[:, None], (D / gate[:, None]) ** 2, 1e9)
+    C[np.arange(M), n + np.arange(M)] = 1.0
+    r, col = linear_sum_assignment(C)
+    idx = np.full(M, -1)
+    hit = col[np.argsort(r)] < n
+    idx[hit] = col[np.argsort(r)][hit]
+    d = np.where(idx >= 0, D[np.arange(M), np.maximum(idx, 0)] if n else 0.0, np.inf)
+    if n >= 2:
+        two = np.partition(D, 1, axis=1)[:, :2]
+        second = np.where(np.isclose(two[:, 0], d), two[:, 1], two[:, 0])
+    else:
+        second = np.full(M, np.inf)
+    return idx, d, second
+
+
+def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
+    """Markers still without a point, matched to the points nobody took (within
+    ``GATE_REID_MM`` of their guess, not a reflection of a labelled point): a match that
+    continues the marker's candidate of the previous frames (within ``LINK_MM``) for
+    ``REID_FRAMES`` frames is accepted, in this frame (``idx``) and the candidate's earlier
+    frames (``src``)."""
+    M = len(idx)
+    lost = np.flatnonzero(idx < 0)
+    free = np.setdiff1d(np.arange(len(Y)), idx[idx >= 0])
+    if len(free) and (idx >= 0).any():
+        dmin = np.linalg.norm(Y[free][:, None] - Y[idx[idx >= 0]][None], axis=2)
+        free = free[(dmin > near[idx >= 0][None]).all(1)]
+    if not len(free):
+        for m in lost:
+            cand.pop(int(m), None)
+        return
+    j, d, _ = _assign(guess[lost], Y[free], np.full(len(lost), GATE_REID_MM * mm))
+    for m, jj in zip(lost, j, strict=True):
+        m = int(m)
+        if jj < 0:
+            cand.pop(m, None)
+            continue
+        p = Y[free[jj]]
+        hist = cand.get(m, [])
+        if hist and (hist[-1][0] != f - 1 or np.linalg.norm(hist[-1][2] - p) > LINK_MM * mm):
+            hist = []
+        hist.append((f, int(ok[free[jj]]), p))
+        cand[m] = hist
+        if len(hist) >= REID_FRAMES:
+            idx[m] = free[jj]
+            for ff, slot, _p in hist[:-1]:
+                if src[ff, m] < 0 and slot not in src[ff]:
+                    src[ff, m] = slot
+            cand.pop(m, None)
+    del M
+
+
+def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
+    """Head-frame guesses (M, 3; NaN: none) for the markers ``want``: where each was last
+    seen, moved as its neighbours moved since then (the mean of their displacements, those
+    seen now, ``cur`` (n, 3) for the markers ``cur_seen``, and then)."""
+    M = len(last_seen)
+    out = np.full((M, 3), np.nan)
+    now = np.full((M, 3), np.nan)
+    now[cur_seen] = cur
+    for m in np.flatnonzero(want & (last_seen >= 0)):
+        then = loc[last_seen[m], nbr[m]]
+        moved = now[nbr[m]] - then
+        ok = np.isfinite(moved).all(1)
+        if ok.sum() >= 2:
+            out[m] = loc[last_seen[m], m] + moved[ok].mean(0)
+    return out
+
+
+def _register(tpl: Template, Y, noise, mm, turns):
+    """Global registration without a prior: the mean shape turned by each of ``turns`` about
+    the points' centroid, refined by assignment and fits with shrinking gates; the best fit."""
+    best, best_cost = None, np.inf
+    c_s = tpl.mean.mean(0)
+    c_y = Y.mean(0)
+    M = tpl.n_markers
+    for R0 in turns:
+        f = _Fit(R0, c_y - R0 @ c_s, tpl.mean, None)
+        for g in (20.0, 10.0, 6.0, 4.0, GATE_TRACKED_MM):
+            idx, d, _ = _assign(f.place(), Y, np.full(M, g * mm))
+            nf = _fit(tpl, Y, idx, noise, shape=g <= 6.0)
+            if nf is None:
+                break
+            f = nf
+        else:
+            idx, d, _ = _assign(f.place(), Y, np.full(M, GATE_TRACKED_MM * mm))
+            cost = np.sum(np.where(idx >= 0, (d / (GATE_TRACKED_MM * mm)) ** 2, 1.0))
+            if cost < best_cost:
+                best, best_cost = f, cost
+    return best
+
+
+def _turns(max_deg: float = 40.0):
+    """Rotations to start a global registration from: none, and turns of 20 and ``max_deg``
+    degrees about 14 axes (faces, edges of a cube)."""
+    from scipy.spatial.transform import Rotation
+
+    axes = [np.array(a, float) for a in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0),
+                                         (0, 0, 1), (0, 0, -1))]
+    axes += [np.array([x, y, 0.0]) for x in (1, -1) for y in (1, -1)]
+    axes += [np.array([x, 0.0, z]) for x in (1, -1) for z in (1, -1)]
+    out = [np.eye(3)]
+    for deg in (20.0, max_deg):
+        for a in axes:
+            out.append(Rotation.from_rotvec(np.radians(deg) * a / np.linalg.norm(a)).as_matrix())
+    return out
+
+
+def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
+               model=None, max_turn_deg: float = 40.0) -> tuple[Take, dict]:
+    """Label the points of ``raw`` (any names, any number of slots) with the markers of
+    ``template`` (a labelled :class:`Take` of the same actor and marker set, or a
+    :class:`Template`). Returns the labelled take (the template's names, ``raw``'s rate and
+    units; a marker not seen is a gap) and a report with per-frame counts (``labelled``,
+    ``ghosts``, ``missing``, ``uncertain``, ``relabelled``), the point each marker took
+    (``source``, (T, M) slot index or -1) and totals.
+
+    ``independent``: every frame registered on its own (frames far apart, not a take);
+    ``keep_uncertain``: keep doubtful labels instead of leaving gaps."""
+    if not isinstance(raw, Take):
+        raise JaxfaceError(f"raw: expected a Take, got {type(raw).__name__}")
+    tpl = template if isinstance(template, Template) else build_template(template, model)
+    mm = scale_factor("mm", tpl.units)  # template units per mm
+    pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
+        raw.markers.astype(np.float64)
+    T, P, _ = pts.shape
+    M = tpl.n_markers
+    noise = NOISE_MM * mm
+    turns = _turns(max_turn_deg)
+    src = np.full((T, M), -1)
+    uncertain = np.zeros((T, M), bool)
+    registered = np.zeros(T, bool)
+    fit, prev_seen = None, np.ones(M, bool)
+    where = np.full((T, M, 3), np.nan)  # every marker where the frame's fit puts it
+    off = np.zeros((M, 3))  # what each marker differs from the model by (head frame)
+    loc = np.full((T, M, 3), np.nan)  # each marker's point in the head frame, where seen
+    last_seen = np.full(M, -1)
+    dist = np.linalg.norm(tpl.mean[:, None] - tpl.mean[None], axis=2)
+    nbr = np.argsort(dist, axis=1)[:, 1:NEIGHBOURS + 1]
+    # a point this close to a labelled one is its reflection, not another marker
+    near = np.minimum(REFLECTION_MM * mm, 0.6 * np.sort(dist, axis=1)[:, 1])
+    cand = {}  # marker -> [(frame, slot, point)]: a lost marker's candidate, frame by frame
+    vel = np.zeros((M, 3))
+    for f in range(T):
+        ok = np.flatnonzero(np.isfinite(pts[f]).all(1))
+        Y = pts[f, ok]
+        if len(Y) < 3:
+            fit = None
+            continue
+        idx = None
+        if fit is not None and not independent:
+            gate = np.where(prev_seen, GATE_TRACKED_MM * mm,
+                            np.maximum(GATE_PREDICTED_MM * mm, 2.0 * fit.sd))
+            idx, d, _ = _assign(fit.place(off) + vel, Y, gate)
+            if (idx >= 0).sum() < LOST * M:
+                idx = None
+        last = fit
+        if idx is None:
+            fit = _register(tpl, Y, noise, mm, turns)
+            registered[f] = True
+            if fit is None:
+                continue
+            off[:], vel[:], last = 0.0, 0.0, None
+            last_seen[:] = -1
+            prev_seen = np.ones(M, bool)
+        else:
+            fit = _fit(tpl, Y, idx, noise, off=off) or fit
+        # the second assignment, around this frame's own fit; a marker back from a gap where
+        # its neighbours moved it since it was last seen
+        guess = fit.place(off)
+        if idx is not None:
+            back = _neighbour_guess(loc, last_seen, nbr, (Y[idx[idx >= 0]] - fit.t) @ fit.R,
+                                    idx >= 0, ~prev_seen)
+            good = np.isfinite(back).all(1)
+            guess[good] = back[good] @ fit.R.T + fit.t
+        gate = np.where(prev_seen, GATE_TRACKED_MM * mm,
+                        np.maximum(GATE_PREDICTED_MM * mm, 2.0 * fit.sd))
+        if independent:  # the frame's own fit is all there is
+            gate = np.maximum(GATE_SINGLE_MM * mm, 2.0 * fit.sd)
+        idx, d, second = _assign(guess, Y, gate)
+        nf = _fit(tpl, Y, idx, noise, off=off)
+        if nf is not None:
+            fit = nf
+        seen = idx >= 0
+        if not independent and not seen.all() and len(Y) > seen.sum():
+            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm)
+            seen = idx >= 0
+        where[f] = guess
+        loc[f, seen] = (Y[idx[seen]] - fit.t) @ fit.R
+        last_seen[seen] = f
+        off[seen] = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
+        if last is not None:  # the model's own motion, damped, for the next prediction
+            vel = 0.7 * (fit.place() - last.place())
+        src[f] = np.where(seen, ok[np.maximum(idx, 0)], -1)
+        uncertain[f] = seen & ((d > UNCERTAIN_GATE * gate) | (second < UNCERTAIN_RATIO * d))
+        prev_seen = seen
+    src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO)
+    uncertain &= src >= 0
+    out = np.full((T, M, 3), np.nan)
+    keep = src >= 0
+    if not keep_uncertain:
+        keep &= ~uncertain
+    tt, mm_ = np.nonzero(keep)
+    out[tt, mm_] = pts[tt, src[tt, mm_]]
+    present = np.isfinite(pts).all(2).sum(1)
+    labelled = keep.sum(1)
+    report = {
+        "labelled": labelled, "ghosts": present - (src >= 0).sum(1),
+        "missing": M - labelled, "uncertain": uncertain.sum(1), "relabelled": relabelled,
+        "registered": registered, "source": np.where(keep, src, -1),
+        "uncertain_kept": bool(keep_uncertain), "predicted": where,
+    }
+    report["totals"] = {k: int(np.sum(report[k])) for k in
+                        ("labelled", "ghosts", "missing", "uncertain", "relabelled",
+                         "registered")}
+    report["totals"]["points"] = int(present.sum())
+    labelled_take = Take(out.astype(np.float32), tpl.names, raw.fps, tpl.units,
+                         {**raw.meta, "labelled_from": "template"})
+    if raw.units != tpl.units:
+        labelled_take = labelled_take.to_units(raw.units)
+    return labelled_take, report

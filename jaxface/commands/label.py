@@ -1,0 +1,66 @@
+"""``jaxface label``: name the points of an unlabelled capture after a labelled take."""
+
+from __future__ import annotations
+
+from ..registry import take_extensions
+from ._args import _sub, _take_args
+from ._common import read_take_args
+
+
+def add_parser(sub) -> None:
+    p = _sub(sub, "label", "label an unlabelled capture (ghosts, gaps, shuffled point slots) "
+             "from a labelled take of the same actor",
+             "jaxface label day1_raw.c3d --template rom_labelled.trc -o day1.trc\n"
+             "jaxface label raw.csv --template rom.trc -o take.h5 --json labels.json")
+    p.add_argument("input", help=f"the unlabelled take ({take_extensions()}): any number of "
+                                 "point slots, any names")
+    p.add_argument("--template", required=True, metavar="TAKE",
+                   help="a labelled take of the same actor and marker set (a range of motion, "
+                        "or the take's first frames labelled by hand)")
+    p.add_argument("-o", "--output", required=True,
+                   help=f"the labelled take ({take_extensions(writable=True)}): the template's "
+                        "names; a marker not seen is a gap, a point that is no marker is left out")
+    _take_args(p, "input")
+    p.add_argument("--independent", action="store_true",
+                   help="register every frame on its own (frames far apart, not a take)")
+    p.add_argument("--keep-uncertain", action="store_true",
+                   help="keep doubtful labels (default: left as gaps; a wrong label is worse "
+                        "than a gap)")
+    p.add_argument("--json", default=None, metavar="PATH",
+                   help="write the per-frame summary (labelled, ghosts, missing, uncertain, "
+                        "relabelled) as JSON")
+    p.set_defaults(func="label")
+
+
+def run(a) -> int:
+    import json
+
+    import numpy as np
+
+    from ..capture.label import label_take
+    from ..io import load_take, save_take
+    from ..utils.outputs import atomic_output
+
+    raw = read_take_args(a.input, a)
+    template = load_take(a.template)
+    take, rep = label_take(raw, template, independent=a.independent,
+                           keep_uncertain=a.keep_uncertain)
+    save_take(a.output, take)
+    tot = rep["totals"]
+    T = take.n_frames
+    print(f"{a.output}: {T} frames, {take.n_markers} markers labelled from {tot['points']:,} "
+          f"points: {tot['labelled']:,} labelled, {tot['ghosts']:,} left out as no marker, "
+          f"{tot['missing']:,} marker samples missing, {tot['uncertain']:,} uncertain "
+          f"({'kept' if a.keep_uncertain else 'left as gaps'}), {tot['relabelled']:,} mended "
+          f"by tracklets, {tot['registered']} frame(s) registered afresh")
+    worst = np.argsort(-rep["missing"])[:3]
+    print("  most markers missing: " + ", ".join(
+        f"frame {int(f)} ({int(rep['missing'][f])})" for f in worst))
+    if a.json:
+        keys = ("labelled", "ghosts", "missing", "uncertain", "relabelled", "registered")
+        doc = {"input": a.input, "template": a.template, "output": a.output,
+               "markers": list(take.names), "totals": tot,
+               "frames": {k: np.asarray(rep[k]).astype(int).tolist() for k in keys}}
+        with atomic_output(a.json) as tmp, open(tmp, "w") as fh:
+            json.dump(doc, fh)
+    return 0

@@ -1,0 +1,146 @@
+"""Labelling unlabelled points from a labelled take: shuffled slots, ghosts, occlusion, head
+motion; the command, the report and the readers of unlabelled files."""
+
+import json
+
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface.capture.label import build_template, label_take
+from jaxface.cli import main
+from jaxface.datasets.corrupt import corrupt, label_scores
+from jaxface.errors import JaxfaceError
+from jaxface.io import save_take
+from jaxface.io.csv import read_csv
+
+
+@pytest.fixture(scope="module")
+def take():
+    """The demo's markers moving through its expressions, 240 frames at 60 fps, in mm."""
+    return jaxface.synth.demo_scene(n_frames=240, noise_mm=0.0).take
+
+
+@pytest.fixture(scope="module")
+def template(take):
+    return build_template(take.frames(0, 120))
+
+
+def test_shuffled_points_are_labelled_exactly(take, template):
+    """Slots shuffled every frame, no ghosts or gaps: every point gets its own marker."""
+    raw, truth = corrupt(take, seed=0, occlusion=0.0, ghost_tracks=0, reflections=0,
+                         noise_mm=0.1)
+    assert raw.names[0].startswith("Unlabeled")
+    lab, rep = label_take(raw, template)
+    s = label_scores(rep["source"], truth, raw.fps)
+    assert s["accuracy"] == 1.0 and s["wrong_labels"] == 0
+    assert lab.names == template.names and lab.units == raw.units
+    np.testing.assert_allclose(lab.markers, take.markers, atol=1.0)  # the noise only
+    assert rep["totals"]["registered"] == 1  # the first frame; then tracked
+
+
+def test_ghosts_gaps_and_head_motion(take, template):
+    """Occlusion in runs, a wandering ghost, reflections 3-6 mm off a marker, 0.3 mm noise and
+    a slow 20 deg / 30 mm head motion, on the demo's 60 markers (some only 3 mm apart, a
+    template of the other half of the take): measured 0.953 accuracy, 3.1 % wrong labels."""
+    raw, truth = corrupt(take, seed=3, turn_deg=20.0, move_mm=30.0, ghost_tracks=1,
+                         reflections=1, occlusion=0.1, noise_mm=0.3)
+    lab, rep = label_take(raw, template)
+    s = label_scores(rep["source"], truth, raw.fps)
+    assert s["accuracy"] > 0.93, s
+    assert s["wrong_fraction"] < 0.05, s
+    # the report adds up: every point present is labelled, left out as no marker or uncertain
+    tot = rep["totals"]
+    assert tot["labelled"] + tot["ghosts"] + tot["uncertain"] == tot["points"]
+    assert (rep["labelled"] + rep["missing"] == template.n_markers).all()
+    # a gap is NaN; each labelled sample is one of the frame's points
+    X = raw.markers
+    f, m = np.nonzero(rep["source"] >= 0)
+    np.testing.assert_array_equal(lab.markers[f, m], X[f, rep["source"][f, m]])
+    assert np.isnan(lab.markers[rep["source"] < 0]).all()
+    # uncertain labels are gaps unless kept
+    kept, rep2 = label_take(raw, template, keep_uncertain=True)
+    assert (~np.isnan(kept.markers[..., 0])).sum() >= (~np.isnan(lab.markers[..., 0])).sum()
+
+
+def test_single_frames_far_apart(take, template):
+    """Frames registered on their own, each turned up to 30 deg and moved up to 50 mm
+    (measured 0.90 accuracy, 0.9 % wrong labels with this template)."""
+    frames = take.frames(0, None, 8)
+    raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
+                         run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
+    _, rep = label_take(raw, template, independent=True)
+    s = label_scores(rep["source"], truth, raw.fps)
+    assert s["accuracy"] > 0.85 and s["wrong_fraction"] < 0.02, s
+    assert rep["totals"]["registered"] == frames.n_frames
+
+
+def test_template_errors(take):
+    m = take.markers.copy()
+    m[:, 2] = np.nan
+    with pytest.raises(JaxfaceError, match=r"template: marker\(s\) .* are never seen"):
+        build_template(jaxface.Take(m, take.names, take.fps, take.units))
+    with pytest.raises(JaxfaceError, match="raw: expected a Take, got ndarray"):
+        label_take(take.markers, take)
+
+
+def test_label_command(take, tmp_path, capsys):
+    raw, truth = corrupt(take.frames(0, 120), seed=1)
+    save_take(tmp_path / "raw.c3d", raw)
+    save_take(tmp_path / "rom.trc", take.frames(120, 240))
+    out = tmp_path / "labelled.trc"
+    assert main(["label", str(tmp_path / "raw.c3d"), "--template", str(tmp_path / "rom.trc"),
+                 "-o", str(out), "--json", str(tmp_path / "l.json")]) == 0
+    text = capsys.readouterr().out
+    assert "120 frames, " in text and "left out as no marker" in text
+    lab = jaxface.load_take(out)
+    assert lab.names == take.names and lab.n_frames == 120
+    doc = json.loads((tmp_path / "l.json").read_text())
+    assert len(doc["frames"]["labelled"]) == 120 and doc["markers"] == list(take.names)
+    assert doc["totals"]["labelled"] == int((~np.isnan(lab.markers[..., 0])).sum())
+
+
+def test_unlabelled_c3d_and_motive_columns_load(take, tmp_path):
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [60.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("Chin", "", "")
+    p = np.ones((4, 3, 5))
+    p[:3] = np.random.default_rng(0).normal(size=(3, 3, 5))
+    c["data"]["points"] = p
+    c.add_parameter("POINT", "UNITS", "mm")
+    c.write(str(tmp_path / "u.c3d"))
+    with pytest.warns(UserWarning, match="2 of 3 point slots have no label"):
+        t = jaxface.load_take(tmp_path / "u.c3d")
+    assert t.names == ("Chin", "Unlabeled 2", "Unlabeled 3") and t.n_frames == 5
+    mot = tmp_path / "motive.csv"
+    mot.write_text(
+        "Format Version,1.23,Take Name,t1,Export Frame Rate,120.000000,Length Units,Millimeters\n"
+        "\n"
+        ",Type,Marker,Marker,Marker,Marker,Marker,Marker\n"
+        ",Name,Unlabeled 1004,Unlabeled 1004,Unlabeled 1004,Unlabeled 1011,Unlabeled 1011,"
+        "Unlabeled 1011\n"
+        ",ID,1004,1004,1004,1011,1011,1011\n"
+        ",,Position,Position,Position,Position,Position,Position\n"
+        "Frame,Time (Seconds),X,Y,Z,X,Y,Z\n"
+        "0,0.000,1.5,2.5,3.5,,,\n"
+        "1,0.008,1.6,2.6,3.6,7,8,9\n")
+    t = read_csv(mot)
+    assert t.names == ("Unlabeled 1004", "Unlabeled 1011")
+    assert np.isnan(t.markers[0, 1]).all() and t.markers[1, 1, 2] == 9.0
+
+
+SHARED = __import__("pathlib").Path(__file__).resolve().parents[3] / "shared" / "data" / "animface"
+
+
+@pytest.mark.skipif(not (SHARED / "CheeksMoCap.trc").is_file(), reason="../shared/data not found")
+def test_real_take_labelled_by_another_take():
+    """JawMoCap (600 frames, the benchmark's corruption) labelled with CheeksMoCap as the
+    template: measured 0.971 accuracy and 1.6 % wrong labels (the naive tracker given the true
+    first frame: 0.957)."""
+    jaw = jaxface.load_take(SHARED / "JawMoCap.trc").frames(0, 600)
+    cheeks = jaxface.load_take(SHARED / "CheeksMoCap.trc").select(jaw.names)
+    raw, truth = corrupt(jaw, seed=0)
+    _, rep = label_take(raw, build_template(cheeks))
+    s = label_scores(rep["source"], truth, raw.fps)
+    assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.025, s
