@@ -34,8 +34,9 @@ from scipy.optimize import linear_sum_assignment
 
 from ..errors import JaxfaceError
 from ..units import scale_factor
-from .rigid import kabsch
+from .rigid import kabsch_small as kabsch
 from .take import Take
+from .template import Template, build_template
 from .tracklets import vote
 
 #: gates in mm (scaled to the take's units): a marker fitted in the previous frame, and one
@@ -48,6 +49,9 @@ GATE_PREDICTED_MM = 2.5
 GATE_REID_MM = 15.0
 REID_FRAMES = 10
 REFLECTION_MM = 6.5
+#: how much of a marker's new offset from the model a frame takes (the rest: the previous
+#: frames', so the prediction carries less of one sample's noise)
+SMOOTH = 0.5
 #: the gate of a frame registered on its own (``independent``)
 GATE_SINGLE_MM = 5.0
 #: the neighbours that carry a marker back from a gap
@@ -65,52 +69,6 @@ LOST = 0.5
 #: frame, within this (mm), and clearly nearer than the second nearest (ratio)
 LINK_MM = 3.0
 LINK_RATIO = 2.0
-
-
-@dataclass(frozen=True)
-class Template:
-    """A labelled take's markers as a deformable template: the model's mean shape (M, 3) and
-    basis, in the template's head frame and units."""
-
-    names: tuple[str, ...]
-    mean: np.ndarray  # (M, 3)
-    basis: np.ndarray  # (3M, K)
-    scale: np.ndarray  # (K,)
-    units: str
-
-    @property
-    def n_markers(self) -> int:
-        return len(self.names)
-
-
-def build_template(take: Take, model=None) -> Template:
-    """A :class:`Template` from a labelled take (stabilised on its most rigid markers, the
-    marker model learned from it), or from a saved ``model``."""
-    if model is None:
-        from .model import fit_model
-        from .stabilize import auto_stabilizers, stabilize
-
-        if take.n_markers < 4:
-            raise JaxfaceError(f"template: expected a labelled take of at least 4 markers, got "
-                               f"{take.n_markers}")
-        seen = ~take.missing.all(0)
-        if not seen.all():
-            gone = [n for n, s in zip(take.names, seen, strict=True) if not s]
-            raise JaxfaceError(f"template: marker(s) {', '.join(gone[:5])} are never seen in the "
-                               "labelled take; a template needs every marker in some frame")
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                st = stabilize(take, auto_stabilizers(take, include_moving=True),
-                               neutral_frame=int(np.argmin(take.missing.sum(1)))).take
-            except JaxfaceError:
-                st = take
-            model = fit_model(st)
-    M = len(model.names)
-    return Template(tuple(model.names), model.mean.reshape(M, 3), model.basis,
-                    np.asarray(model.scale, np.float64), model.units)
 
 
 @dataclass
@@ -139,15 +97,14 @@ def _fit(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> _Fit | N
     n2 = noise**2
     U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
     A = U.T @ U / n2 + np.diag(1.0 / tpl.scale**2)
-    for _ in range(2 if shape else 0):
+    for _ in range(1 if shape else 0):
         local = (P - t) @ R - off[obs]  # R^T (p - t), less the known offsets
         c = np.linalg.solve(A, U.T @ (local - tpl.mean[obs]).ravel() / n2)
         S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
         R, t = kabsch((S + off)[obs], P)
     # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
     Ai = np.linalg.inv(A)
-    Ub = tpl.basis.reshape(-1, 3, K)
-    var = np.einsum("mik,kl,mil->m", Ub, Ai, Ub) + 3 * n2
+    var = np.sum((tpl.basis @ Ai) * tpl.basis, axis=1).reshape(-1, 3).sum(1) + 3 * n2
     return _Fit(R, t, S, np.sqrt(var))
 
 
@@ -156,7 +113,8 @@ def _assign(pred, Y, gate):
     null choice per marker at its ``gate`` (M,): (idx (M,), d (M,) distances, second (M,) the
     distance of the second nearest point)."""
     M, n = len(pred), len(Y)
-    D = np.linalg.norm(pred[:, None] - Y[None], axis=2) if n else np.zeros((M, 0))
+    diff = pred[:, None] - Y[None]
+    D = np.sqrt(np.sum(diff * diff, axis=2))
     C = np.full((M, n + M), 1e9)
     C[:, :n] = np.where(D < gate[:, None], (D / gate[:, None]) ** 2, 1e9)
     C[np.arange(M), n + np.arange(M)] = 1.0
@@ -164,10 +122,12 @@ def _assign(pred, Y, gate):
     idx = np.full(M, -1)
     hit = col[np.argsort(r)] < n
     idx[hit] = col[np.argsort(r)][hit]
-    d = np.where(idx >= 0, D[np.arange(M), np.maximum(idx, 0)] if n else 0.0, np.inf)
+    hit = np.flatnonzero(idx >= 0)
+    d = np.full(M, np.inf)
+    d[hit] = D[hit, idx[hit]]
     if n >= 2:
-        two = np.partition(D, 1, axis=1)[:, :2]
-        second = np.where(np.isclose(two[:, 0], d), two[:, 1], two[:, 0])
+        D[hit, idx[hit]] = np.inf
+        second = D.min(1)
     else:
         second = np.full(M, np.inf)
     return idx, d, second
@@ -266,23 +226,9 @@ def _turns(max_deg: float = 40.0):
     return out
 
 
-def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
-               model=None, max_turn_deg: float = 40.0) -> tuple[Take, dict]:
-    """Label the points of ``raw`` (any names, any number of slots) with the markers of
-    ``template`` (a labelled :class:`Take` of the same actor and marker set, or a
-    :class:`Template`). Returns the labelled take (the template's names, ``raw``'s rate and
-    units; a marker not seen is a gap) and a report with per-frame counts (``labelled``,
-    ``ghosts``, ``missing``, ``uncertain``, ``relabelled``), the point each marker took
-    (``source``, (T, M) slot index or -1) and totals.
-
-    ``independent``: every frame registered on its own (frames far apart, not a take);
-    ``keep_uncertain``: keep doubtful labels instead of leaving gaps."""
-    if not isinstance(raw, Take):
-        raise JaxfaceError(f"raw: expected a Take, got {type(raw).__name__}")
-    tpl = template if isinstance(template, Template) else build_template(template, model)
-    mm = scale_factor("mm", tpl.units)  # template units per mm
-    pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
-        raw.markers.astype(np.float64)
+def _track(pts, tpl, mm, independent, max_turn_deg):
+    """One labelling pass over the points ``pts`` (T, P, 3): (src, uncertain, registered,
+    where) before the tracklet vote."""
     T, P, _ = pts.shape
     M = tpl.n_markers
     noise = NOISE_MM * mm
@@ -337,23 +283,49 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
                         np.maximum(GATE_PREDICTED_MM * mm, 2.0 * fit.sd))
         if independent:  # the frame's own fit is all there is
             gate = np.maximum(GATE_SINGLE_MM * mm, 2.0 * fit.sd)
+        first = idx
         idx, d, second = _assign(guess, Y, gate)
-        nf = _fit(tpl, Y, idx, noise, off=off)
-        if nf is not None:
-            fit = nf
+        if first is None or not np.array_equal(first, idx):  # else the fit stands
+            nf = _fit(tpl, Y, idx, noise, off=off)
+            if nf is not None:
+                fit = nf
         seen = idx >= 0
         if not independent and not seen.all() and len(Y) > seen.sum():
             _reidentify(f, Y, ok, idx, guess, near, cand, src, mm)
             seen = idx >= 0
         where[f] = guess
         loc[f, seen] = (Y[idx[seen]] - fit.t) @ fit.R
+        new = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
+        w = np.where(prev_seen[seen] & (last_seen[seen] == f - 1), SMOOTH, 1.0)[:, None]
+        off[seen] = (1.0 - w) * off[seen] + w * new  # the offsets' noise averaged out
         last_seen[seen] = f
-        off[seen] = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
         if last is not None:  # the model's own motion, damped, for the next prediction
             vel = 0.7 * (fit.place() - last.place())
         src[f] = np.where(seen, ok[np.maximum(idx, 0)], -1)
         uncertain[f] = seen & ((d > UNCERTAIN_GATE * gate) | (second < UNCERTAIN_RATIO * d))
         prev_seen = seen
+    return src, uncertain, registered, where
+
+
+def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
+               model=None, max_turn_deg: float = 40.0) -> tuple[Take, dict]:
+    """Label the points of ``raw`` (any names, any number of slots) with the markers of
+    ``template`` (a labelled :class:`Take` of the same actor and marker set, or a
+    :class:`Template`). Returns the labelled take (the template's names, ``raw``'s rate and
+    units; a marker not seen is a gap) and a report with per-frame counts (``labelled``,
+    ``ghosts``, ``missing``, ``uncertain``, ``relabelled``), the point each marker took
+    (``source``, (T, M) slot index or -1) and totals.
+
+    ``independent``: every frame registered on its own (frames far apart, not a take);
+    ``keep_uncertain``: keep doubtful labels instead of leaving gaps."""
+    if not isinstance(raw, Take):
+        raise JaxfaceError(f"raw: expected a Take, got {type(raw).__name__}")
+    tpl = template if isinstance(template, Template) else build_template(template, model)
+    mm = scale_factor("mm", tpl.units)  # template units per mm
+    pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
+        raw.markers.astype(np.float64)
+    src, uncertain, registered, where = _track(pts, tpl, mm, independent, max_turn_deg)
+    T, M = src.shape
     src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO)
     uncertain &= src >= 0
     out = np.full((T, M, 3), np.nan)

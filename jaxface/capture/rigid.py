@@ -37,6 +37,17 @@ def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
     return R[0], t[0]
 
 
+def kabsch_small(P: np.ndarray, Q: np.ndarray):
+    """Rigid (R, t) with R p + t ~= q for one small point set, without weights or batching:
+    a lean Kabsch for loops that fit a few times per frame (the labeller)."""
+    cp, cq = P.mean(0), Q.mean(0)
+    H = (P - cp).T @ (Q - cq)
+    U, _, Vt = np.linalg.svd(H)
+    d = 1.0 if np.linalg.det(Vt.T @ U.T) >= 0 else -1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, cq - R @ cp
+
+
 def umeyama(P: np.ndarray, Q: np.ndarray):
     """Similarity (s, R, t) minimising |s R p + t - q|^2 (Umeyama 1991)."""
     P = np.asarray(P, np.float64)
