@@ -91,6 +91,7 @@ def writes(a) -> tuple[list, list]:
         "batch": [("--output", g("output"),
                    ("folder", r".*\.(h5|html|sha256)|batch_summary\.json"))],
         "info": [],
+        "check": [],
     }[cmd]
     ins = [(what, g(k)) for what, k in (
         ("take", "take"), ("mesh", "mesh"), ("rig", "rig"), ("result", "result"),

@@ -15,7 +15,7 @@ from ..errors import JaxfaceError
 KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir",
          "report"}
 TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill", "max_gap",
-             "model_from",
+             "model_from", "allow_rig_misfit",
              "filter_hz", "spike_speed", "units", "fps", "stabilize_smooth_hz"}
 
 

@@ -47,6 +47,35 @@ from .manifest import Job, Manifest, load_manifest, sha256_file
 _STATE: dict = {}
 
 
+def _earlier(out) -> dict:
+    """What an earlier run wrote into a result that is skipped now: its frames and the time it
+    took (for the index, which lists every take of the folder)."""
+    try:
+        from ..io.h5 import open_result
+
+        with open_result(out) as r:
+            a = r.attrs
+            took = float(a.get("build_seconds", 0.0)) + float(a.get("apply_seconds", 0.0))
+            return {"frames": int(r.vertices.shape[0]), "earlier_seconds": took}
+    except Exception:  # noqa: BLE001 - the index then says less
+        return {"frames": 0}
+
+
+def _checks(take, st, nf, options) -> None:
+    """The cheap checks of ``jaxface check``, as the take's warnings; a rig that does not fit
+    the mesh fails the take unless the manifest allows it (``allow_rig_misfit = true``)."""
+    import warnings
+
+    from ..errors import JaxfaceError
+    from ..face.checks import check_all
+
+    for f in check_all(take, st["rig"], st["mesh"], neutral_frame=nf, cheap=True):
+        if f.code == "rig-fit" and not options.get("allow_rig_misfit"):
+            raise JaxfaceError(f"rig: {f.message}; fit a rig for this mesh, or set "
+                               "allow_rig_misfit = true")
+        warnings.warn(f"check: {f.line()}", stacklevel=2)
+
+
 def _reconstructor(man: Manifest):
     key = (man.mesh, man.rig, man.method, json.dumps(man.params, sort_keys=True))
     if _STATE.get("key") != key:
@@ -120,8 +149,8 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
     try:
         checksum = input_checksum(man, job)
         if is_done(out, checksum):
-            r = {"take": job.name, "status": "skipped", "output": out, "frames": 0,
-                 "seconds": time.perf_counter() - t0}
+            r = {"take": job.name, "status": "skipped", "output": out,
+                 **_earlier(out), "seconds": time.perf_counter() - t0}
             html_path = os.path.join(outdir, f"{job.name}.html")
             if man.report and not os.path.exists(html_path):
                 r.update(_report(out, html_path, job.name))
@@ -153,6 +182,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
             steps["model_from"] = read_model_sources(o["model_from"], units=o.get("units"))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
+            _checks(take, st, nf if isinstance(nf, int) and not o.get("frames") else None, o)
             take, head, notes, nf, raw = preprocess(take, rig=st["rig"], neutral_frame=nf,
                                                     **steps)
             rec = st["rec"].with_neutral_frame(nf)

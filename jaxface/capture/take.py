@@ -13,6 +13,27 @@ from ..units import normalize_unit, scale_factor
 from ..utils._typing import Markers
 
 
+def _check_bound(m: np.ndarray, units) -> None:
+    """The readers' bound for every take: a coordinate farther than
+    :func:`~jaxface.utils.files.max_coordinate_m` from the origin is no marker (1e30 would
+    come out of a reconstruction as a frame of NaN)."""
+    from ..utils.files import max_coordinate_m
+
+    try:
+        bound = max_coordinate_m() * scale_factor("m", normalize_unit(units, "take.units"))
+    except JaxfaceError:
+        return  # the units are refused below, by name
+    with np.errstate(invalid="ignore"):
+        far = np.abs(m) > bound
+    if far.any():
+        t, k, _ = np.argwhere(far)[0]
+        raise JaxfaceError(
+            f"take.markers: {int(far.any(axis=2).sum())} sample(s) farther than "
+            f"{max_coordinate_m():g} m from the origin (first: frame {int(t)}, marker {int(k)}: "
+            f"{float(np.max(np.abs(m[t, k]))):.3g} {units}); expected coordinates in {units}, "
+            "NaN for a missing sample (the readers turn such values into gaps)")
+
+
 def runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """(start, stop) of the True runs of a 1-D bool array (a marker's gaps, its seen spans)."""
     d = np.diff(np.concatenate([[0], np.asarray(mask).astype(np.int8), [0]]))
@@ -37,7 +58,9 @@ class Take:
             raise JaxfaceError(f"take.markers: expected a real float array, got dtype {m.dtype}")
         if m.shape[0] == 0:
             raise JaxfaceError("take.markers: expected at least one frame, got 0")
-        m = np.ascontiguousarray(m, dtype=np.float32)
+        _check_bound(m, self.units)
+        with np.errstate(over="ignore"):  # beyond float32: refused just below, as inf
+            m = np.ascontiguousarray(m, dtype=np.float32)
         if np.isinf(m).any():
             raise JaxfaceError("take.markers: expected finite values or NaN, got inf")
         part = np.isnan(m).any(axis=2)
@@ -118,8 +141,10 @@ class Take:
         return Take(self.markers[:, sel], tuple(names), self.fps, self.units, self.meta)
 
     def frames(self, start: int = 0, stop: int | None = None, step: int = 1) -> Take:
-        return Take(self.markers[start:stop:step], self.names, self.fps / step, self.units,
-                    self.meta)
+        meta, times = self.meta, self.meta.get("times")
+        if times is not None and np.ndim(times) == 1 and len(times) == self.n_frames:
+            meta = {**meta, "times": np.asarray(times)[start:stop:step]}
+        return Take(self.markers[start:stop:step], self.names, self.fps / step, self.units, meta)
 
 
 def match_rig(take: Take, rig_names, *, warn: bool = True) -> Take:

@@ -5,4 +5,4 @@ the command computes with). :mod:`jaxface.cli` only assembles them, in the order
 
 #: the commands' modules, in the order of the help
 COMMANDS = ("reconstruct", "solve", "retarget", "demo", "regions", "synth", "evaluate",
-            "convert", "label", "rig", "render", "report", "export", "batch", "info")
+            "convert", "label", "check", "rig", "render", "report", "export", "batch", "info")

@@ -138,6 +138,9 @@ def _take_args(p, what="take"):
 
 
 def _preprocess_args(p):
+    p.add_argument("--allow-rig-misfit", action="store_true",
+                   help="go on when the rig does not fit the mesh (its neutral markers far from "
+                        "their control points after a similarity fit; see jaxface check)")
     g = p.add_argument_group("preprocessing")
     g.add_argument("--frames", default=None, metavar="START:END",
                    help="reconstruct frames [START, END) of the file, counted from 0 (leading "

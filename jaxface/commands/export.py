@@ -52,6 +52,8 @@ def run(a) -> int:
                       "interpolated residual and gate are left out)")
     elif a.format == "usd":
         extra = f"; {info['metres_per_unit']:g} m per unit, {info['bytes'] / 1e6:.1f} MB"
-    print(f"{a.output}: {a.format}, {info['frames']} frames x {info['vertices']} vertices "
-          f"({info['dropped_unused_vertices']} unused vertices left out), up {a.up}{extra}")
+    what = (f"the rest mesh, {info['vertices']} vertices" if a.format == "obj-mesh" else
+            f"{info['frames']} frames x {info['vertices']} vertices")
+    print(f"{a.output}: {a.format}, {what} ({info['dropped_unused_vertices']} unused vertices "
+          f"left out), up {a.up}{extra}")
     return 0

@@ -8,7 +8,14 @@ import time
 from ..registry import MESH_FORMATS, take_extensions
 from ..utils.progress import cli_progress
 from ._args import _add_rbf_args, _preprocess_args, _sub, _take_args
-from ._common import apply_kind, head_motion_note, preprocess_args, read_take_args, rec_kwargs
+from ._common import (
+    apply_kind,
+    head_motion_note,
+    pre_checks,
+    preprocess_args,
+    read_take_args,
+    rec_kwargs,
+)
 
 
 def add_parser(sub) -> None:
@@ -51,6 +58,7 @@ def _reconstruct(a, ph) -> int:
         rig = load_rig(a.rig, mesh)
         take = read_take_args(a.take, a)
     with phase("preprocess"):
+        pre_checks(take, rig, mesh, a)
         take, head, notes, nf, raw = preprocess_args(take, rig, a)
     a.neutral_frame = nf
     if head is None and a.far_field is not None:

@@ -45,7 +45,7 @@ def run(a) -> int:
 
     info = render_result(a.result, a.output, a.frames, a.view, a.markers, a.compare, a.truth,
                          progress=cli_progress(a), color=a.color, framing=a.framing,
-                         peaks=a.peaks, labels=a.labels or None, max_mm=a.max_mm)
+                         peaks=a.peaks, labels=a.labels, max_mm=a.max_mm)
     fl = info["frames"]
     shown = ", ".join(map(str, fl[:12])) + (" ..." if len(fl) > 12 else "")
     print(f"{a.output}: {len(fl)} frame(s) of {a.result} ({shown})")

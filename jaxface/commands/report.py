@@ -18,8 +18,16 @@ def add_parser(sub) -> None:
 
 
 def run(a) -> int:
+    import os
+
+    from ..errors import JaxfaceError
     from ..viz.report import build_report
 
+    ext = os.path.splitext(os.fspath(a.result))[1].lower()
+    if ext not in (".h5", ".hdf5"):
+        raise JaxfaceError(f"result: expected a jaxface result (.h5, written by reconstruct, "
+                           f"solve or batch), got {os.fspath(a.result)!r}; reconstruct the "
+                           "take first (jaxface reconstruct TAKE --mesh ... --rig ... -o out.h5)")
     names = [n.strip() for n in a.markers.split(",") if n.strip()] if a.markers else None
     rep = build_report(a.result, a.output, truth=a.truth, markers=names, peaks=a.peaks)
     print(f"{a.output}: report of {a.result} ({', '.join(rep['sections'])})")

@@ -45,9 +45,13 @@ def run(a) -> int:
     rig, rep = fit_rig(mesh, take, lm, mesh_units=a.mesh_units, neutral_frame=a.neutral_frame,
                        suspect_mm=a.suspect_mm)
     rig.save(a.output)
+    from ..face.checks import rig_fit
+
+    fit = rig_fit(take, rig, mesh, a.neutral_frame)
     print(f"{a.output}: {rig.n_markers} markers fitted (similarity scale {rep['scale']:.4g}, "
-          f"{rep['iterations']} iterations); distance to the surface mean "
-          f"{rep['mean_distance_mm']:.2f} mm, max {rep['max_distance_mm']:.2f} mm")
+          f"{rep['iterations']} iterations); rig fit at frame {a.neutral_frame} (its markers "
+          f"fitted by a similarity onto their control points): mean {fit['mean_mm']:.2f} mm, "
+          f"max {fit['max_mm']:.2f} mm")
     for n, d in sorted(rep["distance_mm"].items(), key=lambda kv: -kv[1])[:10]:
         flag = "  SUSPECT" if n in rep["suspects"] else ""
         print(f"  {n:20s} {d:7.2f} mm{flag}")

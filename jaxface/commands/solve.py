@@ -20,6 +20,7 @@ from ._args import (
 from ._common import (
     head_motion_note,
     load_model_and_mesh,
+    pre_checks,
     preprocess_args,
     read_take_args,
     write_curves,
@@ -84,6 +85,7 @@ def run(a) -> int:
     model = load_model_and_mesh(a)
     rig = load_rig(a.rig, model.mesh)
     take = read_take_args(a.take, a)
+    pre_checks(take, rig, model.mesh, a)
     take, head, notes, nf, raw = preprocess_args(take, rig, a)
     residual = None if a.residual == "none" else a.residual
     if head is None and residual is not None and a.far_field is not None:

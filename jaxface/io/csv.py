@@ -143,7 +143,7 @@ def _read_wide(path, rows, units, fps):
             cols.append([i, None, None])
         else:
             if not names or names[-1] != name:
-                raise FileFormatError(f"{path}:1: column {h!r} does not follow {name}_X")
+                raise FileFormatError(f"{path}:1: column {h!r} does not follow {name + '_X'!r}")
             cols[-1]["XYZ".index(ax)] = i
     if not names:
         raise FileFormatError(f"{path}:1: no NAME_X, NAME_Y, NAME_Z columns")
@@ -189,8 +189,10 @@ def _read_wide(path, rows, units, fps):
     if not (np.isfinite(fps) and fps > 0):
         raise FileFormatError(f"{path}: the Time column gives a frame rate of {fps:g}; "
                               "pass fps=")
-    return Take(clean_coordinates(out, units, path), tuple(names), fps, units,
-                {"source": path, "format": "csv"})
+    meta = {"source": path, "format": "csv"}
+    if len(times) == len(out):
+        meta["times"] = np.asarray(times, np.float64)
+    return Take(clean_coordinates(out, units, path), tuple(names), fps, units, meta)
 
 
 def _read_motive(path, rows, units):

@@ -59,6 +59,7 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
     if n_markers <= 0:
         raise FileFormatError(f"{path}:3: NumMarkers is {n_markers}, expected at least 1")
     markers = np.full((len(data_lines), n_markers, 3), np.nan, np.float64)
+    times = np.full(len(data_lines), np.nan)
     for row, (lineno, ln) in enumerate(data_lines):
         parts = ln.split("\t")
         if len(parts) > ncol and any(p.strip() for p in parts[ncol:]):
@@ -82,6 +83,8 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
             bad = next(p for p in parts[2:] if p.strip() and not _isfloat(p))
             raise FileFormatError(f"{path}:{lineno}: not a number: {bad!r}") from None
         markers[row] = vals.reshape(n_markers, 3)
+        if _isfloat(parts[1]):
+            times[row] = float(parts[1])
     if len(data_lines) != n_frames:
         raise FileFormatError(
             f"{path}: header says NumFrames={n_frames} but the file holds {len(data_lines)} "
@@ -92,7 +95,10 @@ def read_trc(path: str | os.PathLike, units: str | None = None) -> Take:
     if not (np.isfinite(fps) and fps > 0):
         raise FileFormatError(f"{path}:3: DataRate is {fps:g}, expected a positive frame rate")
     markers = clean_coordinates(markers, unit, path)
-    return Take(markers, tuple(names), fps, unit, {"source": path, "format": "trc"})
+    meta = {"source": path, "format": "trc"}
+    if np.isfinite(times).all():
+        meta["times"] = times  # the Time column, for jaxface check
+    return Take(markers, tuple(names), fps, unit, meta)
 
 
 def _isfloat(s: str) -> bool:

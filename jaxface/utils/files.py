@@ -146,7 +146,8 @@ def clean_coordinates(markers: np.ndarray, units: str, source: str) -> np.ndarra
         bound = max_coordinate_m() * scale_factor("m", units)
     except JaxfaceError:
         bound = np.inf  # unknown units are reported by the reader
-    out = m.astype(np.float32)
+    with np.errstate(over="ignore"):  # beyond float32: inf, treated as missing below
+        out = m.astype(np.float32)
     with np.errstate(invalid="ignore"):  # inf, beyond the bound, or beyond float32
         bad = (np.isinf(m) | (np.abs(m) > bound) | np.isinf(out)).any(axis=-1)
     if bad.any():
@@ -166,7 +167,10 @@ def one_line(exc: BaseException) -> str:
         msg = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
     else:
         msg = str(exc) or type(exc).__name__
-    return " ".join(msg.split())
+    msg = " ".join(msg.split())
+    if not msg.isprintable():  # a file's control bytes never reach the terminal raw
+        msg = "".join(c if c.isprintable() else repr(c)[1:-1] for c in msg)
+    return msg
 
 
 def read_json(path, what: str = "input"):

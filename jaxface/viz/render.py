@@ -189,8 +189,8 @@ def check_movie(path, ext: str, name=None) -> None:
 
 
 def heatmap(result_path, truth_path, frame: int, png: str, covered_mm: float = 15.0):
-    """PNG of the per-vertex error (mm) at ``frame`` with a colour bar."""
-    from ..evaluate.metrics import covered_mask
+    """PNG of the per-vertex error (mm) at ``frame`` with a colour bar up to the frame's
+    largest error (``covered_mm`` is kept for callers; the whole mesh sets the range)."""
     from ..io.h5 import open_result
     from ..units import scale_factor
     from .scene import render_frame
@@ -199,9 +199,7 @@ def heatmap(result_path, truth_path, frame: int, png: str, covered_mm: float = 1
         P = R.vertices[frame].astype(np.float64)
         Q = G.vertices[frame].astype(np.float64) * scale_factor(G.units, R.units)
         e = np.linalg.norm(P - Q, axis=-1) * scale_factor(R.units, "mm")
-        cov = covered_mask(R.rest_vertices, R.file["rig/control_points"][()], covered_mm,
-                           R.units) if "rig/control_points" in R.file else np.ones(e.size, bool)
-        top = max(float(np.percentile(e[cov], 99)), 1e-3)  # the covered face sets the scale
+        top = max(float(e.max()), 1e-3)  # the frame's largest error tops the bar
         render_frame(P, R.faces, png, scalars=e, clim=(0.0, top),
                      scalar_title=f"error (mm), frame {frame}")
     return png

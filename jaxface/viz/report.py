@@ -80,6 +80,23 @@ def rig_fit_residual(view) -> dict[str, float] | None:
     return {n: float(x) for n, x, k in zip(view.names, d, ok, strict=True) if k}
 
 
+def _checks(f, v) -> list[str] | None:
+    """The quick checks of ``jaxface check`` on the take as it was read (the raw markers where
+    the file keeps them), one line each; None without a take."""
+    key = "take/raw_markers" if "take/raw_markers" in f else "take/markers"
+    if key not in f or not v.names or f[key].shape[1] != len(v.names):
+        return None
+    import warnings
+
+    from ..capture.checks import check_take
+    from ..capture.take import Take
+
+    take = Take(f[key][()], tuple(v.names), v.fps, v.units)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return [x.line() for x in check_take(take, v.neutral_frame, cheap=True)]
+
+
 def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 480),
                  title=None) -> dict:
     """Write the HTML report of ``result`` to ``out``; returns what it holds.
@@ -127,6 +144,13 @@ def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 4
         sections.append(("Run", _table(rows, ("setting", "value")) + "".join(
             f"<p class=muted>{html.escape(n)}</p>" for n in notes)))
         held["settings"] = dict(rows)
+        checks = _checks(f, v)
+        if checks is not None:
+            sections.append(("Checks", "<p>No findings (the checks of <code>jaxface check"
+                             "</code> on the take as read).</p>" if not checks else
+                             "<ul>" + "".join(f"<li>{html.escape(c)}</li>" for c in checks) +
+                             "</ul>"))
+            held["checks"] = checks
 
         # gaps
         if v.present is not None and M:
@@ -177,9 +201,13 @@ def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 4
             ax.set_xticks(range(len(names)))
             ax.set_xticklabels(names, rotation=90, fontsize=6)
             ax.set_ylabel("mm")
-            ax.set_title("rig fit: neutral markers (best similarity) to their control points")
+            ax.set_title(f"rig fit at frame {v.neutral_frame}: its markers fitted by a "
+                         "similarity onto their control points")
             sections.append(("Rig fit", f'<img alt="rig fit residual" src="{_png(fig)}">'
-                             f"<p>mean {np.mean(list(fit.values())):.2f} mm, max "
+                             f"<p>rig fit at frame {v.neutral_frame} (the neutral frame; the "
+                             "markers fitted by a similarity onto their control points, as in "
+                             "<code>jaxface rig fit</code> and <code>jaxface check</code>): "
+                             f"mean {np.mean(list(fit.values())):.2f} mm, max "
                              f"{max(fit.values()):.2f} mm ({max(fit, key=fit.get)})</p>"))
             held["rig_fit_mm"] = fit
 
@@ -309,11 +337,15 @@ def write_index(outdir, takes: list[dict], out="index.html") -> str:
         link = (f'<a href="{html.escape(os.path.basename(rep))}">report</a>' if rep else
                 html.escape(t.get("report_error", "")))
         note = html.escape(t.get("error", "")) if t["status"] == "failed" else ""
-        rows.append(f"<tr><td>{html.escape(t['take'])}</td><td>{html.escape(t['status'])}</td>"
-                    f"<td>{t.get('frames', 0)}</td><td>{t.get('seconds', 0):.2f}</td>"
+        status, seconds = t["status"], t.get("seconds", 0.0)
+        if status == "skipped":  # done by an earlier run: what that run made
+            status, seconds = "done (earlier run)", t.get("earlier_seconds", seconds)
+        rows.append(f"<tr><td>{html.escape(t['take'])}</td><td>{html.escape(status)}</td>"
+                    f"<td>{t.get('frames', 0)}</td><td>{seconds:.2f}</td>"
                     f"<td>{link}</td><td class=warn>{note}</td></tr>")
+    n = f"{len(takes)} take" + ("" if len(takes) == 1 else "s")
     page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>jaxface batch"
-            f"</title><style>{CSS}</style></head><body><h1>Batch: {len(takes)} takes</h1>"
+            f"</title><style>{CSS}</style></head><body><h1>Batch: {n}</h1>"
             "<table><tr><th>take</th><th>status</th><th>frames</th><th>seconds</th>"
             "<th>report</th><th>error</th></tr>" + "".join(rows) + "</table></body></html>")
     path = os.path.join(outdir, out)

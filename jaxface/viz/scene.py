@@ -28,6 +28,11 @@ SEGMENT_COLOR = (0.85, 0.0, 0.0)  # marker -> surface point: red
 DEBIAN_GL = "libegl1 libgl1-mesa-dri"
 
 
+#: the colour of values above the top of a colour range (a movie's frame beyond the sampled
+#: ones, or ``--max-mm``): clipped colours are marked, never shown as the top colour
+ABOVE_COLOR = "#d400ff"
+
+
 class RenderUnavailableError(JaxfaceError):
     """Off-screen rendering cannot work on this machine (no loadable OpenGL / EGL)."""
 
@@ -143,16 +148,19 @@ class FrameRenderer:
         pl = pv.Plotter(off_screen=True, window_size=list(window_size))
         pl.set_background("white")
         bar = {"title": scalar_title, "color": "black", "vertical": False,
-               "position_x": 0.15, "position_y": 0.02, "width": 0.7, "height": 0.11,
+               "position_x": 0.15, "position_y": 0.05, "width": 0.7, "height": 0.1,
                "title_font_size": 15, "label_font_size": 13, "n_labels": 2, "fmt": "%.3g"}
         self._clim = None if clim is None else (float(clim[0]), float(clim[1]))
         if scalars:
             self.poly["scalars"] = np.zeros(n_vertices)
             categorical = isinstance(cmap, list | tuple)  # listed colours: no banding
+            extra = {} if categorical else {"above_color": ABOVE_COLOR}
+            if not categorical:
+                bar["above_label"] = "above"
             self.mesh_actor = pl.add_mesh(self.poly, scalars="scalars", cmap=cmap,
                                           smooth_shading=True, clim=self._clim,
                                           interpolate_before_map=not categorical,
-                                          scalar_bar_args=bar)
+                                          scalar_bar_args=bar, **extra)
         else:
             self.mesh_actor = pl.add_mesh(self.poly, color=color, smooth_shading=True,
                                           specular=0.2)

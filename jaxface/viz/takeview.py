@@ -213,11 +213,13 @@ class ResultView:
             lo, hi = lo - pad, hi + pad
         return lo, hi
 
-    def ranges(self, frames=(), fn=None, q: float = 99.5) -> tuple[float, float]:
-        """(0, top): one colour range for the whole take, the largest ``q``-th percentile over
-        the sampled frames of ``fn(t)`` (default: the displacement) on the framed vertices."""
+    def ranges(self, frames=(), fn=None) -> tuple[float, float]:
+        """(0, top): one colour range for the whole take, the largest value of ``fn(t)``
+        (default: the displacement) on the framed vertices over the frames drawn (when they are
+        few) and the sample of the take (its motion peaks among them). A movie's frames beyond
+        the sample can go higher: the renderer marks those colours (``ABOVE_COLOR``)."""
         fn = fn or self.displacement
-        top = max(float(np.percentile(fn(t)[self.mask], q)) for t in self.sample(frames))
+        top = max(float(np.max(fn(t)[self.mask])) for t in self.sample(frames))
         return 0.0, max(top, 1e-3)
 
     def caption(self, t: int) -> str:

@@ -72,6 +72,11 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
     # second run: everything skipped, the operator came from the cache
     s2 = run_batch(day / "m.toml", out, workers=1, progress=False)
     assert s2["skipped"] == 3 and s2["done"] == 0
+    # the rerun's index still shows what the first run made
+    index = (out / "index.html").read_text()
+    assert "Batch: 3 takes" in index and index.count("done (earlier run)") == 3
+    assert "<td>30</td>" in index and "<td>40</td>" in index and "<td>0</td>" not in index
+    assert [r["frames"] for r in s2["takes"]] == [40, 30, 60]
     assert any(n.startswith("operator-") for n in os.listdir(day / ".jaxface-cache"))
     # a half-written take (killed run: only a temp file, or a stale output) is redone
     os.remove(out / "t2.h5")
@@ -145,3 +150,31 @@ def test_sharded_equals_unsharded_on_two_cpu_devices():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     assert float(p.stdout.split("maxdiff")[1]) < 1e-6
+
+
+def test_batch_checks_each_take_first(tmp_path, demo):
+    """The cheap checks run on every take: findings become the take's warnings; a rig that
+    does not fit the mesh fails the take unless the manifest allows it."""
+    d = tmp_path
+    save_obj(d / "face.obj", demo.mesh.vertices, demo.mesh.faces)
+    (d / "rig.json").write_text(json.dumps(demo.rig.to_dict()))
+    rng = np.random.default_rng(0)
+    m = demo.take.frames(0, 40).markers + rng.normal(scale=0.1, size=(40, demo.rig.n_markers, 3))
+    m[:, 2] = m[0, 2]  # a frozen channel
+    save_take(d / "frozen.trc", jaxface.Take(m, demo.take.names, 60.0, demo.take.units))
+    wrong = jaxface.Rig(demo.rig.marker_names,
+                        rng.permutation(demo.mesh.n_vertices)[:demo.rig.n_markers][:, None],
+                        np.ones((demo.rig.n_markers, 1)), units=demo.rig.units)
+    (d / "wrong.json").write_text(json.dumps(wrong.to_dict()))
+    for rig, extra in (("rig.json", ""), ("wrong.json", ""),
+                       ("wrong.json", "[defaults]\nallow_rig_misfit = true\n")):
+        (d / "m.toml").write_text(f'mesh = "face.obj"\nrig = "{rig}"\nmethod = "rbf"\n'
+                                  f'takes = ["frozen.trc"]\nreport = false\n{extra}')
+        s = run_batch(d / "m.toml", d / f"out-{rig}-{bool(extra)}", workers=1, progress=False)
+        r = s["takes"][0]
+        if rig == "wrong.json" and not extra:
+            assert r["status"] == "failed" and "rig does not fit the mesh" in r["error"], r
+        else:
+            assert r["status"] == "done", r
+            assert any(w.startswith("check: dead: 1 marker(s) never move") for w in
+                       r["warnings"]), r["warnings"]

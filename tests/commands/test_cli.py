@@ -41,8 +41,21 @@ def test_cli_errors_are_clear(tmp_path, capsys):
                "-o", str(tmp_path / "o.h5")])
     assert rc == 2
     assert "mesh: file not found: nope.obj" in capsys.readouterr().err
-    assert main(["info", str(tmp_path / "bad.trc")]) == 2
+    assert main(["info", str(tmp_path / "bad.trc")]) == 2  # read as the take it claims to be
+    assert "not a TRC file" in capsys.readouterr().err
+    (tmp_path / "bad.h5").write_text("garbage\n")
+    assert main(["info", str(tmp_path / "bad.h5")]) == 2
     assert "not a readable HDF5 file" in capsys.readouterr().err
+
+
+def test_info_on_a_take_and_report_on_a_take(tmp_path, demo, capsys):
+    write_trc(tmp_path / "t.trc", demo.take)
+    assert main(["info", str(tmp_path / "t.trc")]) == 0
+    out = capsys.readouterr().out
+    assert "take (trc), 120 frames x 60 markers, 60 fps (2.00 s), mm" in out
+    assert main(["report", str(tmp_path / "t.trc"), "-o", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert "expected a jaxface result (.h5, written by reconstruct" in err and "HDF5" not in err
 
 
 def test_installed_command_persists_compiled_code(tmp_path):

@@ -74,3 +74,12 @@ def test_usage_errors_name_the_command_and_the_closest_flag(capsys):
     assert "did you mean reconstruct?" in capsys.readouterr().err
     assert main(["info", "a.h5", "b.h5"]) == 2
     assert "jaxface info: error: unrecognized argument: b.h5 (see" in capsys.readouterr().err
+
+
+def test_control_bytes_of_a_file_never_reach_the_terminal(tmp_path, capsys):
+    bad = tmp_path / "c.csv"
+    bad.write_bytes(b"Frame,Time,Nose_X (mm),UR\x0bp\x1b[31m_Y (mm),Nose_Z (mm)\n"
+                    b"0,0,1,2,3\n1,0.1,1,2,3\n")
+    assert main(["info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "\x1b" not in err and "\\x1b" in err, err

@@ -334,3 +334,14 @@ def test_skip_reason_names_what_is_missing(monkeypatch):
     assert "Blender" not in missing and missing.startswith("node")
     monkeypatch.setattr(shutil, "which", lambda n: None)
     assert _missing_consumers().startswith("Blender and node")
+
+
+def test_obj_mesh_message_speaks_of_one_mesh(result, tmp_path, capsys):
+    from jaxface.cli import main
+
+    assert main(["export", str(result), "--format", "obj-mesh", "-o",
+                 str(tmp_path / "m.obj")]) == 0
+    out = capsys.readouterr().out
+    assert "obj-mesh, the rest mesh, " in out and "frames" not in out
+    assert main(["export", str(result), "--format", "pc2", "-o", str(tmp_path / "m.pc2")]) == 0
+    assert "40 frames x " in capsys.readouterr().out

@@ -246,9 +246,21 @@ def test_report_is_self_contained(res, tmp_path):
     out = tmp_path / "r.html"
     rep = build_report(res["result"], out, truth=res["truth"], size=(W, H))
     assert rep["peaks"] == [27, 66]
-    assert {"Run", "Gaps", "Stabilisation", "Rig fit", "Motion", "Peaks",
+    assert {"Run", "Checks", "Gaps", "Stabilisation", "Rig fit", "Motion", "Peaks",
             "Error against the truth"} <= set(rep["sections"])
     page = out.read_text()
+    # the Checks section: what jaxface check finds in the take as read
+    from jaxface.capture.checks import check_take
+
+    with jaxface.open_result(res["result"]) as r:
+        f = r.file
+        raw = jaxface.Take(f["take/raw_markers" if "take/raw_markers" in f else "take/markers"][()],
+                           tuple(n.decode() if isinstance(n, bytes) else n
+                                 for n in f["take/names"][()]), r.fps, r.units)
+    assert rep["checks"] == [x.line() for x in check_take(raw, cheap=True)]
+    import html as _html
+
+    assert all(_html.escape(c) in page for c in rep["checks"])
     srcs = re.findall(r'src="([^"]+)"', page)
     assert len(srcs) >= 5 and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert "http://" not in page and "https://" not in page  # opens from disk, no server
@@ -346,3 +358,50 @@ def test_layout_equations_with_plain_h5py(tmp_path, demo, demo_rec, demo_head):
         v = ResultView(r)
         X, S = v.measured(60), v.driven(v.frame(60))
         np.testing.assert_allclose(X, S, atol=5e-3)
+
+
+@needs_render
+def test_labels_only_with_the_flag(res, tmp_path):
+    """A single frame with --markers has no labels unless --labels is given."""
+    import imageio.v2 as imageio
+
+    from jaxface.cli import main
+
+    base = ["render", str(res["result"]), "--frames", "30", "--markers", "--no-progress"]
+    assert main(base + ["-o", str(tmp_path / "plain.png")]) == 0
+    assert main(base + ["--labels", "-o", str(tmp_path / "labels.png")]) == 0
+    plain = imageio.imread(tmp_path / "plain.png").astype(int)
+    labelled = imageio.imread(tmp_path / "labels.png").astype(int)
+    assert plain.shape == labelled.shape
+    assert np.abs(plain - labelled).max() > 100  # the names are drawn only with the flag
+
+
+def test_colour_range_reaches_the_largest_value(res):
+    """The bar's top is the largest value over the frames drawn (and the take's sample), not a
+    percentile: a single frame's range ends at that frame's maximum."""
+    from jaxface.viz.takeview import ResultView
+
+    with jaxface.open_result(res["result"]) as r:
+        v = ResultView(r)
+        lo, hi = v.ranges([27])
+        top = max(float(v.displacement(t)[v.mask].max()) for t in v.sample([27]))
+        assert lo == 0.0 and hi == pytest.approx(top)
+        assert hi >= float(v.displacement(27)[v.mask].max())
+
+
+@needs_render
+def test_clipped_colours_are_marked(res, tmp_path):
+    import imageio.v2 as imageio
+
+    from jaxface.cli import main
+    from jaxface.viz.scene import ABOVE_COLOR
+
+    assert ABOVE_COLOR == "#d400ff"  # purple, shaded on the mesh: blue and red high, no green
+    counts = []
+    for extra in ([], ["--max-mm", "1"]):
+        out = tmp_path / f"f{len(extra)}.png"
+        assert main(["render", str(res["result"]), "--frames", "27", "--no-progress", "-o",
+                     str(out), *extra]) == 0
+        r, g, b = np.moveaxis(imageio.imread(out)[..., :3].astype(int), -1, 0)
+        counts.append(int(((g < 40) & (b > 100) & (r > 60) & (b > r)).sum()))
+    assert counts[1] > 20 * max(counts[0], 1)  # the jaw beyond 1 mm is purple, not dark red
