@@ -206,6 +206,10 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
 # ----------------------------------------------------------------------------- the batch
 
 
+#: an orphaned pool worker exits this long after its interrupt, whatever caught it
+ORPHAN_EXIT_S = 3.0
+
+
 def _worker_init(parent: int) -> None:
     """A pool worker ends with its parent: SIGTERM when the parent dies (Linux
     ``PR_SET_PDEATHSIG``, and a watchdog thread elsewhere), handled like SIGINT so that the
@@ -214,6 +218,10 @@ def _worker_init(parent: int) -> None:
     import threading
 
     def stop(signum, frame):
+        if os.getppid() != parent:  # orphaned: the interrupt lets the writer remove its
+            # partial, but a library may swallow it (concurrent.futures' worker loop sends it
+            # back as a result and waits for more work): end for sure a little later
+            threading.Timer(ORPHAN_EXIT_S, os._exit, args=(128 + signum,)).start()
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)

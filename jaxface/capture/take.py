@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..errors import JaxfaceError
 from ..units import normalize_unit, scale_factor
-from ..utils._typing import Markers
+
+if TYPE_CHECKING:  # jaxtyping's shape aliases: annotations only (its import costs 0.2 s)
+    from ..utils._typing import Markers
 
 
 def _check_bound(m: np.ndarray, units) -> None:

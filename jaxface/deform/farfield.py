@@ -175,7 +175,11 @@ def plan(mesh, rig, control_points, far_mm: float | None = 60.0,
     anchor = rig.marker_vertices[np.arange(M), np.argmax(rig.marker_weights, 1)]
     carried = set(np.unique(comp[anchor]).tolist())
     free = [int(c) for c in np.unique(comp[used]) if int(c) not in carried]
-    held |= ~used
+    # vertices no face uses are held (an OBJ's leftovers), unless the mesh is a point cloud
+    # (no faces at all: every point is a target) or a marker sits on them
+    loose = ~used if used.any() else np.zeros(V, bool)
+    loose[rig.marker_vertices[rig.marker_weights > 0]] = False
+    held |= loose
     if free:
         n = int(np.isin(comp, free).sum())
         parts["unmarked pieces"] = {"vertices": n, "follow": "head", "pieces": len(free)}

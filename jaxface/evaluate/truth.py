@@ -3,7 +3,8 @@
 Masks: the whole mesh; the **covered face** (vertices within 15 mm of some control point: no
 method can know what happens far from every marker); named regions. Regions come from
 ``--region-mask`` (JSON name -> vertex list) or are found from the mesh (Y up): the mouth slit is
-the lowest inner boundary loop, the lips are the vertices within 12 mm of it over the surface
+the lowest boundary loop other than the widest (the face's outer border, or a head's neck
+opening), the lips are the vertices within 12 mm of it over the surface
 (upper/lower by side of the slit), the eyes within 12 mm of the other inner loops, the rest is
 everything else.
 
@@ -33,9 +34,12 @@ def auto_regions(mesh: Mesh, radius: float) -> dict[str, np.ndarray]:
     V = mesh.n_vertices
     X = mesh.vertices
     out: dict[str, np.ndarray] = {}
-    inner = loops[1:]
-    if not inner:
+    if len(loops) < 2:
         return out
+    # the outer border is the widest loop (a face's edge; on a whole head the neck's opening,
+    # which is the lowest loop and no mouth); the mouth the lowest of the others
+    outer = max(range(len(loops)), key=lambda k: np.ptp(X[loops[k]], axis=0).max())
+    inner = [lp for k, lp in enumerate(loops) if k != outer]
     mouth = min(inner, key=lambda lp: X[lp, 1].mean())
     d = geodesic_from(mesh, mouth, limit=radius * 1.01)
     lips = d <= radius

@@ -15,10 +15,11 @@ import numpy as np
 
 from ..errors import FileFormatError, JaxfaceError
 from ..registry import MESH_FORMATS
-from ..utils._typing import Faces, Triangles, Vertices
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # jaxtyping's shape aliases: annotations only (its import costs 0.2 s)
     import scipy.sparse as sp
+
+    from ..utils._typing import Faces, Triangles, Vertices
 
 
 def _as_faces(faces, n_vertices: int | None, what: str = "faces") -> np.ndarray:

@@ -47,7 +47,7 @@ def raise_if_interrupted() -> None:
         raise KeyboardInterrupt
 
 _HOST = re.sub(r"[^A-Za-z0-9]", "", socket.gethostname())[:16] or "host"
-_NEW = re.compile(r"^\.(?P<base>.*)\.partial-(?P<host>[A-Za-z0-9]+)-(?P<pid>\d+)-[0-9a-f]{12}")
+_NEW = re.compile(r"^\.(?P<base>.*?)\.partial-(?P<host>[A-Za-z0-9]+)-(?P<pid>\d+)-[0-9a-f]{12}")
 _OLD = re.compile(r"^\.(?P<base>.*)\.partial-[0-9A-Za-z_]{6,12}(\.|$)")
 
 
@@ -61,6 +61,9 @@ def partial_path(path) -> str:
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
     base, ext = os.path.splitext(os.path.basename(path))
+    m = _NEW.match(os.path.basename(path))
+    if m:  # a writer writing into a partial: a sibling partial of the same target, which a
+        base = m.group("base")  # later run's sweep of the target finds (not a partial of one)
     while True:
         tmp = os.path.join(d, f".{base}.partial-{_HOST}-{os.getpid()}-"
                               f"{secrets.token_hex(6)}{ext}")
@@ -88,14 +91,14 @@ def sweep_partials(path) -> list[str]:
     base = os.path.splitext(os.path.basename(path))[0]
     prefix = f".{base}.partial-"
     removed = []
-    try:
-        names = [n for n in os.listdir(d) if n.startswith(prefix)]
+    try:  # "." + prefix: a partial of a partial, as jaxface < 0.4 could leave
+        names = [n for n in os.listdir(d) if n.startswith((prefix, "." + prefix))]
     except OSError:
         return removed
     now = time.time()
     for n in names:
         full = os.path.join(d, n)
-        m = _NEW.match(n)
+        m = _NEW.match(n[1:] if n.startswith("." + prefix) else n)
         if m and m.group("base") == base:
             stale = m.group("host") == _HOST and not _alive(int(m.group("pid")))
         elif _OLD.match(n):
@@ -239,7 +242,7 @@ def reserve_space(path, nbytes: int, what: str = "output", name: str | None = No
         return
     if err == errno.ENOSPC or free < nbytes:
         raise JaxfaceError(f"{what}: not enough disk space in {d}: {name} "
-                           f"needs about {nbytes / 2**20:,.1f} MB, {free / 2**20:,.1f} MB free")
+                           f"needs about {nbytes / 2**20:,.1f} MiB, {free / 2**20:,.1f} MiB free")
 
 
 def _fallocate(path, nbytes: int) -> tuple[int, int]:

@@ -297,3 +297,24 @@ def test_cli_notes_a_moving_head_without_stabilisation(tmp_path, scene, capsys):
     assert "--far-field: the head moves" not in capsys.readouterr().out
     assert main(args + ["--far-field", "off"]) == 0
     assert "--far-field: the head moves" not in capsys.readouterr().out
+
+
+def test_point_clouds_and_loose_marker_vertices(demo):
+    """A mesh without faces is a valid target for rbf (every point interpolated), and a
+    vertex that no face uses but that carries a marker moves with it (it is not held)."""
+    cloud = jaxface.Mesh(demo.mesh.vertices, np.zeros((0, 3), np.int64))
+    take = demo.take.frames(0, 30)
+    full = jaxface.Reconstructor(demo.mesh, demo.rig, method="rbf",
+                                 far_field_mm=None).reconstruct(take)
+    P = jaxface.Reconstructor(cloud, demo.rig, method="rbf", far_field_mm=None).reconstruct(take)
+    np.testing.assert_allclose(P, full, atol=1e-5)
+    anchors = demo.rig.marker_vertices[:, 0]
+    motion = np.linalg.norm(full[:, anchors] - demo.mesh.vertices[anchors], axis=2).max(0)
+    v = int(anchors[np.argmax(motion)])  # the marker that moves most
+    faces = np.asarray(demo.mesh.faces)
+    keep = ~(faces == v).any(axis=1)  # the marker's vertex left loose
+    loose = jaxface.Mesh(demo.mesh.vertices, faces[keep])
+    P = jaxface.Reconstructor(loose, demo.rig, method="rbf").reconstruct(take)
+    moved = np.linalg.norm(P[:, v] - demo.mesh.vertices[v], axis=1)
+    assert moved.max() > 0.5  # cm: it follows its marker (held, it would not move at all)
+    np.testing.assert_allclose(P[:, v], full[:, v], atol=0.05)

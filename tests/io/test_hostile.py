@@ -352,6 +352,14 @@ def test_partials_of_dead_writers_are_swept_live_ones_kept(tmp_path):
         open(tmp, "w").write("new")
     assert not stale.exists() and target.read_text() == "new"
     assert os.path.basename(partial_path(target)).startswith(f".take.partial-{_HOST}-")
+    # a writer writing into a partial makes a sibling partial of the same target, never a
+    # partial of a partial (which no sweep of the target found); old nested ones are swept
+    inner = partial_path(partial_path(target))
+    assert os.path.basename(inner).startswith(f".take.partial-{_HOST}-{os.getpid()}-")
+    nested = tmp_path / (f"..take.partial-{_HOST}-{dead.pid}-0123456789ab.partial-{_HOST}-"
+                         f"{dead.pid}-ba9876543210.h5")
+    nested.write_bytes(b"x")
+    assert sweep_partials(target) == [str(nested)] and live.exists()
 
 
 def test_failed_close_leaves_old_output_and_no_partial(tmp_path, demo, demo_rec, monkeypatch):
@@ -460,6 +468,7 @@ def test_a_real_full_disk(files, tmp_path, kb):
     assert "rc=2" in p.stdout, p.stdout + p.stderr
     line = p.stderr.strip().splitlines()[-1]
     assert line.startswith("jaxface reconstruct: error: --output: not enough disk space in "), line
+    assert " MiB free" in line and " MB" not in line  # 2**20 bytes are MiB
     listing = p.stdout.split("rc=2", 1)[1].split()
     assert sorted(listing[:3]) == [".", "..", "o.h5"] and listing[3] == "old", p.stdout
 
@@ -516,24 +525,32 @@ _PARENT = r"""
 import multiprocessing as mp, sys, time
 from jaxface.batch.runner import _worker_init
 
-def child(parent):
+def child(parent, swallow):
     _worker_init(parent)
-    time.sleep(120)
+    while True:
+        try:
+            time.sleep(120)
+        except BaseException:  # as concurrent.futures' worker loop does with an interrupt
+            if not swallow:
+                raise
 
 if __name__ == "__main__":
     import os
-    p = mp.get_context("spawn").Process(target=child, args=(os.getpid(),))
+    p = mp.get_context("spawn").Process(target=child, args=(os.getpid(), sys.argv[1] == "1"))
     p.start()
     print(p.pid, flush=True)
     time.sleep(120)
 """
 
 
-def test_batch_workers_end_with_their_parent(tmp_path):
+@pytest.mark.parametrize("swallow", [False, True])
+def test_batch_workers_end_with_their_parent(tmp_path, swallow):
+    """A worker ends within seconds of its parent's SIGKILL, even where the interrupt it gets
+    is swallowed (concurrent.futures' worker loop, a __del__, an atexit callback)."""
     script = tmp_path / "parent.py"
     script.write_text(_PARENT)
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
-                              cwd=ROOT)
+    parent = subprocess.Popen([sys.executable, str(script), str(int(swallow))],
+                              stdout=subprocess.PIPE, text=True, cwd=ROOT)
     pid = int(parent.stdout.readline())
     time.sleep(1.0)  # the worker is set up
     parent.kill()  # SIGKILL: the parent cannot pass anything on
