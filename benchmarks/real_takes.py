@@ -258,8 +258,11 @@ def main(argv=None):
         c = take.markers.astype(np.float64).mean(1)
         cs = st.take.markers.astype(np.float64).mean(1)
         raw = take.markers.astype(np.float64)
-        res = {"rig_fit": {k: rep[k] for k in ("scale", "mean_distance_mm", "max_distance_mm",
-                                                "suspects")},
+        from jaxface.face.checks import rig_fit
+
+        fit = rig_fit(take, rig, mesh, 0)  # the one rig fit (rig fit, report, check)
+        res = {"rig_fit": {"scale": rep["scale"], "mean_distance_mm": fit["mean_mm"],
+                           "max_distance_mm": fit["max_mm"], "suspects": rep["suspects"]},
                "stabilizers": list(st_names), "stab_rms_mm": float(np.nanmean(st.rms)),
                "head_motion_centroid_mm": float(np.linalg.norm(c - c[0], axis=1).max()),
                "centroid_motion_after_mm": float(np.linalg.norm(cs - cs[0], axis=1).max()),

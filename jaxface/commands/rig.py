@@ -52,12 +52,14 @@ def run(a) -> int:
           f"{rep['iterations']} iterations); rig fit at frame {a.neutral_frame} (its markers "
           f"fitted by a similarity onto their control points): mean {fit['mean_mm']:.2f} mm, "
           f"max {fit['max_mm']:.2f} mm")
-    for n, d in sorted(rep["distance_mm"].items(), key=lambda kv: -kv[1])[:10]:
-        flag = "  SUSPECT" if n in rep["suspects"] else ""
+    dist = fit["distances"]  # the same rig fit, marker by marker
+    suspects = [n for n, d in dist.items() if d > a.suspect_mm]
+    for n, d in sorted(dist.items(), key=lambda kv: -kv[1])[:10]:
+        flag = "  SUSPECT" if n in suspects else ""
         print(f"  {n:20s} {d:7.2f} mm{flag}")
-    if rep["suspects"]:
-        print(f"  {len(rep['suspects'])} suspect marker(s) farther than {a.suspect_mm:g} mm: "
-              + ", ".join(rep["suspects"]))
+    if suspects:
+        print(f"  {len(suspects)} suspect marker(s) farther than {a.suspect_mm:g} mm: "
+              + ", ".join(suspects))
     if a.png:
         from ..viz.scene import render_frame
 

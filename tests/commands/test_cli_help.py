@@ -65,6 +65,7 @@ runs = [["info", "d.h5"], ["info", "in/truth.h5"],
 for argv in runs:
     assert main(argv) == 0, argv
     assert "jax" not in sys.modules, argv
+    assert "jaxtyping" not in sys.modules, argv  # 0.2 s of start-up for annotations only
 print("NOJAX")
 """
     r = _child(code)
