@@ -383,8 +383,6 @@ def far_motion(mesh, rig, take, methods):
 def pictures(mesh, rig, st, out):
     """The README's pictures: the take's motion peaks with displacement maps and markers, a
     movie, and a screenshot of the take's HTML report (Debian's chromium, where installed)."""
-    import shutil
-    import subprocess
     import tempfile
 
     from jaxface.viz.render import render_result
@@ -404,15 +402,9 @@ def pictures(mesh, rig, st, out):
             print(f"  mp4 skipped: {exc}", file=sys.stderr)
         page = os.path.join(tmp, "JawMoCap.html")
         build_report(res, page, title="JawMoCap")
-        chromium = shutil.which("chromium")
-        if chromium:
-            subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu",
-                            "--disable-background-networking", "--disable-component-update",
-                            "--disable-sync", "--no-first-run", "--hide-scrollbars",
-                            f"--user-data-dir={os.path.join(tmp, 'profile')}",
-                            "--window-size=1100,2600",
-                            f"--screenshot={os.path.join(out, 'report.png')}",
-                            "file://" + page], capture_output=True, timeout=120)
+        from jaxface.viz.report import screenshot
+
+        screenshot(page, os.path.join(out, "report.png"))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ and skips without them.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -170,6 +171,24 @@ def test_readme_blocks_on_real_data_run_as_written(checkout):
     for name in ("rig.json", "jaw.h5", "strip.png", "jaw.c3d", "jaw.csv", "jaw_first_10s.trc",
                  "synth.h5", "errors.json", "heat.png"):
         assert (checkout / name).is_file(), name
+    # the README's pictures come from the current code: the strip these commands drew is the
+    # one in docs/img (scripts/readme_pictures.py makes both), and what it shows is quoted
+    # nowhere but in docs/img/figures.json
+    import imageio.v2 as imageio
+    import numpy as np
+
+    made = imageio.imread(checkout / "strip.png")[..., :3].astype(float)
+    kept = imageio.imread(ROOT / "docs" / "img" / "jawmocap_strip.png")[..., :3].astype(float)
+    assert made.shape == kept.shape, "docs/img is stale: python scripts/readme_pictures.py"
+    assert np.abs(made - kept).mean() < 2.0, "docs/img is stale: python scripts/readme_pictures.py"
+    figures = json.loads((ROOT / "docs" / "img" / "figures.json").read_text())
+    import jaxface
+    from jaxface.viz.takeview import ResultView
+
+    with jaxface.open_result(checkout / "jaw.h5") as r:
+        v = ResultView(r)
+        assert [v.neutral_frame, v.V] == [figures["neutral_frame"], figures["vertices"]]
+        assert sorted(v.peaks(4)) == figures["strip_frames"]
 
 
 def _missing() -> str:

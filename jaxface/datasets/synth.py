@@ -43,7 +43,8 @@ def _in_holes(x, y, mouth_slit=True):
 
 
 def procedural_face(spacing: float = 0.3, mouth_slit: bool = True) -> Mesh:
-    """A quad face mesh (~3,100 vertices at the default spacing) with eye holes and a mouth slit
+    """A quad face mesh (~3,000 vertices at the default spacing) with a smooth outline, elliptic
+    eye openings and a mouth slit
     (``mouth_slit=False``: lips connected in topology, as on many production meshes)."""
     xs = np.arange(-8.0, 8.0 + 1e-9, spacing)
     ys = np.arange(-11.0, 11.0 + 1e-9, spacing)
@@ -63,13 +64,87 @@ def procedural_face(spacing: float = 0.3, mouth_slit: bool = True) -> Mesh:
                 continue
             # counter-clockwise seen from +Z
             quads.append([vid[j, i], vid[j, i + 1], vid[j + 1, i + 1], vid[j + 1, i]])
-    quads = np.asarray(quads)
+    quads = _open_eye_corners(np.asarray(quads), X.ravel(), Y.ravel())
     used = np.unique(quads)
     remap = -np.ones(nx * ny, np.int64)
     remap[used] = np.arange(used.size)
     px, py = X.ravel()[used], Y.ravel()[used]
+    px, py = _smooth_borders(px, py, remap[quads])
     verts = np.stack([px, py, _height(px, py)], axis=1)
     return Mesh(verts, remap[quads])
+
+
+#: the face's outline and eye openings: (centre x, centre y, half width, half height)
+_OUTLINE = (0.0, 0.0, 8.0, 11.0)
+_EYES = ((EYE_X, EYE_Y, 1.3, 0.45), (-EYE_X, EYE_Y, 1.3, 0.45))
+
+
+def _open_eye_corners(quads, x, y):
+    """Without the quads that have three corners on an eye opening: on the curved opening such
+    a quad would fold (its middle corner pushed in past the others)."""
+    from ..face.mesh import boundary_loops
+
+    while True:
+        loops = boundary_loops(quads, x.size)
+        eye = np.zeros(x.size, bool)
+        for lp in loops[1:]:
+            if abs(y[lp].mean() - EYE_Y) < abs(y[lp].mean() - MOUTH_Y):
+                eye[lp] = True
+        corner = eye[quads].sum(1) >= 3
+        if not corner.any():
+            return quads
+        quads = quads[~corner]
+
+
+def _on_ellipse(x, y, ex, ey, a, b):
+    """A closed loop of points moved onto the ellipse, evenly spaced along it in the loop's
+    order, starting where its first point's ray meets it (radial moves alone bunch points
+    where the curve is flat against the grid)."""
+    t = np.linspace(0.0, 2 * np.pi, 4097)
+    cx, cy = ex + a * np.cos(t), ey + b * np.sin(t)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(cx), np.diff(cy)))])
+    th = np.unwrap(np.arctan2((y - ey) / b, (x - ex) / a))
+    sign = 1.0 if th[-1] > th[0] else -1.0  # the loop's direction around the centre
+    start = np.interp(th[0] % (2 * np.pi), t, s)
+    at = (start + sign * s[-1] * np.arange(len(x)) / len(x)) % s[-1]
+    tt = np.interp(at, s, t)
+    return ex + a * np.cos(tt), ey + b * np.sin(tt)
+
+
+def _smooth_borders(px, py, quads):
+    """The grid's staircase borders moved onto the curves they approximate: each vertex of the
+    outer border and of an eye opening slid along the ray from the curve's centre onto the
+    ellipse (the mouth slit, one cell high, stays as cut)."""
+    from ..face.mesh import boundary_loops
+
+    px, py = px.copy(), py.copy()
+    loops = boundary_loops(quads, px.size)  # longest first: the outline
+    moved: list[int] = []
+    for k, loop in enumerate(loops):
+        cx, cy = px[loop].mean(), py[loop].mean()
+        if k > 0 and abs(cy - MOUTH_Y) < abs(cy - EYE_Y):
+            continue  # the mouth slit
+        shape = _OUTLINE if k == 0 else min(_EYES, key=lambda e: abs(e[0] - cx))
+        px[loop], py[loop] = _on_ellipse(px[loop], py[loop], *shape)
+        moved.extend(loop.tolist())
+    # the four rows inside a moved border relaxed towards their neighbours' mean, so that no
+    # quad by a moved corner is left folded
+    from ..face.mesh import one_ring_adjacency
+
+    A = one_ring_adjacency(quads, px.size).astype(bool).astype(float)
+    fixed = np.zeros(px.size, bool)
+    fixed[np.concatenate(loops)] = True
+    near = np.zeros(px.size, bool)
+    near[moved] = True
+    for _ in range(4):
+        near |= (A @ near.astype(float)) > 0
+    free = near & ~fixed
+    deg = np.asarray(A.sum(1)).ravel()
+    for _ in range(60):
+        mx, my = (A @ px) / deg, (A @ py) / deg
+        px[free] = 0.5 * px[free] + 0.5 * mx[free]
+        py[free] = 0.5 * py[free] + 0.5 * my[free]
+    return px, py
 
 
 #: marker name -> (x, y, side) on the face; side +1 / -1 picks a vertex above / below the mouth

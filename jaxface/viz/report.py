@@ -352,3 +352,24 @@ def write_index(outdir, takes: list[dict], out="index.html") -> str:
     with atomic_output(path) as t, open(t, "w", encoding="utf-8") as fh:
         fh.write(page)
     return path
+
+
+def screenshot(page, png, window=(1100, 2600)) -> bool:
+    """A PNG of the top of an HTML page (a report), drawn by Debian's headless Chromium;
+    False where no ``chromium`` is installed (nothing is downloaded)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    chromium = shutil.which("chromium")
+    if not chromium:
+        return False
+    with tempfile.TemporaryDirectory() as profile:
+        subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu",
+                        "--disable-background-networking", "--disable-component-update",
+                        "--disable-sync", "--no-first-run", "--hide-scrollbars",
+                        f"--user-data-dir={profile}", f"--window-size={window[0]},{window[1]}",
+                        f"--screenshot={os.path.abspath(os.fspath(png))}",
+                        "file://" + os.path.abspath(os.fspath(page))],
+                       capture_output=True, timeout=120, check=True)
+    return True

@@ -164,6 +164,8 @@ class FrameRenderer:
         else:
             self.mesh_actor = pl.add_mesh(self.poly, color=color, smooth_shading=True,
                                           specular=0.2)
+        self._faces = faces
+        self._culled = False
         self.scalars = bool(scalars)
         self.marker_scalars = bool(marker_scalars)
         self.markers = self.points = self.segments = None
@@ -225,6 +227,9 @@ class FrameRenderer:
         if not self._camera_set:
             self._set_camera(V)
         self.poly.points = V
+        if not self._culled:  # the inside of a head is not drawn through its openings
+            self.mesh_actor.prop.culling = inner_side(V, self._faces)
+            self._culled = True
         if self.scalars:
             if scalars is None:
                 raise JaxfaceError("scalars: this renderer colours the mesh; pass scalars=")
@@ -304,6 +309,23 @@ class FrameRenderer:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def inner_side(vertices, faces) -> str:
+    """Which side of the faces is the mesh's inside, for culling: ``"back"`` where the faces
+    wind so that their normals point outward (away from the mesh's centre, mostly), else
+    ``"front"``: through an open mouth or an eye opening, the picture shows what is behind the
+    mesh, not the inside of the head."""
+    from ..face.mesh import triangulate
+
+    V = np.asarray(vertices, np.float64)
+    tri = triangulate(np.asarray(faces))[0]
+    if not len(tri):
+        return "none"
+    a, b, c = V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]]
+    n = np.cross(b - a, c - a)
+    out = np.einsum("ij,ij->i", n, (a + b + c) / 3.0 - V.mean(0))
+    return "back" if out.sum() >= 0 else "front"
 
 
 def render_frame(vertices, faces, path=None, *, markers=None, scalars=None, clim=None,

@@ -130,7 +130,7 @@ def _gappy_demo(demo, tmp_path):
 
     full = demo.take
     X = full.markers.copy()
-    X[20:100, 3] = np.nan  # 1.3 s
+    X[20:100, 5] = np.nan  # 1.3 s of a forehead marker that moves then
     X[30:34, 7] = np.nan
     save_take(tmp_path / "gappy.trc", Take(X, full.names, full.fps, full.units))
     save_take(tmp_path / "full.trc", full)
@@ -152,8 +152,8 @@ def test_convert_fill_writes_the_take_back_in_its_own_coordinates(demo, tmp_path
     ok = ~np.isnan(X)
     np.testing.assert_allclose(got[ok], X[ok], atol=2e-3)  # the samples present unchanged
     assert not np.isnan(got).any()
-    err = np.linalg.norm(got[20:100, 3] - full.markers[20:100, 3], axis=1).mean()
-    lin = np.linalg.norm(np.linspace(X[19, 3], X[100, 3], 82)[1:-1] - full.markers[20:100, 3],
+    err = np.linalg.norm(got[20:100, 5] - full.markers[20:100, 5], axis=1).mean()
+    lin = np.linalg.norm(np.linspace(X[19, 5], X[100, 5], 82)[1:-1] - full.markers[20:100, 5],
                          axis=1).mean()
     assert err < 0.8 * lin, (err, lin)  # in the capture's coordinates, better than a line
     assert main(["convert", str(tmp_path / "gappy.trc"), str(tmp_path / "f2.trc"), "--fill",
@@ -176,7 +176,7 @@ def test_reconstruct_fill_auto_marks_the_filled_samples(demo, tmp_path):
     with h5py.File(tmp_path / "r.h5") as f:
         names = [n.decode() if isinstance(n, bytes) else n for n in f["take/names"][()]]
         filled, err = f["take/filled"][()], f["take/fill_error"][()]
-    m3, m7 = names.index(demo.take.names[3]), names.index(demo.take.names[7])
+    m3, m7 = names.index(demo.take.names[5]), names.index(demo.take.names[7])
     assert filled.sum() == 84 and filled[20:100, m3].all() and filled[30:34, m7].all()
     assert np.isfinite(err[20:100, m3]).all() and np.isnan(err[~filled]).all()
     assert np.isnan(err[30:34, m7]).all()  # the spline's short gap: no model estimate

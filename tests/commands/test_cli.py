@@ -28,7 +28,8 @@ def test_reconstruct_cli_matches_api(tmp_path, demo, capsys):
     rc = main(["reconstruct", str(tmp_path / "take.trc"), "--mesh", str(tmp_path / "face.obj"),
                "--rig", str(tmp_path / "rig.json"), "-o", str(out), "--no-progress"])
     assert rc == 0
-    assert "120 frames x 3054 vertices, method surface" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert f"120 frames x {demo.mesh.n_vertices} vertices, method surface" in said
     api = jaxface.Reconstructor(demo.mesh, demo.rig)
     assert api.op.method == "surface" and api.params["far_field_mm"] == 75.0
     with jaxface.open_result(out) as r:

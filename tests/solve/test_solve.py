@@ -637,3 +637,32 @@ def test_residual_of_each_method(model, rig, take):
     np.testing.assert_allclose(out["sparse"], out["folded"], atol=2e-4)
     P = Solver(model, rig, residual="regions").reconstruct(short)
     assert np.isfinite(P).all() and P.shape == (60, model.mesh.n_vertices, 3)
+
+
+def test_cli_solve_runs_the_quick_checks(tmp_path, capsys):
+    """solve, like reconstruct, checks the take first: a frozen channel is a one-line warning;
+    a rig that does not fit the model's mesh is refused unless --allow-rig-misfit."""
+    import json
+
+    from jaxface.cli import main
+    from jaxface.io.trc import write_trc
+
+    scene = jaxface.synth.demo_scene(n_frames=60, noise_mm=0.1)
+    m = scene.take.markers.copy()
+    m[:, 4] = m[0, 4]  # a frozen channel
+    write_trc(tmp_path / "t.trc", jaxface.Take(m, scene.take.names, 60.0, scene.take.units))
+    (tmp_path / "rig.json").write_text(json.dumps(scene.rig.to_dict()))
+    base = ["solve", str(tmp_path / "t.trc"), "--blendshapes", "demo", "--rig",
+            str(tmp_path / "rig.json"), "-o", str(tmp_path / "s.h5"), "--no-progress"]
+    assert main(base) == 0
+    err = capsys.readouterr().err
+    assert f"jaxface: warning: check: dead: 1 marker(s) never move (a frozen channel) " \
+           f"[{scene.take.names[4]}]" in err
+    rng = np.random.default_rng(0)
+    wrong = jaxface.Rig(scene.rig.marker_names,
+                        rng.permutation(scene.mesh.n_vertices)[:scene.rig.n_markers][:, None],
+                        np.ones((scene.rig.n_markers, 1)), units=scene.rig.units)
+    (tmp_path / "wrong.json").write_text(json.dumps(wrong.to_dict()))
+    base[5] = str(tmp_path / "wrong.json")
+    assert main(base) == 2
+    assert "--rig: the rig does not fit the mesh" in capsys.readouterr().err

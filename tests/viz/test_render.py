@@ -2,6 +2,7 @@
 span their range, markers are drawn where they are, the camera stays put."""
 
 import os
+import shutil
 import subprocess
 import sys
 
@@ -405,3 +406,55 @@ def test_clipped_colours_are_marked(res, tmp_path):
         r, g, b = np.moveaxis(imageio.imread(out)[..., :3].astype(int), -1, 0)
         counts.append(int(((g < 40) & (b > 100) & (r > 60) & (b > r)).sum()))
     assert counts[1] > 20 * max(counts[0], 1)  # the jaw beyond 1 mm is purple, not dark red
+
+
+def _open_sphere(flip=False):
+    """A closed sphere (cm) with a round opening facing the camera (+Z)."""
+    th, ph = np.meshgrid(np.linspace(0.25, np.pi, 40), np.linspace(0, 2 * np.pi, 60,
+                                                                   endpoint=False))
+    V = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1) * 10.0
+    V = V.reshape(-1, 3)
+    idx = np.arange(V.shape[0]).reshape(60, 40)
+    F = []
+    for i in range(60):
+        for j in range(39):
+            a, b = idx[i, j], idx[(i + 1) % 60, j]
+            c, d = idx[(i + 1) % 60, j + 1], idx[i, j + 1]
+            F.append([a, d, c, b])  # normals outward
+    F = np.asarray(F)
+    return V, (F[:, ::-1] if flip else F)
+
+
+@needs_render
+@pytest.mark.parametrize("flip", [False, True])
+def test_openings_show_what_is_behind_not_the_inside(tmp_path, flip):
+    """Through an opening (an open mouth, an eye) the picture shows the background, not the
+    inside of the head, whichever way the mesh's faces wind."""
+    import imageio.v2 as imageio
+
+    from jaxface.viz.scene import render_frame
+
+    V, F = _open_sphere(flip)
+    out = tmp_path / "s.png"
+    render_frame(V, F, str(out), window_size=(200, 200))
+    img = imageio.imread(out)[..., :3].astype(int)
+    centre = img[90:110, 90:110]
+    assert (centre.min(axis=-1) > 245).all()  # white background through the opening
+    ring = img[100, 20:40]
+    assert (ring.sum(-1) < 700).any()  # the sphere itself is drawn
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium not installed")
+def test_screenshot_of_a_page(tmp_path):
+    import imageio.v2 as imageio
+
+    from jaxface.viz.report import screenshot
+
+    page = tmp_path / "p.html"
+    page.write_text("<html><body style='margin:0;background:#fff'>"
+                    "<div style='width:200px;height:100px;background:#00f'></div></body></html>")
+    assert screenshot(page, tmp_path / "p.png", window=(400, 300))
+    img = imageio.imread(tmp_path / "p.png")[..., :3].astype(int)
+    assert img.shape[:2] == (300, 400)
+    blue = (img[..., 2] > 200) & (img[..., 0] < 60)
+    assert 0.1 < blue.mean() < 0.25  # the 200 x 100 box of a 400 x 300 page
