@@ -61,21 +61,6 @@ def _earlier(out) -> dict:
         return {"frames": 0}
 
 
-def _checks(take, st, nf, options) -> None:
-    """The cheap checks of ``jaxface check``, as the take's warnings; a rig that does not fit
-    the mesh fails the take unless the manifest allows it (``allow_rig_misfit = true``)."""
-    import warnings
-
-    from ..errors import JaxfaceError
-    from ..face.checks import check_all
-
-    for f in check_all(take, st["rig"], st["mesh"], neutral_frame=nf, cheap=True):
-        if f.code == "rig-fit" and not options.get("allow_rig_misfit"):
-            raise JaxfaceError(f"rig: {f.message}; fit a rig for this mesh, or set "
-                               "allow_rig_misfit = true")
-        warnings.warn(f"check: {f.line()}", stacklevel=2)
-
-
 def _reconstructor(man: Manifest):
     key = (man.mesh, man.rig, man.method, json.dumps(man.params, sort_keys=True))
     if _STATE.get("key") != key:
@@ -160,6 +145,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         import warnings
 
         from ..capture.preprocess import preprocess
+        from ..face.checks import quick_checks
         from ..io.takes import read_take
 
         # a killed run's temporary file (allocated at full size) is swept by the writer
@@ -182,7 +168,9 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
             steps["model_from"] = read_model_sources(o["model_from"], units=o.get("units"))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            _checks(take, st, nf if isinstance(nf, int) and not o.get("frames") else None, o)
+            quick_checks(take, st["rig"], st["mesh"],
+                         nf if isinstance(nf, int) and not o.get("frames") else None,
+                         bool(o.get("allow_rig_misfit")), "rig", ", or set allow_rig_misfit = true")
             take, head, notes, nf, raw = preprocess(take, rig=st["rig"], neutral_frame=nf,
                                                     **steps)
             rec = st["rec"].with_neutral_frame(nf)

@@ -118,10 +118,8 @@ def _assign(pred, Y, gate):
     C = np.full((M, n + M), 1e9)
     C[:, :n] = np.where(D < gate[:, None], (D / gate[:, None]) ** 2, 1e9)
     C[np.arange(M), n + np.arange(M)] = 1.0
-    r, col = linear_sum_assignment(C)
-    idx = np.full(M, -1)
-    hit = col[np.argsort(r)] < n
-    idx[hit] = col[np.argsort(r)][hit]
+    _, col = linear_sum_assignment(C)  # rows come back in order: col[m] is marker m's
+    idx = np.where(col < n, col, -1)
     hit = np.flatnonzero(idx >= 0)
     d = np.full(M, np.inf)
     d[hit] = D[hit, idx[hit]]
@@ -139,7 +137,6 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
     continues the marker's candidate of the previous frames (within ``LINK_MM``) for
     ``REID_FRAMES`` frames is accepted, in this frame (``idx``) and the candidate's earlier
     frames (``src``)."""
-    M = len(idx)
     lost = np.flatnonzero(idx < 0)
     free = np.setdiff1d(np.arange(len(Y)), idx[idx >= 0])
     if len(free) and (idx >= 0).any():
@@ -167,7 +164,6 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
                 if src[ff, m] < 0 and slot not in src[ff]:
                     src[ff, m] = slot
             cand.pop(m, None)
-    del M
 
 
 def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):

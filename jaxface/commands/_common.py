@@ -33,18 +33,12 @@ def read_take_args(path, a):
 def pre_checks(take, rig, mesh, a) -> None:
     """The cheap checks of ``jaxface check`` before a take is computed: each finding a one-line
     warning; a rig that does not fit the mesh refused unless ``--allow-rig-misfit``."""
-    import warnings
-
-    from ..errors import JaxfaceError
-    from ..face.checks import check_all
+    from ..face.checks import quick_checks
 
     nf = getattr(a, "neutral_frame", 0)
     nf = nf if isinstance(nf, int) and not getattr(a, "frames", None) else None
-    for f in check_all(take, rig, mesh, neutral_frame=nf, cheap=True):
-        if f.code == "rig-fit" and not getattr(a, "allow_rig_misfit", False):
-            raise JaxfaceError("--rig: " + f.message + "; fit a rig for this mesh (jaxface rig "
-                               "fit), or pass --allow-rig-misfit")
-        warnings.warn(f"check: {f.line()}", stacklevel=2)
+    quick_checks(take, rig, mesh, nf, getattr(a, "allow_rig_misfit", False), "--rig",
+                 " (jaxface rig fit), or pass --allow-rig-misfit")
 
 
 def preprocess_args(take, rig, a):

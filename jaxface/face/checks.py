@@ -68,6 +68,21 @@ def check_names(take_names, rig_names) -> list[Finding]:
     return out
 
 
+def similarity_residuals(markers, control_points) -> tuple[np.ndarray, np.ndarray, float]:
+    """Markers (M, 3) fitted by a similarity (Umeyama) onto their control points (M, 3), the
+    rows where both are finite: (distance of each after the fit (M,), NaN where left out;
+    the rows used; the scale)."""
+    X = np.asarray(markers, np.float64)
+    cp = np.asarray(control_points, np.float64)
+    ok = np.isfinite(X).all(1) & np.isfinite(cp).all(1)
+    d = np.full(len(X), np.nan)
+    if ok.sum() < 3:
+        return d, ok, 1.0
+    s, R, t = umeyama(X[ok], cp[ok])
+    d[ok] = np.linalg.norm((s * X[ok] @ R.T + t) - cp[ok], axis=1)
+    return d, ok, float(s)
+
+
 def rig_fit(take: Take, rig, mesh, neutral_frame: int = 0) -> dict:
     """The rig against its mesh: the neutral markers fitted by a similarity (Umeyama) onto
     the rig's control points on the mesh, and each marker's distance from its control point
@@ -77,12 +92,11 @@ def rig_fit(take: Take, rig, mesh, neutral_frame: int = 0) -> dict:
     names = [n for n in rig.marker_names if n in take.names]
     sel = take.select(names, what="rig")
     X = sel.markers[neutral_frame].astype(np.float64)
-    ok = np.isfinite(X).all(1)
     cp = rig.subset(names).control_points(np.asarray(mesh.vertices, np.float64))
+    d, ok, s = similarity_residuals(X, cp)
     if ok.sum() < 4:
         return {"markers": 0}
-    s, R, t = umeyama(X[ok], cp[ok])
-    d = np.linalg.norm((s * X[ok] @ R.T + t) - cp[ok], axis=1)  # mesh units
+    d = d[ok]  # mesh units
     to_mm = scale_factor(rig.units, "mm") if rig.units else 1.0  # mesh units to mm
     d_mm = d * to_mm
     P = cp[ok]
@@ -109,6 +123,22 @@ def check_rig_fit(take: Take, rig, mesh, neutral_frame: int = 0) -> list[Finding
                     f"{100 * fit['max_rel']:.0f} % of the markers' span; worst: {worst})",
                     "fit a rig for this mesh (jaxface rig fit), or pass --allow-rig-misfit",
                     markers=tuple(n for n, _ in fit["worst"]), values=fit)]
+
+
+def quick_checks(take: Take, rig, mesh, neutral_frame: int | None, allow_misfit: bool,
+                 refuse_as: str, allow_with: str) -> None:
+    """What ``reconstruct``, ``solve`` and ``batch`` run before they compute: each finding of
+    the cheap checks a one-line warning, and a rig that does not fit the mesh refused
+    (:class:`~jaxface.errors.JaxfaceError` named ``refuse_as``, saying how to go on:
+    ``allow_with``) unless ``allow_misfit``."""
+    import warnings
+
+    from ..errors import JaxfaceError
+
+    for f in check_all(take, rig, mesh, neutral_frame=neutral_frame, cheap=True):
+        if f.code == "rig-fit" and not allow_misfit:
+            raise JaxfaceError(f"{refuse_as}: {f.message}; fit a rig for this mesh{allow_with}")
+        warnings.warn(f"check: {f.line()}", stacklevel=3)
 
 
 def check_all(take: Take, rig=None, mesh=None, neutral_frame: int | None = 0,

@@ -69,14 +69,15 @@ def rig_fit_residual(view) -> dict[str, float] | None:
     f = view.r.file
     if view.cp is None or "take/markers" not in f or view.names is None:
         return None
-    from ..capture.rigid import umeyama
+    from ..face.checks import similarity_residuals
 
     A0 = f["take/markers"][view.neutral_frame].astype(np.float64)
-    ok = np.isfinite(A0).all(axis=1)
-    if ok.sum() < 3 or len(A0) != len(view.cp):
+    if len(A0) != len(view.cp):
         return None
-    s, R, t = umeyama(A0[ok], view.cp[ok])
-    d = np.linalg.norm(s * A0 @ R.T + t - view.cp, axis=1) * view.mm
+    d, ok, _ = similarity_residuals(A0, view.cp)  # the rig fit of rig fit and check
+    if ok.sum() < 3:
+        return None
+    d = d * view.mm
     return {n: float(x) for n, x, k in zip(view.names, d, ok, strict=True) if k}
 
 
