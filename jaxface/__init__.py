@@ -26,6 +26,7 @@ __version__ = "0.4.0"
 _LAZY = {
     "FileFormatError": "errors", "JaxfaceError": "errors", "RigError": "errors",
     "SingularSystemError": "errors", "open_result": "io.h5", "load_take": "io.takes",
+    "load_curves": "io.curves",
     "KERNELS": "deform.kernels", "get_kernel": "deform.kernels", "Mesh": "face.mesh",
     "load_mesh": "face.mesh", "one_ring_adjacency": "face.mesh",
     "available_methods": "deform.methods", "muscle_weights": "deform.methods.onering",

@@ -73,7 +73,8 @@ def writes(a) -> tuple[list, list]:
     cmd = a.cmd if a.cmd != "rig" else "rig_fit"
     outs = {
         "reconstruct": [("--output", g("output"), H5)],
-        "solve": [("--output", g("output"), H5), ("--curves", g("curves"), (".csv",))],
+        "solve": [("--output", g("output"), H5), ("--curves", g("curves"), (".csv",)),
+                  ("--livelink", g("livelink"), (".csv",))],
         "retarget": [("--output", g("output"), (*H5, ".glb", ".gltf")),
                      ("--curves", g("curves"), (".csv",))],
         "demo": [("--output", g("output"), H5),

@@ -78,6 +78,8 @@ EXPORT_FORMATS = {
             "axis (needs usd-core)", (".usd", ".usda", ".usdc")),
     "curves": ("a solve's weight curves as CSV: frame, time and a column per shape",
                (".csv",)),
+    "livelink": ("a solve's weight curves as Live Link Face CSV: timecode, ARKit's 52 shapes "
+                 "and the head angles", (".csv",)),
 }
 
 #: picture and movie extensions of ``jaxface render``

@@ -13,10 +13,13 @@ from dataclasses import dataclass, field
 from ..errors import JaxfaceError
 
 KNOWN = {"mesh", "rig", "method", "params", "takes", "defaults", "overrides", "cache_dir",
-         "report"}
+         "report", "solve"}
 TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill", "max_gap",
              "model_from", "allow_rig_misfit",
-             "filter_hz", "spike_speed", "units", "fps", "stabilize_smooth_hz"}
+             "filter_hz", "spike_speed", "units", "fps", "stabilize_smooth_hz", "solve"}
+#: a solve's options (the manifest's ``[solve]`` table, or a take's ``solve = {...}``)
+SOLVE_KEYS = {"blendshapes", "full_mesh", "residual", "smooth", "sparsity", "ranges",
+              "iterations", "names", "curves", "livelink", "far_field_mm"}
 
 
 @dataclass
@@ -39,6 +42,8 @@ class Manifest:
     shared_sha: str = ""
     #: write an HTML report per take and an index page
     report: bool = True
+    #: the manifest's ``[solve]`` table (None: the takes are reconstructed unless they ask)
+    solve: dict | None = None
 
 
 def sha256_file(path: str) -> str:
@@ -71,12 +76,18 @@ def load_manifest(path) -> Manifest:
                            f"{sorted(KNOWN)}")
     base = os.path.dirname(os.path.abspath(path))
     rel = lambda p: p if os.path.isabs(p) else os.path.join(base, p)  # noqa: E731
-    for key in ("mesh", "rig", "takes"):
+    solve = None
+    if "solve" in d:
+        solve = _solve_table(d["solve"], "solve", rel)
+        if "blendshapes" not in solve:
+            raise JaxfaceError("manifest: [solve] needs 'blendshapes' (the model: an .npz, a "
+                               ".glb/.gltf character or 'demo')")
+    for key in ("rig", "takes") if solve else ("mesh", "rig", "takes"):
         if key not in d:
             raise JaxfaceError(f"manifest: '{key}' is missing")
-    mesh, rig = rel(d["mesh"]), rel(d["rig"])
+    mesh, rig = (rel(d["mesh"]) if "mesh" in d else ""), rel(d["rig"])
     for what, p in (("mesh", mesh), ("rig", rig)):
-        if not os.path.exists(p):
+        if p and not os.path.exists(p):
             raise JaxfaceError(f"manifest: {what} file not found: {p}")
     from ..deform.methods import available
     from ..registry import DEFAULT_METHOD
@@ -116,6 +127,23 @@ def load_manifest(path) -> Manifest:
             if "model_from" in o:  # files relative to the manifest, like the takes
                 mf = o["model_from"]
                 o["model_from"] = [rel(x) for x in ([mf] if isinstance(mf, str) else mf)]
+            if "solve" in o:  # true, false or a table over the manifest's [solve]
+                sv = o["solve"]
+                if isinstance(sv, dict):
+                    sv = {**(solve or {}), **_solve_table(sv, f"take {name!r}: solve", rel)}
+                    if "blendshapes" not in sv:
+                        raise JaxfaceError(f"manifest: take {name!r}: solve needs "
+                                           "'blendshapes' (or a [solve] table that has it)")
+                elif not isinstance(sv, bool):
+                    raise JaxfaceError(f"manifest: take {name!r}: solve: expected true, false "
+                                       f"or a table of solve options, got {sv!r}")
+                elif sv and solve is None:
+                    raise JaxfaceError(f"manifest: take {name!r}: solve = true needs a "
+                                       "[solve] table with the model")
+                o["solve"] = sv
+            if not mesh and not o.get("solve", solve is not None):
+                raise JaxfaceError(f"manifest: take {name!r} is reconstructed, which needs "
+                                   "'mesh'")
             if "frames" in o:
                 from ..capture.preprocess import parse_frame_range
 
@@ -128,9 +156,59 @@ def load_manifest(path) -> Manifest:
     params = dict(d.get("params", {}))
     if params.get("far_field_mm") == "off":  # TOML has no null
         params["far_field_mm"] = None
-    shared = hashlib.sha256(json.dumps([sha256_file(mesh), sha256_file(rig), method, params],
+    files = [sha256_file(p) if p and os.path.isfile(p) else p for p in (mesh, rig)]
+    if solve:
+        files.append(_model_sha(solve["blendshapes"]))
+    shared = hashlib.sha256(json.dumps([*files, method, params, solve],
                                        sort_keys=True).encode()).hexdigest()
     report = d.get("report", True)
     if not isinstance(report, bool):
         raise JaxfaceError(f"{path}: report: expected true or false, got {report!r}")
-    return Manifest(mesh, rig, method, params, jobs, cache, path, shared, report)
+    return Manifest(mesh, rig, method, params, jobs, cache, path, shared, report, solve)
+
+
+def _model_sha(blendshapes: str) -> str:
+    return sha256_file(blendshapes) if os.path.isfile(blendshapes) else blendshapes
+
+
+def _solve_table(t, what: str, rel) -> dict:
+    """A solve table checked: known keys, the model's path relative to the manifest."""
+    from ..registry import METHODS
+
+    if not isinstance(t, dict):
+        raise JaxfaceError(f"manifest: {what}: expected a table of solve options, got {t!r}")
+    bad = set(t) - SOLVE_KEYS
+    if bad:
+        raise JaxfaceError(f"manifest: {what}: unknown option(s) {sorted(bad)}; expected "
+                           f"{sorted(SOLVE_KEYS)}")
+    t = dict(t)
+    if "blendshapes" in t:
+        b = str(t["blendshapes"])
+        t["blendshapes"] = b if b == "demo" else rel(b)
+        if b != "demo" and not os.path.exists(t["blendshapes"]):
+            raise JaxfaceError(f"manifest: {what}: blendshapes file not found: "
+                               f"{t['blendshapes']}")
+    if t.get("residual", "surface") not in (*METHODS, "none"):
+        raise JaxfaceError(f"manifest: {what}: residual: expected one of "
+                           f"{', '.join([*METHODS, 'none'])}, got {t['residual']!r}")
+    if t.get("names", "model") not in ("model", "arkit"):
+        raise JaxfaceError(f"manifest: {what}: names: expected 'model' or 'arkit', got "
+                           f"{t['names']!r}")
+    for k in ("smooth", "sparsity"):
+        if k in t and not (isinstance(t[k], (int, float)) and not isinstance(t[k], bool)
+                           and t[k] >= 0):
+            raise JaxfaceError(f"manifest: {what}: {k}: expected a number >= 0, got {t[k]!r}")
+    if "iterations" in t and not (isinstance(t["iterations"], int) and t["iterations"] > 0):
+        raise JaxfaceError(f"manifest: {what}: iterations: expected a positive integer, got "
+                           f"{t['iterations']!r}")
+    ranges = t.get("ranges", {})
+    if not isinstance(ranges, dict) or not all(
+            isinstance(v, (list, tuple)) and len(v) == 2
+            and all(isinstance(x, (int, float)) for x in v) and v[0] < v[1]
+            for v in ranges.values()):
+        raise JaxfaceError(f"manifest: {what}: ranges: expected {{name = [lo, hi], ...}} with "
+                           f"lo < hi, got {ranges!r}")
+    for k in ("curves", "livelink", "full_mesh"):
+        if k in t and not isinstance(t[k], bool):
+            raise JaxfaceError(f"manifest: {what}: {k}: expected true or false, got {t[k]!r}")
+    return t

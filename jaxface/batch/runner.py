@@ -1,20 +1,5 @@
 """Capture-day batch processing (``jaxface batch``): many takes, one operator, resumable.
-
-Manifest (TOML or JSON)::
-
-    mesh = "face.obj"
-    rig = "rig.json"
-    method = "surface"                  # (the default) and any Reconstructor parameter
-                                        # under [params]
-    takes = ["day1/*.c3d", "extra/t7.trc"]
-    [params]
-    far_field_mm = 60.0
-    [defaults]                          # preprocessing for every take
-    stabilize = "auto"
-    [overrides."t7"]                    # per take (by file stem)
-    neutral_frame = 12
-    frames = [0, 900]                   # frame range [start, stop) (or "0:900")
-    fps = 120                           # and units = "mm": override what the file says
+The manifest's format is in :mod:`jaxface.batch`.
 
 Each take also gets an HTML report (``OUTDIR/<stem>.html``, see :mod:`jaxface.viz.report`) and the
 folder an ``index.html``; ``report = false`` at the top (or ``jaxface batch --no-report``)
@@ -147,14 +132,20 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         from ..capture.preprocess import preprocess
         from ..face.checks import quick_checks
         from ..io.takes import read_take
+        from .solving import solve_job, solve_options, solver_for
 
         # a killed run's temporary file (allocated at full size) is swept by the writer
-        st = _reconstructor(man)
         o = dict(job.options)
+        sopts = solve_options(man, job)
         # the manifest's units and fps give what the file lacks and override what it says
         take, _ = read_take(job.path, units=o.get("units"), fps=o.get("fps"))
         nf = o.get("neutral_frame", 0)
-        if st["rec"] is None:
+        if sopts is not None:  # a solve: the model's mesh (or the manifest's)
+            model, rig, _ = solver_for(man, sopts, 0)
+            st = {"mesh": model.mesh, "rig": rig}
+        else:
+            st = _reconstructor(man)
+        if sopts is None and st["rec"] is None:
             from .. import Reconstructor
 
             st["rec"] = Reconstructor(st["mesh"], st["rig"], method=man.method,
@@ -173,15 +164,21 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
                          bool(o.get("allow_rig_misfit")), "rig", ", or set allow_rig_misfit = true")
             take, head, notes, nf, raw = preprocess(take, rig=st["rig"], neutral_frame=nf,
                                                     **steps)
-            rec = st["rec"].with_neutral_frame(nf)
-            rec.reconstruct_to_h5(take, out, head=head, raw=raw,
-                                  extra_attrs={"input_sha256": checksum,
-                                               "source": os.path.abspath(job.path),
-                                               "notes": json.dumps(notes)})
+            attrs = {"input_sha256": checksum, "source": os.path.abspath(job.path),
+                     "notes": json.dumps(notes)}
+            extra = {}
+            if sopts is not None:
+                _, _, solver = solver_for(man, sopts, nf)
+                extra = solve_job(solver, take, out, head, raw, attrs, sopts, take.fps)
+                cached = solver.rec.cache_hit
+            else:
+                rec = st["rec"].with_neutral_frame(nf)
+                rec.reconstruct_to_h5(take, out, head=head, raw=raw, extra_attrs=attrs)
+                cached = rec.cache_hit
         record_output(out)
         r = {"take": job.name, "status": "done", "output": out, "frames": take.n_frames,
              "seconds": time.perf_counter() - t0, "notes": notes,
-             "warnings": [str(w.message) for w in caught], "operator_cached": rec.cache_hit}
+             "warnings": [str(w.message) for w in caught], "operator_cached": cached, **extra}
         if man.report:
             r.update(_report(out, os.path.join(outdir, f"{job.name}.html"), job.name))
         return r
@@ -246,6 +243,12 @@ def _prebuild(man: Manifest) -> str:
     """Build (or load) the operator once in this process so that workers find it cached."""
     from .. import Reconstructor, load_mesh, load_rig
 
+    if not man.mesh or (man.solve is not None and all(
+            j.options.get("solve", True) is not False for j in man.jobs)):
+        from .solving import solve_options, solver_for
+
+        job = next(j for j in man.jobs if solve_options(man, j) is not None)
+        return solver_for(man, solve_options(man, job), 0)[2].rec.cache_key
     mesh = load_mesh(man.mesh)
     rig = load_rig(man.rig, mesh)
     rec = Reconstructor(mesh, rig, method=man.method, cache_dir=man.cache_dir, **man.params)

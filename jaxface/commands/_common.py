@@ -61,37 +61,32 @@ def preprocess_args(take, rig, a):
 
 
 def load_model_and_mesh(a):
-    """The blendshape model of ``--blendshapes`` on the mesh of ``--mesh`` (when given: the
-    model must have its vertices; the mesh's topology and vertices are used) and the model."""
-    import numpy as np
+    """The blendshape model of ``--blendshapes`` on the mesh of ``--mesh`` (when given)."""
+    from ..solve.blendshapes import model_on_mesh
 
-    from .. import load_mesh
-    from ..errors import JaxfaceError
-    from ..solve.blendshapes import BlendshapeModel, load_blendshapes
+    return model_on_mesh(a.blendshapes, a.mesh, full_mesh=getattr(a, "full_mesh", False),
+                         what="--mesh")
 
-    if a.mesh:
-        mesh = load_mesh(a.mesh)
-        model = load_blendshapes(a.blendshapes, n_vertices=mesh.n_vertices)
-        gap = float(np.abs(mesh.vertices - model.mesh.vertices).max())
-        size = float(np.ptp(mesh.vertices, axis=0).max())
-        if gap > 1e-3 * size:
-            raise JaxfaceError(f"--mesh: its vertices are not the model's neutral (up to "
-                               f"{gap:.3g} apart, {gap / size:.1%} of the mesh); the rig, mesh "
-                               "and model must share one vertex order")
-        model = BlendshapeModel(mesh, model.deltas, model.names, model.units, model.ranges,
-                                model.source)
+
+def write_curves(path, w, names, fps, convention, head=None, head_units="rad"):
+    """Write curves as jaxface CSV (``convention`` "model" or "arkit") or as Live Link Face
+    CSV ("livelink", with ``head``: (T, 3) yaw/pitch/roll in radians or None) and say so."""
+    if convention == "livelink":
+        from ..io.livelink import write_livelink
+
+        info = write_livelink(path, w, names, fps, head=head, head_units=head_units)
+        line = (f"{path}: Live Link Face CSV, {info['frames']} frames x 52 shapes, head "
+                + (f"angles in {'degrees' if head_units == 'deg' else 'radians'}"
+                   if head is not None else "angles 0 (the take was not stabilised)"))
+        missing_what = "Live Link shape(s)"
     else:
-        model = load_blendshapes(a.blendshapes, full_mesh=getattr(a, "full_mesh", False))
-    return model
+        from ..io.curves import write_curves
 
-
-def write_curves(path, w, names, fps, convention):
-    from ..io.curves import write_curves
-
-    info = write_curves(path, w, names, fps, convention)
-    line = f"{path}: {info['frames']} frames x {info['columns']} curves ({convention} names)"
+        info = write_curves(path, w, names, fps, convention)
+        line = f"{path}: {info['frames']} frames x {info['columns']} curves ({convention} names)"
+        missing_what = "ARKit shape(s)"
     if info["missing"]:
-        line += (f"; {len(info['missing'])} ARKit shape(s) the model lacks, written as 0: "
+        line += (f"; {len(info['missing'])} {missing_what} the model lacks, written as 0: "
                  + ", ".join(info["missing"]))
     if info["unused"]:
         line += ("; model shape(s) without an ARKit name, left out: "

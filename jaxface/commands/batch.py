@@ -1,4 +1,4 @@
-"""``jaxface batch``: reconstruct every take of a manifest (resumable)."""
+"""``jaxface batch``: reconstruct or solve every take of a manifest (resumable)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,10 @@ from ._args import POS_INT, _sub, add_progress
 
 
 def add_parser(sub) -> None:
-    p = _sub(sub, "batch", "reconstruct every take of a manifest (resumable)",
+    p = _sub(sub, "batch", "reconstruct or solve every take of a manifest (resumable)",
              "jaxface batch day.toml -o out/ --workers 4")
-    p.add_argument("manifest", help="TOML or JSON manifest: mesh, rig, method, takes (globs)")
+    p.add_argument("manifest", help="TOML or JSON manifest: mesh, rig, method, takes (globs), "
+                        "[solve]")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--workers", type=POS_INT, default=None, help="local processes (default: cores)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",

@@ -11,7 +11,8 @@ def add_parser(sub) -> None:
     p = _sub(sub, "export", "export a result for Blender, Maya, ParaView and glTF viewers",
              "jaxface export out.h5 --format pc2 -o out.pc2\n"
              "jaxface export out.h5 --format gltf -o out.glb\n"
-             "jaxface export out.h5 --format obj -o frames/")
+             "jaxface export out.h5 --format obj -o frames/\n"
+             "jaxface export solve.h5 --format livelink -o take_livelink.csv")
     p.add_argument("result", help="result file (.h5)")
     p.add_argument("--format", required=True, choices=list(EXPORT_FORMATS), metavar="FORMAT",
                    help="one of " + _listing(EXPORT_FORMATS))
@@ -29,16 +30,25 @@ def add_parser(sub) -> None:
                         "interpolated residual's targets (what a rig's shape keys carry)")
     p.add_argument("--names", choices=["model", "arkit"], default="model",
                    help="curves: columns named as the model's shapes (default) or ARKit's 52")
+    p.add_argument("--head-units", choices=["rad", "deg"], default="rad",
+                   help="livelink: the head angles' unit (default rad)")
     p.set_defaults(func="export")
 
 
 def run(a) -> int:
     from ..io.export import export
 
-    if a.format == "curves":
+    if a.format in ("curves", "livelink"):
         from ..solve.retarget import read_solve
 
-        write_curves(a.output, *read_solve(a.result), a.names)
+        if a.format == "curves":
+            write_curves(a.output, *read_solve(a.result), a.names)
+            return 0
+        from ..io.livelink import result_head_angles
+
+        head = None if a.result.lower().endswith(".csv") else result_head_angles(a.result)
+        write_curves(a.output, *read_solve(a.result), "livelink", head=head,
+                     head_units=a.head_units)
         return 0
     info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
                   shapes_only=a.shapes_only)

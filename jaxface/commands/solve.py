@@ -50,6 +50,9 @@ def add_parser(sub) -> None:
     p.add_argument("--names", choices=["model", "arkit"], default="model",
                    help="the curves' columns: the model's names (default) or Apple ARKit's 52 "
                         "(the model's shapes mapped to them; absent ones reported)")
+    p.add_argument("--livelink", default=None, metavar="CSV",
+                   help="also write the weights as Live Link Face CSV (ARKit's 52 shapes, "
+                        "timecode, the head angles of --stabilize in radians)")
     _take_args(p)
     _preprocess_args(p)
     g = p.add_argument_group("solve")
@@ -113,4 +116,9 @@ def run(a) -> int:
                                                    for k in top))
     if a.curves:
         write_curves(a.curves, w, sol.names, take.fps, a.names)
+    if a.livelink:
+        from ..io.livelink import result_head_angles
+
+        write_curves(a.livelink, w, sol.names, take.fps, "livelink",
+                     head=result_head_angles(a.output))
     return 0

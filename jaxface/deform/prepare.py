@@ -41,6 +41,7 @@ class PreparedTake:
     cross: tuple | None = None  # (RBFSystem, coefficients) of the float64 cross map
     head: tuple | None = None  # mesh-space head motion (R (T,3,3), t (T,3)) to re-apply
     neutral: np.ndarray | None = None  # (M,3) neutral markers (gaps: from the nearest frames)
+    head_pose: tuple | None = None  # mesh-space head motion (R, t) measured, kept or not
 
 
 def well_spread(points: np.ndarray, min_spread: float = MIN_SPREAD) -> bool:
@@ -196,4 +197,4 @@ def with_head(op: Operator, pt: PreparedTake, head) -> PreparedTake:
         return pt
     Rm, tm = head_transforms(op, pt, head.rotation, head.translation, head.units)
     head32 = (Rm.astype(np.float32), tm.astype(np.float32))
-    return replace(pt, head=head32 if head.keep else None)
+    return replace(pt, head=head32 if head.keep else None, head_pose=head32)

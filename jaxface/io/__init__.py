@@ -14,7 +14,8 @@ def __getattr__(name: str):
     """The readers and writers' modules on first use (``jaxface.io.export`` and so on)."""
     import importlib
 
-    if name in {"c3d", "csv", "curves", "export", "gltf", "h5", "stream", "takes", "trc"}:
+    if name in {"c3d", "csv", "curves", "export", "gltf", "h5", "livelink", "stream", "takes",
+                "trc"}:
         return importlib.import_module(f"{__name__}.{name}")
     from .. import _moved
 

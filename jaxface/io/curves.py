@@ -1,4 +1,7 @@
-"""Weight curves as CSV: ``frame,time_s,NAME,...``, one row per frame (frames from 0), one
+"""Weight curves as CSV. jaxface's own layout (below) and Live Link Face's
+(:mod:`jaxface.io.livelink`); :func:`load_curves` reads either.
+
+jaxface's layout: ``frame,time_s,NAME,...``, one row per frame (frames from 0), one
 column per shape, weights as solved (``%.6g``). With ``names="arkit"`` the columns are Apple
 ARKit's 52 in Apple's order (:data:`jaxface.face.shapenames.ARKIT_52`), each the model's shape of
 that name (:func:`jaxface.face.shapenames.name_map`); ARKit shapes the model lacks are written as 0
@@ -8,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import os
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -59,6 +63,36 @@ def read_curves(path) -> tuple[np.ndarray, tuple[str, ...], float | None]:
     if a.ndim != 2 or a.shape[1] != len(rows[0]):
         raise FileFormatError(f"{path}: rows must have {len(rows[0])} columns")
     fps = None
-    if a.shape[0] > 1 and a[1, 1] > a[0, 1]:
-        fps = float(round(1.0 / (a[1, 1] - a[0, 1]), 6))
+    if a.shape[0] > 1 and a[-1, 1] > a[0, 1]:  # over the whole take: time_s has 6 decimals
+        fps = float(round((a.shape[0] - 1) / (a[-1, 1] - a[0, 1]), 3))
     return a[:, 2:], tuple(rows[0][2:]), fps
+
+
+@dataclass
+class Curves:
+    """Weight curves read from a file: ``weights`` (T, K), their ``names``, ``fps`` (None: not
+    known), ``head`` (T, 3) yaw/pitch/roll in radians where the file has them, and the file's
+    ``format`` ("jaxface" or "livelink")."""
+
+    weights: np.ndarray
+    names: tuple[str, ...]
+    fps: float | None
+    head: np.ndarray | None = None
+    format: str = "jaxface"
+    notes: list = field(default_factory=list)
+
+
+def load_curves(path, fps: float | None = None, head_units: str = "rad") -> Curves:
+    """Weight curves from a CSV: jaxface's ``frame,time_s,NAME,...`` or a Live Link Face
+    recording (``Timecode,BlendShapeCount,...``; ``fps`` and ``head_units`` as in
+    :func:`jaxface.io.livelink.read_livelink`)."""
+    from .livelink import is_livelink, read_livelink
+
+    p = os.fspath(path)
+    if not os.path.isfile(p):
+        raise JaxfaceError(f"curves: file not found: {p}")
+    if is_livelink(p):
+        c = read_livelink(p, fps=fps, head_units=head_units)
+        return Curves(c.weights, c.names, c.fps, c.head, "livelink", c.notes)
+    w, names, found = read_curves(p)
+    return Curves(w, names, found if found is not None else fps)

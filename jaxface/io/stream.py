@@ -92,6 +92,8 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
             extra["take/filled"] = filled
             extra["take/fill_error"] = (np.asarray(meta["fill_error"])[:, sel] * f).astype(
                 np.float32)
+    if pt.head_pose is not None:  # the head pose in the mesh's axes (Live Link's head angles)
+        extra["take/head_rotation_mesh"] = np.asarray(pt.head_pose[0], np.float32)
     if pt.head is not None:  # the mesh-space motion re-applied: vertices = U R^T + t
         extra["animation/head_rotation"] = pt.head[0]
         extra["animation/head_translation"] = pt.head[1]

@@ -321,3 +321,23 @@ def load_curves_arg(model, arg: str, fps: float):
 
     spec = read_json(arg, "curves")
     return curves_from_json(model, spec, fps)
+
+
+def model_on_mesh(blendshapes, mesh=None, full_mesh: bool = False, what: str = "mesh"):
+    """The blendshape model ``blendshapes`` (see :func:`load_blendshapes`) on the mesh file
+    ``mesh`` when given: the model must have its vertices (one vertex order for the rig, the
+    mesh and the model); the mesh's topology and vertices are used."""
+    from ..face.mesh import load_mesh
+
+    if not mesh:
+        return load_blendshapes(blendshapes, full_mesh=full_mesh)
+    m = load_mesh(mesh)
+    model = load_blendshapes(blendshapes, n_vertices=m.n_vertices)
+    gap = float(np.abs(m.vertices - model.mesh.vertices).max())
+    size = float(np.ptp(m.vertices, axis=0).max())
+    if gap > 1e-3 * size:
+        raise JaxfaceError(f"{what}: its vertices are not the model's neutral (up to "
+                           f"{gap:.3g} apart, {gap / size:.1%} of the mesh); the rig, mesh "
+                           "and model must share one vertex order")
+    return BlendshapeModel(m, model.deltas, model.names, model.units, model.ranges,
+                           model.source)

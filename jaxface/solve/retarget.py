@@ -15,15 +15,16 @@ from ..errors import JaxfaceError
 
 
 def read_solve(path) -> tuple[np.ndarray, tuple[str, ...], float]:
-    """(weights (T, K), names, fps) of a solve result (.h5) or a curves CSV."""
+    """(weights (T, K), names, fps) of a solve result (.h5) or a curves CSV (jaxface's or
+    Live Link Face's)."""
     p = os.fspath(path)
     if p.lower().endswith(".csv"):
-        from ..io.curves import read_curves
+        from ..io.curves import load_curves
 
-        w, names, fps = read_curves(p)
-        if fps is None:
+        c = load_curves(p)
+        if c.fps is None:
             raise JaxfaceError(f"result: {p} has fewer than two frames; no frame rate")
-        return w, names, fps
+        return c.weights, c.names, c.fps
     from ..io.h5 import open_result, solve_weights
 
     with open_result(p, animation=False) as r:

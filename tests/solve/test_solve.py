@@ -512,9 +512,17 @@ def test_cli_solve_retarget_export(tmp_path, capsys):
     assert main(["solve", str(dd / "take.trc"), "--blendshapes", "demo", "--rig",
                  str(dd / "rig.json"), "--mesh", str(dd / "mesh.obj"), "-o", out, "--curves",
                  str(tmp_path / "c.csv"), "--names", "arkit", "--range", "jawOpen=0:1.5",
-                 "--no-progress"]) == 0
+                 "--livelink", str(tmp_path / "ll.csv"), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "4 shapes, residual surface" in text and "ARKit shape(s) the model lacks" in text
+    assert "Live Link Face CSV, 120 frames x 52 shapes, head angles 0" in text
+    ll = jaxface.load_curves(tmp_path / "ll.csv")
+    ark = jaxface.load_curves(tmp_path / "c.csv")
+    assert ll.format == "livelink" and ll.fps == ark.fps == 60.0
+    np.testing.assert_array_equal(ll.head, 0.0)
+    pos = {n.lower(): i for i, n in enumerate(ark.names)}
+    np.testing.assert_allclose(ll.weights, ark.weights[:, [pos[n.lower()] for n in ll.names]],
+                               atol=1e-6)
     assert main(["evaluate", out, "--truth", str(dd / "truth.h5")]) == 0
     capsys.readouterr()
     assert main(["export", out, "--format", "curves", "-o", str(tmp_path / "m.csv")]) == 0

@@ -44,9 +44,10 @@ __all__ = ["FORMATS", "export", "gltf_basis", "read_glb", "read_mdd", "read_pc2"
 def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0,
            shapes_only: bool = False) -> dict:
     """Export ``result`` (a jaxface .h5) as ``fmt`` to ``out``; returns a summary dict."""
-    if fmt not in FORMATS or fmt == "curves":  # curves: jaxface.io.curves
+    curves = ("curves", "livelink")  # jaxface.io.curves, jaxface.io.livelink
+    if fmt not in FORMATS or fmt in curves:
         raise JaxfaceError(f"format: unknown export format {fmt!r}; expected one of "
-                           f"{', '.join(f for f in FORMATS if f != 'curves')}")
+                           f"{', '.join(f for f in FORMATS if f not in curves)}")
     if shapes_only and fmt != "gltf":
         raise JaxfaceError("shapes_only: only the gltf export of a solve has shapes to keep")
     from ...utils.outputs import same_file
