@@ -18,6 +18,9 @@
 4. **Speed**: a 3,600-frame take (9,409 vertices, 68 markers, 57 shapes): the solve into memory
    and into HDF5 against the ``rbf`` reconstruction of the same take, in the same run; compile
    apart (first call), then the median of 3.
+5. **Memory** (with ``speed``): the peak RSS of a 36,000-frame take (10 minutes at 60 fps) with
+   one marker missing in every frame, solved to HDF5 and reconstructed by ``rbf`` to HDF5,
+   each in a fresh process (the same model, rig and take).
 """
 
 from __future__ import annotations
@@ -242,7 +245,7 @@ def speed(model, out, quick):
     W = np.tile(Wp, (-(-3600 // len(Wp)), 1))[:3600]
     res = {}
     tmp = tempfile.mkdtemp()
-    for cond, dropf in (("no gaps", 0.0), ("1 % dropped", 0.01)):
+    for cond, dropf in (("no gaps", 0.0), ("1 % dropped", 0.01), ("2 % dropped", 0.02)):
         take = synthesize(model, rig, W, noise_mm=0.2, drop=dropf, seed=0).take
         rec = jaxface.Reconstructor(model.mesh, rig, method="rbf")
         runs = {"rbf reconstruct": lambda rec=rec, take=take: rec.reconstruct(take),
@@ -275,9 +278,68 @@ def speed(model, out, quick):
         for label, v in row.items():
             print(f"| {cond} | {label} | {v['first_s']:.2f} | {v['median_s']:.3f} | "
                   f"{v['vs_rbf']:.2f}x |")
+    print("\nsolve_to_h5 / rbf reconstruct_to_h5: " + ", ".join(
+        f"{cond} {row['solve: solve_to_h5']['vs_rbf']:.2f}x" for cond, row in res.items()))
+
+
+def _rss_probe(what: str, T: int) -> None:
+    """In a fresh process: the peak RSS (MB, VmHWM: ru_maxrss would carry the parent's peak
+    across the exec) of one run, printed as JSON."""
+
+    def hwm():
+        with open("/proc/self/status") as fh:
+            return next(int(x.split()[1]) for x in fh if x.startswith("VmHWM")) / 1024
+
+    model = load_blendshapes(ROOT.parent / "shared" / "data" / "ict" / "ict_face.npz"
+                             if not os.environ.get("JAXFACE_ICT") else os.environ["JAXFACE_ICT"])
+    rig = _rig("ict_landmarks68.json", model.mesh)
+    Wp, _ = preset_curves(model, "performance")
+    take = synthesize(model, rig, np.tile(Wp, (-(-T // len(Wp)), 1))[:T], noise_mm=0.2,
+                      seed=0).take
+    m = take.markers.copy()
+    miss = np.random.default_rng(0).integers(0, m.shape[1], T)
+    m[np.arange(1, T), miss[1:]] = np.nan  # one marker missing in every frame but the first
+    take = jaxface.Take(m, take.names, take.fps, take.units)
+    before = hwm()
+    out = os.path.join(tempfile.mkdtemp(), "o.h5")
+    t0 = time.perf_counter()
+    if what == "rbf":
+        jaxface.Reconstructor(model.mesh, rig, method="rbf").reconstruct_to_h5(take, out)
+    else:
+        Solver(model, rig).solve_to_h5(take, out)
+    wall = time.perf_counter() - t0
+    os.remove(out)
+    print(json.dumps({"peak_mb": hwm(),
+                      "before_mb": before, "wall_s": wall}))
+
+
+def memory(npz, out, T=36000):
+    import subprocess
+
+    res = {}
+    for what in ("rbf", "solve"):
+        p = subprocess.run([sys.executable, __file__, "--rss-probe", what, str(T)],
+                           capture_output=True, text=True, env={**os.environ,
+                                                                "JAXFACE_ICT": str(npz)})
+        if p.returncode:
+            raise RuntimeError(f"rss probe {what}: {p.stderr[-2000:]}")
+        res[what] = json.loads(p.stdout.strip().splitlines()[-1])
+    res["ratio"] = res["solve"]["peak_mb"] / res["rbf"]["peak_mb"]
+    out["memory"] = res
+    print(f"\n### Memory: {T:,} frames, one marker missing in every frame, to HDF5 (peak RSS "
+          "of a fresh process)\n")
+    print("| run | peak RSS (MB) | before the run (MB) | wall (s) |")
+    print("|---|---|---|---|")
+    for what in ("rbf", "solve"):
+        r = res[what]
+        print(f"| {what} | {r['peak_mb']:.0f} | {r['before_mb']:.0f} | {r['wall_s']:.1f} |")
+    print(f"\nsolve / rbf peak RSS: {res['ratio']:.2f}x")
 
 
 def main(argv=None):
+    if argv is None and len(sys.argv) == 4 and sys.argv[1] == "--rss-probe":
+        _rss_probe(sys.argv[2], int(sys.argv[3]))
+        return 0
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "data"))
@@ -302,6 +364,7 @@ def main(argv=None):
         real(model, shared, out, a.quick)
     if "speed" in parts:
         speed(model, out, a.quick)
+        memory(npz, out)
     os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
     with open(a.json, "w") as fh:
         json.dump(out, fh, indent=1)

@@ -47,17 +47,55 @@ def _smooth_filter(x, sfac):
     return jnp.stack([y[: N // 2], y[N // 2 :][::-1]], axis=1).reshape(x.shape)
 
 
+def gap_layout(present, n_rows: int, K: int, step: int = 64):
+    """The frames that miss a marker, split by how their data term is inverted in
+    :func:`solve_weights`: ``(dense_rows, low_rows, low_missing)``.
+
+    A frame missing n markers has the full data term less a rank-3n downdate. Where 6n < K
+    (``low``) its inverse is the full one corrected by Woodbury's identity: (K, 3n) numbers
+    per frame and a 3n x 3n solve instead of a K x K inverse. The others (``dense``) get their
+    own K x K inverse. ``present`` (T, M) bool; rows are padded to multiples of ``step`` with
+    ``n_rows`` (an index past the end), ``low_missing`` (rows, c) with M (no marker), c a
+    power of two."""
+    import numpy as np
+
+    present = np.asarray(present, bool)
+    M = present.shape[1]
+    miss = (~present).sum(axis=1)
+    gap = np.nonzero(miss > 0)[0]
+    low = gap[6 * miss[gap] < K]
+    dense = gap[6 * miss[gap] >= K]
+
+    def rows(idx):
+        out = np.full(max(step, -(-idx.size // step) * step) if idx.size else 1, n_rows,
+                      np.int32)
+        out[: idx.size] = idx
+        return out
+
+    c = 1
+    while low.size and c < int(miss[low].max()):
+        c *= 2
+    lm = np.full((rows(low).shape[0], c), M, np.int32)
+    for i, t in enumerate(low):
+        m = np.nonzero(~present[t])[0]
+        lm[i, : m.size] = m
+    return rows(dense), rows(low), lm
+
+
 @partial(jax.jit, static_argnames=("iterations", "smooth_on"))
-def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, tol, *,
-                  iterations: int, smooth_on: bool):
+def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, tol,
+                  low_rows=None, low_missing=None, *, iterations: int, smooth_on: bool):
     """Weights (T, K) for marker motion ``D`` (T, M, 3) with presence ``present`` (T, M).
 
     ``Bm`` (M, 3, K) the marker basis (same units as D); ``valid`` (T,) frames that count
     (padding: False); ``lo``/``hi`` (K,); ``smooth``: the temporal weight (per frame pair);
     ``sparsity``: the L1 weight; ``ridge``: relative; ``gap_rows`` (G,) int: the frames that
-    miss a marker (padded with T, an index past the end): the other valid frames share one data
-    term, applied as one GEMM. Iterates until the residual (the largest primal residual
-    |x - z| and step of z, in weight units) is at most ``tol``, or ``iterations`` times.
+    miss a marker (padded with T, an index past the end) and get their own inverse; the other
+    valid frames share one data term, applied as one GEMM. ``low_rows`` (L,) and
+    ``low_missing`` (L, c): frames that miss few markers (which, M: none) and whose inverse is
+    the shared one with a low-rank correction (:func:`gap_layout` makes all three). Iterates
+    until the residual (the largest primal residual |x - z| and step of z, in weight units) is
+    at most ``tol``, or ``iterations`` times.
     Returns (weights, residual, iterations run)."""
     dt = D.dtype
     T = present.shape[0]
@@ -70,12 +108,24 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     n_gap = jnp.sum(gap_rows < T).astype(dt)
     diag = ((nvalid - n_gap) * jnp.diagonal(G_full)
             + jnp.sum(jnp.diagonal(H_gap, axis1=1, axis2=2), axis=0)) / nvalid  # (K,)
+    if low_rows is not None:  # those frames lack their missing markers' curvature
+        pl = 1.0 - p.at[low_rows].get(mode="fill", fill_value=1.0)  # (L, M) missing
+        diag = diag - jnp.einsum("gm,mak->k", pl, Bm * Bm) / nvalid
     scale = jnp.maximum(jnp.mean(diag), jnp.asarray(1e-12, dt))
     floor = diag + 1e-3 * scale  # each shape's data curvature (with a floor for unseen ones)
     rho = RHO * floor  # per-shape penalty
     reg = jnp.diag(2.0 * ridge * floor + rho)
     M_full = jnp.linalg.inv(2.0 * G_full + reg)
     M_gap = jnp.linalg.inv(2.0 * H_gap + reg[None])
+    low = low_rows is not None
+    if low:  # (A - U U^T)^-1 = A^-1 + A^-1 U (I - U^T A^-1 U)^-1 U^T A^-1, U = sqrt2 S_miss B
+        Bz = jnp.concatenate([Bm, jnp.zeros((1,) + Bm.shape[1:], dt)])  # row M: no marker
+        Lr, c = low_missing.shape
+        Ut = jnp.sqrt(2.0).astype(dt) * Bz[low_missing].reshape(Lr, 3 * c, -1)  # (L, 3c, K)
+        Ut = jnp.where((low_rows < T)[:, None, None], Ut, 0.0)
+        Pt = Ut @ M_full  # (L, 3c, K): (A^-1 U)^T
+        cap = jnp.eye(3 * c, dtype=dt)[None] - jnp.einsum("gck,gdk->gcd", Ut, Pt)
+        Cinv = jnp.linalg.inv(cap)
     g2 = 2.0 * g
     n_copies = 2.0 if smooth_on else 1.0
     thr = sparsity * valid.astype(dt)[:, None] / (n_copies * rho[None, :])
@@ -87,6 +137,10 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
         rhs = g2 + rho[None] * (z - u1)
         x = rhs @ M_full  # symmetric
         xg = jnp.einsum("gkl,gl->gk", M_gap, rhs.at[gap_rows].get(mode="fill", fill_value=0))
+        if low:
+            y = x.at[low_rows].get(mode="fill", fill_value=0)  # (L, K) = rhs A^-1
+            b = jnp.einsum("gcd,gd->gc", Cinv, jnp.einsum("gck,gk->gc", Ut, y))
+            x = x.at[low_rows].set(y + jnp.einsum("gc,gck->gk", b, Pt), mode="drop")
         # padding frames have no data term (and no ridge): their step is the identity
         return jnp.where(valid[:, None], x.at[gap_rows].set(xg, mode="drop"), z - u1)
 

@@ -56,6 +56,7 @@ from .admm import (
     SPARSITY,
     TOL,
     TOLERANCE,
+    gap_layout,
     marker_rms,
     pad_frames,
     solve_weights,
@@ -201,7 +202,8 @@ class Solver:
         # the cross map and, with a residual, its interpolation operator
         self.rec = Reconstructor(model.mesh, rig, method=method, neutral_frame=neutral_frame,
                                  far_field_mm=far_field_mm if residual is not None else None,
-                                 cache_dir=cache_dir, native=False, **options)
+                                 cache_dir=cache_dir, native=options.pop("native", None),
+                                 **options)
         self.rig = self.rec.rig
         self.names = model.names
         self.ranges = shape_ranges(model, self.rig, ranges)
@@ -245,11 +247,18 @@ class Solver:
     def _motion(self, pt):
         """The take's control-point motion g(A_t) - g(A_0) (T, M, 3), mesh units, on the
         device; missing markers hold 0 (they are masked, never filled, in the solve)."""
-        from ..deform.engines.jit import marker_motion
+        from ..deform.engines.jit import take_motion
 
         dev = self.rec.dev
-        return marker_motion(pt.cm, dev.fill, jnp.asarray(pt.markers), jnp.asarray(pt.present),
-                             kernel=dev.cross_kernel, cross=dev.cross_map, masked=False)
+        T = pt.n_frames
+        Tp = pad_frames(T)  # compiled shapes: one per 256 frames
+        A = np.concatenate([pt.markers, np.repeat(pt.neutral[None], Tp - T, 0)]).astype(
+            np.float32)
+        pres = np.concatenate([pt.present, np.ones((Tp - T, pt.present.shape[1]), bool)])
+        D = take_motion(pt.cm, dev.fill, jnp.asarray(A), jnp.asarray(pres), np.int32(T),
+                        kernel=dev.cross_kernel, cross=dev.cross_map, masked=False,
+                        native=bool(self.rec.native))
+        return D[:T]
 
     def solve(self, take: Take | object) -> Solution:
         """Weights of every frame of a take (one jitted call)."""
@@ -268,14 +277,13 @@ class Solver:
             D = jnp.concatenate([D, jnp.zeros((Tp - T,) + D.shape[1:], D.dtype)])
             present = jnp.concatenate([present, jnp.zeros((Tp - T, present.shape[1]), bool)])
         valid = jnp.arange(Tp) < T
-        gaps = np.nonzero(~pt.present.all(axis=1))[0]
-        gap_rows = np.full(pad_frames(gaps.size, 64) if gaps.size else 1, Tp, np.int32)
-        gap_rows[: gaps.size] = gaps
+        gap_rows, low_rows, low_missing = gap_layout(pt.present, Tp, len(self.names))
         smooth = self.smooth * (pt.fps / 60.0) ** 2
         w, res, n_it = solve_weights(self._Bm_mm, D, present, valid, self._lo, self._hi,
                                      jnp.float32(smooth), jnp.float32(self.sparsity),
                                      jnp.float32(self.ridge), jnp.asarray(gap_rows),
-                                     jnp.float32(self.tol), iterations=self.iterations,
+                                     jnp.float32(self.tol), jnp.asarray(low_rows),
+                                     jnp.asarray(low_missing), iterations=self.iterations,
                                      smooth_on=smooth > 0)
         rms = np.asarray(marker_rms(self._Bm_mm, D, present, w))[:T]
         w = np.asarray(w)[:T]

@@ -14,6 +14,7 @@ from scipy.optimize import lsq_linear, minimize
 
 import jaxface
 from jaxface.errors import FileFormatError, JaxfaceError
+from jaxface.solve.admm import gap_layout
 from jaxface.solve.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
 from jaxface.solve.solver import Solver, parse_ranges, shape_ranges, solve_weights
 
@@ -77,21 +78,54 @@ def _problem(T=60, M=12, K=4, seed=1, drop=0.25):
     return Bm, D, present
 
 
-def _run(Bm, D, present, lo, hi, smooth, sparsity, ridge, iterations=3000):
+def _run(Bm, D, present, lo, hi, smooth, sparsity, ridge, iterations=3000, low=True):
+    """The jitted solve in float64; ``low``: frames missing few markers through the low-rank
+    correction (gap_layout), else every gap frame with its own inverse."""
     T = D.shape[0]
     Tp = -(-T // 16) * 16
     pad = Tp - T
-    gaps = np.nonzero(~present.all(axis=1))[0]
-    rows = np.full(max(gaps.size, 1), Tp, np.int32)
-    rows[: gaps.size] = gaps
+    if low:
+        rows, low_rows, low_missing = gap_layout(present, Tp, Bm.shape[2], step=8)
+        extra = (jnp.asarray(low_rows), jnp.asarray(low_missing))
+    else:
+        gaps = np.nonzero(~present.all(axis=1))[0]
+        rows = np.full(max(gaps.size, 1), Tp, np.int32)
+        rows[: gaps.size] = gaps
+        extra = ()
     f = jnp.float64
     w, res = solve_weights(
         jnp.asarray(Bm, f), jnp.asarray(np.concatenate([D, np.zeros((pad,) + D.shape[1:])]), f),
         jnp.asarray(np.concatenate([present, np.zeros((pad, present.shape[1]), bool)])),
         jnp.arange(Tp) < T, jnp.asarray(lo, f), jnp.asarray(hi, f), jnp.asarray(smooth, f),
-        jnp.asarray(sparsity, f), jnp.asarray(ridge, f), jnp.asarray(rows), f(1e-12),
+        jnp.asarray(sparsity, f), jnp.asarray(ridge, f), jnp.asarray(rows), f(1e-12), *extra,
         iterations=iterations, smooth_on=smooth > 0)[:2]
     return np.asarray(w)[:T], float(res)
+
+
+def test_gap_frames_low_rank_correction_is_exact():
+    """Frames that miss a few markers (a low-rank downdate of the shared data term, Woodbury)
+    and frames that miss many (their own inverse) give the per-frame bounded least squares,
+    and the same weights as every gap frame with its own inverse."""
+    Bm, D, present = _problem(T=50, M=30, K=24, drop=0.0)
+    rng = np.random.default_rng(3)
+    for t in range(0, 50, 2):  # one to three markers missing in every other frame
+        present[t, rng.choice(np.arange(5, 30), rng.integers(1, 4), replace=False)] = False
+    present[[7, 21], 5:22] = False  # two frames missing most markers
+    rows, low_rows, low_missing = gap_layout(present, 64, 24, step=8)
+    assert (low_rows < 64).sum() == 25 and (rows < 64).sum() == 2 and low_missing.shape[1] == 4
+    lo, hi = np.zeros(24), np.ones(24)
+    w, res = _run(Bm, D, present, lo, hi, 0.0, 0.0, 0.0)
+    w_dense, _ = _run(Bm, D, present, lo, hi, 0.0, 0.0, 0.0, low=False)
+    assert res < 1e-9
+    np.testing.assert_allclose(w, w_dense, atol=1e-7)
+    for t in (0, 2, 7, 21, 30):
+        m = present[t]
+        A = Bm[m].reshape(-1, 24)
+        ref = lsq_linear(A, D[t][m].reshape(-1), bounds=(lo, hi), tol=1e-12).x
+        np.testing.assert_allclose(w[t], ref, atol=1e-6)
+    ws, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4)
+    ws_dense, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4, low=False)
+    np.testing.assert_allclose(ws, ws_dense, atol=1e-6)
 
 
 def test_solver_matches_bounded_least_squares_per_frame():
@@ -160,6 +194,24 @@ def test_second_solve_does_not_recompile(model, rig, take):
     n = solve_weights._cache_size()
     s.solve(tk.frames(0, 140))  # another length padded to the same 256 frames
     assert solve_weights._cache_size() == n
+
+
+def test_native_blend_equals_the_xla_blend(model, rig, take):
+    """The dense frames through the native kernel (base + W r written in place, B w added by
+    BLAS) equal the XLA blocks, with gaps and without; a kept head motion uses XLA."""
+    from jaxface.deform import native
+
+    if not native.available():
+        pytest.skip(f"the native kernel is not available here: {native.status()}")
+    W, tk = take
+    m = tk.markers.copy()
+    m[5::7, 3] = np.nan  # gaps: the residual's fill runs too
+    gappy = jaxface.Take(m, tk.names, tk.fps, tk.units)
+    a, b = Solver(model, rig), Solver(model, rig, native=False)
+    for t in (tk, gappy):
+        assert a._engine.native(a.prepare(t)) and not b._engine.native(b.prepare(t))
+        sol = a.solve(t)
+        np.testing.assert_allclose(a.reconstruct(t, sol), b.reconstruct(t, sol), atol=2e-5)
 
 
 def test_bounds_from_model_rig_and_caller(model, rig, take):

@@ -6,6 +6,12 @@ jitted call (:func:`~jaxface.deform.engines.jit.blend_block`): ``base + B w`` an
 ``W r`` for the markers' residual ``r = d - S B w`` (a missing marker's filled from the present
 ones), the head motion re-applied when kept. The next block is dispatched before
 the current one is handed over, so XLA computes it while the caller writes.
+
+With the native kernel (:mod:`jaxface.deform.native`) and no head motion to re-apply, the
+residual of the whole take is computed first (small: T x M x 3); then each block is the native
+kernel's ``base + W r`` written straight into a host array, and ``B w`` added to it in place by
+one BLAS GEMM (no temporary, no interleave pass), the next block computed in a worker thread
+while the caller writes the current one.
 """
 
 from __future__ import annotations
@@ -13,8 +19,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .blocks import block_inputs, progress_bar
-from .jit import blend_block
+from .blocks import block_inputs, progress_bar, rotate_blocks
+from .jit import blend_block, blend_residual, motion_into_host
 
 
 class BlendEngine:
@@ -24,7 +30,8 @@ class BlendEngine:
         K, V = deltas.shape[0], deltas.shape[1]
         self.dev = dev
         self.residual = bool(residual)
-        self.Bflat = jnp.asarray(np.asarray(deltas).reshape(K, V * 3), jnp.float32)
+        self._B_host = np.ascontiguousarray(np.asarray(deltas, np.float32).reshape(K, V * 3))
+        self.Bflat = jnp.asarray(self._B_host)
         self.Bm = jnp.asarray(marker_basis, jnp.float32)  # (M, 3, K) mesh units
         # measured best on 2 cores at V = 9,409: 74-frame blocks (0.39 s for 3,600 frames
         # with the residual; 0.62 s with 148, 1.0 s with 594)
@@ -46,10 +53,67 @@ class BlendEngine:
                               residual=self.residual, head=pt.head is not None,
                               fill=not pres.all(), post=dev.post)
 
+    def native(self, pt) -> bool:
+        """Whether the blocks of ``pt`` go through the native kernel."""
+        dev = self.dev
+        return (self.residual and getattr(dev, "Wp", None) is not None and dev.post is None
+                and pt.head is None and dev.sharding is None)
+
+    def _run_host(self, dst, r, weights, s, base):
+        """Frames [s, s + len(dst)) into the host array ``dst``: base + W r, then + B w."""
+        from scipy.linalg.blas import sgemm
+
+        from .. import native as _native
+
+        dev = self.dev
+        n = dst.shape[0]
+        Tb = dev.block_frames if n <= dev.block_frames else dev.host_block_frames
+        rb = np.zeros((Tb,) + r.shape[1:], np.float32)
+        rb[:n] = r[s : s + n]
+        done = motion_into_host(_native.host_address(dst), dev.Wp, base, jnp.asarray(rb),
+                                np.int32(n), n_vertices=dev.n_vertices)
+        done.block_until_ready()  # dst must outlive the write
+        w = np.ascontiguousarray(weights[s : s + n], np.float32)
+        flat = dst.reshape(n, -1).T  # (3V, n), Fortran order: C = B^T w^T + C in place
+        out = sgemm(1.0, self._B_host.T, w.T, beta=1.0, c=flat, overwrite_c=1)
+        if not np.shares_memory(out, dst):  # pragma: no cover - a BLAS that copied
+            dst.reshape(n, -1)[:] = out.T
+
+    def _native_blocks(self, pt, D, weights, progress, motion_out):
+        from concurrent.futures import ThreadPoolExecutor
+
+        dev = self.dev
+        T = pt.n_frames
+        w = np.asarray(weights, np.float32)
+        r = np.asarray(blend_residual(self.Bm, dev.fill, jnp.asarray(D), jnp.asarray(pt.present),
+                                      jnp.asarray(w), fill=not pt.present.all()))
+        if motion_out is not None:
+            motion_out[:] = r
+        ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxface-blend")
+
+        def cleanup(bufs, handles):
+            for _, fut in handles:  # every dispatched write ends before its block is freed
+                try:
+                    fut.result()
+                except Exception:  # noqa: BLE001 - already failing; the first error wins
+                    pass
+            ex.shutdown(wait=True)
+
+        B = dev.block_frames
+        yield from rotate_blocks(
+            T, B, progress, None, max(dev.blocks_in_flight - 1, 1),
+            lambda: np.empty((B, dev.n_vertices, 3), np.float32),
+            dispatch=lambda blk, s, n: (blk, ex.submit(self._run_host, blk[:n], r, w, s,
+                                                           pt.base)),
+            settle=lambda h, n: (h[0], h[0][:n], h[1].result()), cleanup=cleanup)
+
     def blocks(self, pt, D, weights, progress=None, motion_out=None):
         """Yield (start, vertices (n, V, 3) float32 numpy) in frame order for the marker
         motion ``D`` (T, M, 3, mesh units); ``motion_out`` (T, M, 3) receives the residual the
-        interpolation spread."""
+        interpolation spread. A block's array is reused once the caller asks for the next."""
+        if self.native(pt) and pt.n_frames:
+            yield from self._native_blocks(pt, D, weights, progress, motion_out)
+            return
         D = np.asarray(D, np.float32)
         T = pt.n_frames
         B = min(self.block_frames, max(T, 1))

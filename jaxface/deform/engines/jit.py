@@ -264,3 +264,29 @@ def blend_block(WT, Bflat, base, Bm, fp, D, present, w, R=None, tr=None, sp_=Non
     if head:
         P = jnp.einsum("tvk,tjk->tvj", P, R) + tr[:, None, :]
     return P, r
+
+
+@partial(jax.jit, static_argnames=("fill",))
+def blend_residual(Bm, fp, D, present, w, *, fill: bool):
+    """The markers' residual ``r = D - S B w`` (S, M, 3) of the present markers, a missing
+    marker's filled from the present ones (what ``W`` spreads in :func:`blend_block`)."""
+    r = jnp.where(present[:, :, None], D - jnp.einsum("mak,tk->tma", Bm, w), 0.0)
+    return _fill_gaps(fp, r, present) if fill else r
+
+
+@partial(jax.jit, static_argnames=("n_vertices",))
+def motion_into_host(address, Wp, base, D, n, *, n_vertices: int):
+    """``base + W D_t`` for rows [0, n) of ``D`` straight into the host array ``address``
+    describes (the native kernel; no cross map, no head motion). Returns n once written."""
+    from .. import native as _native
+
+    return _native.deform_into_host(address, Wp, base, D, n, None, None,
+                                    n_vertices=n_vertices, head=False)
+
+
+@partial(jax.jit, static_argnames=("kernel", "cross", "masked", "native"))
+def take_motion(cm, fp, A, present, n, *, kernel: str, cross: bool, masked: bool,
+                native: bool = False):
+    """Control-point motion D (Tb, M, 3) for rows [0, n) of markers A (Tb, M, 3), gaps filled,
+    in blocks of MOTION_BLOCK frames (memory bounded by the block, not the take)."""
+    return _take_motion(cm, fp, A, present, n, kernel, cross, masked, native)
