@@ -2,7 +2,7 @@
 """Blendshape solves measured: weight recovery, leave-one-blendshape-out, real takes, speed.
 
     python benchmarks/solve.py [--shared ../shared/data] [--json benchmarks/results/solve.json]
-                               [--only recovery,lobo,real,speed] [--quick]
+                               [--only recovery,lobo,real,speed,residual] [--quick]
 
 1. **Weight recovery** on synthetic ICT takes (the mixed performance; noise 0.2 mm, head motion
    3 deg / 10 mm removed by ``--stabilize auto``, 30 % of the samples dropped): RMS weight error
@@ -21,6 +21,8 @@
 5. **Memory** (with ``speed``): the peak RSS of a 36,000-frame take (10 minutes at 60 fps) with
    one marker missing in every frame, solved to HDF5 and reconstructed by ``rbf`` to HDF5,
    each in a fresh process (the same model, rig and take).
+6. **The residual low-passed** (``residual``): ``residual_smooth_hz`` 3 and 6 Hz against the
+   default and the model alone, in span and leave-one-blendshape-out.
 """
 
 from __future__ import annotations
@@ -228,6 +230,64 @@ def loo_solve(model, rig, take, kw, truth_take):
                    fill(t.select(sub.marker_names))))
 
 
+SMOOTHED = {  # label -> Solver keywords, for the low-passed residual's measurement
+    "solve (default)": {},
+    "residual low-passed 3 Hz": {"residual_smooth_hz": 3.0},
+    "residual low-passed 6 Hz": {"residual_smooth_hz": 6.0},
+    "model alone": {"residual": None},
+}
+
+
+def residual_smoothing(model, out, quick):
+    """The low-passed residual against the default and the model alone: in span (a take made
+    from the model itself, noise 0.2 mm) over every frame, and leave-one-blendshape-out (noise
+    0.2 mm) at each expression's peak; covered-face mean / p95 mm."""
+    rig = _rig("ict_landmarks68.json", model.mesh)
+    cp = rig.resolve(model.mesh.faces).control_points(model.mesh.vertices)
+    Wp, _ = preset_curves(model, "performance")
+    st = synthesize(model, rig, Wp, noise_mm=0.2, seed=1)
+    truth = model.frames(Wp)
+    res = {"in span": {}, "lobo": {}}
+    for label, kw in SMOOTHED.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            P = Solver(model, rig, **kw).reconstruct(st.take)
+        e = evaluate_arrays(P, truth, model.mesh, cp, "cm", far_mm=30.0)["per_frame_mm"]
+        res["in span"][label] = {q: float(np.mean(e["covered"][q])) for q in ("mean", "p95")}
+    W, segs = preset_curves(model, "each")
+    if quick:
+        segs = segs[:3]
+    sl = synthesize(model, rig, W, noise_mm=0.2, seed=0, segments=segs)
+    for label in SMOOTHED:
+        res["lobo"][label] = {}
+    for s in segs:
+        sub = model.without(s["shapes"])
+        tr = model.frames(W[[s["peak"]]]).astype(np.float64)[0]
+        for label, kw in SMOOTHED.items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                P = Solver(sub, rig, **kw).reconstruct(sl.take)
+            res["lobo"][label][s["name"]] = _peak_stats(P[s["peak"]], tr, model.mesh, cp)
+        print(f"  residual smoothing lobo {s['name']}", file=sys.stderr)
+    out["residual_smoothing"] = res
+    print("\n### The residual low-passed: in span (the performance made from the model, noise "
+          "0.2 mm), covered mean / p95 mm over the frames\n")
+    print("| solve | in span |")
+    print("|---|---|")
+    for label, v in res["in span"].items():
+        print(f"| {label} | {v['mean']:.3f} / {v['p95']:.3f} |")
+    names = [s["name"] for s in segs]
+    print("\n### The residual low-passed, leave-one-blendshape-out (noise 0.2 mm): covered "
+          "mean / p95 mm at each expression's peak\n")
+    print("| solve | " + " | ".join(names) + " | mean |")
+    print("|---|" + "---|" * (len(names) + 1))
+    for label, per in res["lobo"].items():
+        cells = [f"{per[n]['covered']['mean']:.2f} / {per[n]['covered']['p95']:.2f}"
+                 for n in names]
+        avg = np.mean([per[n]["covered"]["mean"] for n in names])
+        print(f"| {label} | " + " | ".join(cells) + f" | {avg:.3f} |")
+
+
 def _median(fn, n=3):
     ts = []
     for _ in range(n):
@@ -344,7 +404,7 @@ def main(argv=None):
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--json", default="benchmarks/results/solve.json")
-    ap.add_argument("--only", default="recovery,lobo,real,speed")
+    ap.add_argument("--only", default="recovery,lobo,real,speed,residual")
     ap.add_argument("--quick", action="store_true", help="68 landmarks, JawMoCap, clean only")
     a = ap.parse_args(argv)
     shared = pathlib.Path(a.shared)
@@ -365,6 +425,8 @@ def main(argv=None):
     if "speed" in parts:
         speed(model, out, a.quick)
         memory(npz, out)
+    if "residual" in parts:
+        residual_smoothing(model, out, a.quick)
     os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
     with open(a.json, "w") as fh:
         json.dump(out, fh, indent=1)

@@ -145,10 +145,16 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_readme_blocks_run_as_written(checkout):
-    for section, lang, text in blocks():
+    """Every block without the shared data, its jaxface commands run by the command line's
+    main() in this process (what the installed command calls; one start-up for all), the other
+    lines in bash. The walkthrough's shell itself is checked apart: the activated venv has the
+    installed `jaxface` command."""
+    walk = blocks()[0][2].splitlines()
+    _run_bash("\n".join([walk[0], "jaxface --version"]), checkout, activated=False)
+    for _section, lang, text in blocks():
         if _needs_shared(text):
             continue
-        _run_block(lang, text, checkout, skip_lines=NEEDS_TOOLS, shell=section == "Walkthrough")
+        _run_block(lang, text, checkout, skip_lines=NEEDS_TOOLS, shell=False)
     for name in ("demo/surface.h5", "demo/peaks.png", "demo/surface.html", "demo/surface.pc2",
                  "demo/api.h5", "demo/take.mp4", "demo/surface.glb", "day/batch_summary.json"):
         assert (checkout / name).is_file(), name

@@ -30,7 +30,8 @@ does (the result's ``/solve`` holds the weights), with the curves beside each re
     blendshapes = "ict_face.npz"        # required: an .npz, a .glb/.gltf character, or "demo"
     full_mesh = false                   # an .npz without a mesh: its whole head
     residual = "surface"                # or any method, or "none": the model alone
-    smooth = 2.0                        # sparsity = 0.5, iterations = 1000, far_field_mm
+    smooth = 2.0                        # sparsity = 0.5, iterations = 1000, far_field_mm,
+                                        # residual_smooth_hz
     ranges = {jawOpen = [0, 1.5]}       # a shape's weight bounds
     curves = true                       # OUTDIR/<stem>.csv, columns named by names =
     names = "arkit"                     # "model" (default) or "arkit"

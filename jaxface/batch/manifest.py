@@ -19,7 +19,8 @@ TAKE_KEYS = {"neutral_frame", "stabilize", "keep_head_motion", "frames", "fill",
              "filter_hz", "spike_speed", "units", "fps", "stabilize_smooth_hz", "solve"}
 #: a solve's options (the manifest's ``[solve]`` table, or a take's ``solve = {...}``)
 SOLVE_KEYS = {"blendshapes", "full_mesh", "residual", "smooth", "sparsity", "ranges",
-              "iterations", "names", "curves", "livelink", "far_field_mm"}
+              "iterations", "names", "curves", "livelink", "far_field_mm",
+              "residual_smooth_hz"}
 
 
 @dataclass
@@ -194,6 +195,11 @@ def _solve_table(t, what: str, rel) -> dict:
     if t.get("names", "model") not in ("model", "arkit"):
         raise JaxfaceError(f"manifest: {what}: names: expected 'model' or 'arkit', got "
                            f"{t['names']!r}")
+    if "residual_smooth_hz" in t and not (isinstance(t["residual_smooth_hz"], (int, float))
+                                          and not isinstance(t["residual_smooth_hz"], bool)
+                                          and t["residual_smooth_hz"] > 0):
+        raise JaxfaceError(f"manifest: {what}: residual_smooth_hz: expected a cutoff in Hz > 0, "
+                           f"got {t['residual_smooth_hz']!r}")
     for k in ("smooth", "sparsity"):
         if k in t and not (isinstance(t[k], (int, float)) and not isinstance(t[k], bool)
                            and t[k] >= 0):

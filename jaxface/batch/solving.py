@@ -49,7 +49,8 @@ def solver_for(man, opts, neutral_frame: int):
             ranges={k: tuple(v) for k, v in opts.get("ranges", {}).items()},
             smooth=opts.get("smooth", SMOOTH), sparsity=opts.get("sparsity", SPARSITY),
             iterations=opts.get("iterations", ITERATIONS), neutral_frame=neutral_frame,
-            far_field_mm=None if far == "off" else far, cache_dir=man.cache_dir))
+            far_field_mm=None if far == "off" else far, cache_dir=man.cache_dir,
+            residual_smooth_hz=opts.get("residual_smooth_hz")))
     return (model, *_SOLVERS[key])
 
 

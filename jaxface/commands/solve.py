@@ -9,6 +9,7 @@ from ..registry import METHODS, take_extensions
 from ..utils.progress import cli_progress
 from ._args import (
     NONNEG_FLOAT,
+    POS_FLOAT,
     POS_INT,
     _far_arg,
     _neutral_args,
@@ -61,6 +62,10 @@ def add_parser(sub) -> None:
                    help="add this method's interpolation of what the model leaves at the "
                         "markers (default surface: the markers are met); none: the model alone "
                         "(neutral + B w)")
+    g.add_argument("--residual-smooth", type=POS_FLOAT, default=None, metavar="HZ",
+                   help="low-pass the residual in time at HZ before it is spread: with a "
+                        "model built for the actor, what is left at the markers is mostly "
+                        "their noise (default: off)")
     g.add_argument("--smooth", type=NONNEG_FLOAT, default=None,
                    help="temporal smoothness weight (mm^2 per (unit weight per frame)^2 at 60 "
                         "fps; default 2; 0: off)")
@@ -99,7 +104,8 @@ def run(a) -> int:
                     smooth=SMOOTH if a.smooth is None else a.smooth,
                     sparsity=SPARSITY if a.sparsity is None else a.sparsity,
                     iterations=a.solver_iterations or ITERATIONS, neutral_frame=nf,
-                    far_field_mm=a.far_field, cross_map=not a.no_cross_map)
+                    far_field_mm=a.far_field, cross_map=not a.no_cross_map,
+                    residual_smooth_hz=a.residual_smooth)
     t1 = time.perf_counter()
     sol = solver.solve_to_h5(take, a.output, progress=cli_progress(a), head=head, raw=raw,
                              extra_attrs={"build_seconds": t1 - t0,

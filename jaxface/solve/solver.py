@@ -165,6 +165,8 @@ class Solver:
     neutral_frame, far_field_mm, cache_dir, **options : the residual's reconstruction (and the
         cross map), as for :class:`jaxface.Reconstructor`.
     block_bytes : memory budget of one block of dense frames.
+    residual_smooth_hz : low-pass the residual in time at this cutoff (Hz) before it is
+        spread (:mod:`jaxface.solve.residual`); None (default): as measured.
     """
 
     def __init__(self, model: BlendshapeModel, rig: Rig, *, residual: str | None = "surface",
@@ -173,7 +175,8 @@ class Solver:
                  sparsity: float = SPARSITY, ridge: float = RIDGE, iterations: int = ITERATIONS,
                  tol: float = TOL,
                  neutral_frame: int = 0, far_field_mm="auto", cache_dir=None,
-                 block_bytes: int = 8 << 20, **options):
+                 block_bytes: int = 8 << 20, residual_smooth_hz: float | None = None,
+                 **options):
         from ..deform.reconstructor import Reconstructor
         from ..units import normalize_unit
 
@@ -196,8 +199,11 @@ class Solver:
             raise JaxfaceError(f"iterations: expected an int >= 1, got {iterations!r}")
         if block_bytes <= 0:
             raise JaxfaceError(f"block_bytes: expected a positive byte count, got {block_bytes}")
+        from .residual import check_hz
+
         self.model = model
         self.residual = residual
+        self.residual_smooth_hz = check_hz(residual_smooth_hz)
         method = residual if residual is not None else "rbf"
         # the cross map and, with a residual, its interpolation operator
         self.rec = Reconstructor(model.mesh, rig, method=method, neutral_frame=neutral_frame,
@@ -230,6 +236,7 @@ class Solver:
                        "smooth": self.smooth,
                        "sparsity": self.sparsity, "ridge": self.ridge,
                        "iterations": self.iterations, "tol": self.tol, "shapes": K,
+                       "residual_smooth_hz": self.residual_smooth_hz,
                        "reconstruction": dict(self.rec.params) if residual else None}
 
     @property
@@ -293,9 +300,15 @@ class Solver:
         if res > TOLERANCE:
             warnings.warn(f"solve: not converged after {int(n_it)} iterations (residual "
                           f"{res:.2g} > {TOLERANCE:g}); raise iterations", stacklevel=3)
+        judged = rms.astype(np.float64)
+        if self.residual is not None and self.residual_smooth_hz is not None:
+            from .residual import smoothed_rms
+
+            low = smoothed_rms(np.asarray(D)[:T], pt.present, self.Bm * self.mm, w, pt.fps,
+                               self.residual_smooth_hz)
+            judged = judged if low is None else low
         conf = (np.ones(T, np.float32) if self.gate_mm is None or self.residual is None else
-                (self.gate_mm ** 2 / (self.gate_mm ** 2 + rms.astype(np.float64) ** 2)
-                 ).astype(np.float32))
+                (self.gate_mm ** 2 / (self.gate_mm ** 2 + judged ** 2)).astype(np.float32))
         return Solution(w, self.names, self.ranges.copy(), rms, conf, res,
                         int(n_it), time.perf_counter() - t0, pt.fps, dict(self.params))
 
@@ -308,8 +321,18 @@ class Solver:
         sol = solution if solution is not None else self._solve(pt, D)
         self._check_solution(sol, pt.n_frames)
         out = np.empty((pt.n_frames, self.model.mesh.n_vertices, 3), np.float32)
-        self._engine.into(pt, D, self._dense_weights(sol), out, progress)
+        dense = self._dense_weights(sol)
+        self._engine.into(pt, self._spread(pt, D, dense), dense, out, progress)
         return out
+
+    def _spread(self, pt, D, dense):
+        """The marker motion the dense frames use: ``D``, or with ``residual_smooth_hz`` its
+        residual against the weights low-passed."""
+        if self.residual is None or self.residual_smooth_hz is None:
+            return D
+        from .residual import smooth_motion
+
+        return smooth_motion(D, pt.present, self.Bm, dense, pt.fps, self.residual_smooth_hz)
 
     @staticmethod
     def _dense_weights(sol: Solution) -> np.ndarray:
@@ -345,6 +368,7 @@ class Solver:
                  "solve/deltas": self.model.deltas.astype(np.float32)}
         dense = self._dense_weights(sol)
         extra["solve/dense_weights"] = dense
+        D = self._spread(pt, D, dense)
         extra["solve/confidence"] = sol.confidence.astype(np.float32)
         stream_to_h5(path, op, pt,
                      lambda motion: self._engine.blocks(pt, D, dense, progress, motion),

@@ -98,7 +98,7 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
         fh.write(bytes([b[0] ^ 0xFF]))
     with h5py.File(out / "t1.h5", "r") as f:  # still a readable file, with a changed vertex
         f["animation/vertices"][0]
-    s3 = run_batch(day / "m.toml", out, workers=1, progress=False)
+    s3 = run_batch(day / "m.toml", out, workers=1, progress=False, report=False)
     assert {r["take"]: r["status"] for r in s3["takes"]} == {"t0": "done", "t1": "done",
                                                            "t2": "done"}
     assert not stale.exists() and live.exists()
@@ -108,7 +108,7 @@ def test_batch_runs_resumes_and_reports_failures(day, tmp_path, demo):
     t = demo.take.frames(0, 20)
     save_take(day / "takes" / "t9.trc", t.select(t.names[:-3]))
     try:
-        s4 = run_batch(day / "m.toml", out, workers=1, progress=False)
+        s4 = run_batch(day / "m.toml", out, workers=1, progress=False, report=False)
     finally:
         os.remove(day / "takes" / "t9.trc")
     bad = [r for r in s4["takes"] if r["status"] == "failed"]

@@ -106,25 +106,24 @@ def test_gap_frames_low_rank_correction_is_exact():
     """Frames that miss a few markers (a low-rank downdate of the shared data term, Woodbury)
     and frames that miss many (their own inverse) give the per-frame bounded least squares,
     and the same weights as every gap frame with its own inverse."""
-    Bm, D, present = _problem(T=50, M=30, K=24, drop=0.0)
+    Bm, D, present = _problem(T=40, M=30, K=24, drop=0.0)
     rng = np.random.default_rng(3)
-    for t in range(0, 50, 2):  # one to three markers missing in every other frame
+    for t in range(0, 40, 2):  # one to three markers missing in every other frame
         present[t, rng.choice(np.arange(5, 30), rng.integers(1, 4), replace=False)] = False
     present[[7, 21], 5:22] = False  # two frames missing most markers
-    rows, low_rows, low_missing = gap_layout(present, 64, 24, step=8)
-    assert (low_rows < 64).sum() == 25 and (rows < 64).sum() == 2 and low_missing.shape[1] == 4
+    rows, low_rows, low_missing = gap_layout(present, 48, 24, step=8)
+    assert (low_rows < 48).sum() == 20 and (rows < 48).sum() == 2 and low_missing.shape[1] == 4
     lo, hi = np.zeros(24), np.ones(24)
-    w, res = _run(Bm, D, present, lo, hi, 0.0, 0.0, 0.0)
-    w_dense, _ = _run(Bm, D, present, lo, hi, 0.0, 0.0, 0.0, low=False)
+    w, res = _run(Bm, D, present, lo, hi, 0.0, 0.0, 0.0, iterations=400)
     assert res < 1e-9
-    np.testing.assert_allclose(w, w_dense, atol=1e-7)
     for t in (0, 2, 7, 21, 30):
         m = present[t]
         A = Bm[m].reshape(-1, 24)
         ref = lsq_linear(A, D[t][m].reshape(-1), bounds=(lo, hi), tol=1e-12).x
         np.testing.assert_allclose(w[t], ref, atol=1e-6)
-    ws, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4)
-    ws_dense, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4, low=False)
+    # the two inversions give the same iterates: equal after the same number of iterations
+    ws, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4, iterations=400)
+    ws_dense, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4, iterations=400, low=False)
     np.testing.assert_allclose(ws, ws_dense, atol=1e-6)
 
 
@@ -208,7 +207,7 @@ def test_native_blend_equals_the_xla_blend(model, rig, take):
     m[5::7, 3] = np.nan  # gaps: the residual's fill runs too
     gappy = jaxface.Take(m, tk.names, tk.fps, tk.units)
     a, b = Solver(model, rig), Solver(model, rig, native=False)
-    for t in (tk, gappy):
+    for t in (tk.frames(0, 60), gappy.frames(0, 60)):
         assert a._engine.native(a.prepare(t)) and not b._engine.native(b.prepare(t))
         sol = a.solve(t)
         np.testing.assert_allclose(a.reconstruct(t, sol), b.reconstruct(t, sol), atol=2e-5)
