@@ -119,8 +119,11 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
     try:
         checksum = input_checksum(man, job)
         if is_done(out, checksum):
+            from .solving import curves_beside, solve_options
+
             r = {"take": job.name, "status": "skipped", "output": out,
-                 **_earlier(out), "seconds": time.perf_counter() - t0}
+                 **_earlier(out), **curves_beside(out, solve_options(man, job)),
+                 "seconds": time.perf_counter() - t0}
             html_path = os.path.join(outdir, f"{job.name}.html")
             if man.report and not os.path.exists(html_path):
                 r.update(_report(out, html_path, job.name))

@@ -77,3 +77,27 @@ def solve_job(solver, take, out: str, head, raw, attrs: dict, opts: dict, fps: f
                               head=result_head_angles(out))
         r["livelink"] = info["path"]
     return r
+
+
+def curves_beside(out: str, opts: dict | None) -> dict:
+    """For a solve skipped as complete: the curves it asks for, written again from the result
+    where they are missing (deleted since); returns the paths, as the summary records them."""
+    if not opts or not (opts.get("curves") or opts.get("livelink")):
+        return {}
+    stem = os.path.splitext(out)[0]
+    want = {"curves": stem + ".csv" if opts.get("curves") else None,
+            "livelink": stem + "_livelink.csv" if opts.get("livelink") else None}
+    if all(p is None or os.path.exists(p) for p in want.values()):
+        return {k: p for k, p in want.items() if p}
+    from ..solve.retarget import read_solve
+
+    w, names, fps = read_solve(out)
+    if want["curves"] and not os.path.exists(want["curves"]):
+        from ..io.curves import write_curves
+
+        write_curves(want["curves"], w, names, fps, opts.get("names", "model"))
+    if want["livelink"] and not os.path.exists(want["livelink"]):
+        from ..io.livelink import result_head_angles, write_livelink
+
+        write_livelink(want["livelink"], w, names, fps, head=result_head_angles(out))
+    return {k: p for k, p in want.items() if p}

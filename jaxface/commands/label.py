@@ -42,7 +42,7 @@ def run(a) -> int:
     from ..utils.outputs import atomic_output
 
     raw = read_take_args(a.input, a)
-    template = load_take(a.template)
+    template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,
                            keep_uncertain=a.keep_uncertain)
     save_take(a.output, take)

@@ -18,15 +18,16 @@ def _fn(ext: str, which: int):
                                              name)
 
 
-def load_take(path: str | os.PathLike, **kwargs) -> Take:
-    """Read a take, choosing the reader by extension (see :data:`FORMATS`)."""
+def load_take(path: str | os.PathLike, what: str = "take", **kwargs) -> Take:
+    """Read a take, choosing the reader by extension (see :data:`FORMATS`); ``what`` names
+    the argument in messages (``"--template"``)."""
     from ..utils.files import check_input
 
     path = os.fspath(path)
-    check_input(path, "take", max_bytes=1 << 62)  # exists, a regular file; sizes by reader
+    check_input(path, what, max_bytes=1 << 62)  # exists, a regular file; sizes by reader
     ext = os.path.splitext(path)[1].lower()
     if ext not in FORMATS:
-        raise JaxfaceError(f"take: unsupported extension {ext!r}; expected "
+        raise JaxfaceError(f"{what}: unsupported extension {ext!r}; expected "
                            f"{take_extensions()}")
     if FORMATS[ext][0] == "h5":
         kwargs = {}  # the file says its units and rate

@@ -110,9 +110,12 @@ def test_batch_solves_resume_and_match_the_command(day, tmp_path, capsys):
     assert ll.format == "livelink" and np.abs(ll.head).max() > np.radians(1)
     assert jaxface.load_curves(out / "t1.csv").names[0] == "eyeBlinkLeft"
     assert not (out / "t1_livelink.csv").exists() and not (out / "t2.csv").exists()
-    # a second run skips everything; a changed [solve] table redoes the solves
+    # a second run skips everything (curves deleted since are written again from the
+    # results); a changed [solve] table redoes the solves
+    before = (out / "t0_livelink.csv").read_text()
+    (out / "t0_livelink.csv").unlink()
     s2 = run_batch(day / "m.toml", out, workers=1, progress=False)
-    assert s2["skipped"] == 3
+    assert s2["skipped"] == 3 and (out / "t0_livelink.csv").read_text() == before
     m2 = day / "m2.toml"
     m2.write_text(SOLVE_TOML.replace("names = \"arkit\"", "names = \"arkit\"\nsparsity = 1.0"))
     s3 = run_batch(m2, out, workers=1, progress=False)

@@ -101,6 +101,10 @@ def test_label_command(take, tmp_path, capsys):
     doc = json.loads((tmp_path / "l.json").read_text())
     assert len(doc["frames"]["labelled"]) == 120 and doc["markers"] == list(take.names)
     assert doc["totals"]["labelled"] == int((~np.isnan(lab.markers[..., 0])).sum())
+    # a missing template is named as the flag
+    assert main(["label", str(tmp_path / "raw.c3d"), "--template", str(tmp_path / "no.trc"),
+                 "-o", str(tmp_path / "x.trc")]) == 2
+    assert "--template: file not found" in capsys.readouterr().err
 
 
 def test_unlabelled_c3d_and_motive_columns_load(take, tmp_path):
