@@ -107,13 +107,32 @@ def _system(mean, U, s2, n2, X, obs, trust):
     return A, (Xc @ U) / n2
 
 
+def _pattern_inverses(U, s2, n2, obs, trust, chunk: int = 4096):
+    """The posterior precision's inverse once per distinct pattern of ``obs`` (T, D): rows
+    that see the same coordinates share it. Returns (inverses (P, K, K), row -> pattern)."""
+    D, K = U.shape
+    uniq, inv = np.unique(np.packbits(obs, axis=1), axis=0, return_inverse=True)
+    obs_u = np.unpackbits(uniq, axis=1, count=D).astype(bool)
+    w_u = obs_u.astype(np.float64) if trust is None else obs_u * trust[None]
+    Ainv = np.empty((len(uniq), K, K))
+    UU = (U[:, :, None] * U[:, None, :]).reshape(D, K * K)
+    for a in range(0, len(uniq), chunk):
+        A = (w_u[a:a + chunk] @ UU).reshape(-1, K, K) / n2
+        A[:, np.arange(K), np.arange(K)] += 1.0 / s2
+        Ainv[a:a + chunk] = np.linalg.inv(A)
+    return Ainv, np.asarray(inv).reshape(-1)
+
+
 def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
     """PPCA conditional mean of rows X (T, D) given the coordinates ``obs`` (T, D), and the
     posterior variance of each coordinate (with the noise) when ``variance``."""
     n2 = max(float(n2), 1e-12)
+    if not variance:  # the precision once per pattern of coordinates seen
+        Ainv, inv = _pattern_inverses(U, s2, n2, obs, trust)
+        Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
+        c = np.einsum("nkl,nl->nk", Ainv[inv], (Xc @ U) / n2)
+        return c @ U.T + mean, None
     A, b = _system(mean, U, s2, n2, X, obs, trust)
-    if not variance:
-        return np.linalg.solve(A, b[..., None])[..., 0] @ U.T + mean, None
     L = np.linalg.cholesky(A)
     c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
     V = U[None] @ np.swapaxes(np.linalg.inv(L), 1, 2)  # (T, D, K): U L^-T
@@ -122,20 +141,24 @@ def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
 
 def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
     """The conditional mean (n, 3) of marker ``m`` in rows X (n, D) given ``obs``, and its
-    posterior standard deviation (n,), in blocks of ``chunk`` rows."""
+    posterior standard deviation (n,).
+
+    Rows that see the same coordinates share one posterior precision ``A``: it is built and
+    inverted once per distinct pattern (a gap's frames mostly share one), and each row's mean
+    is its pattern's inverse times its own right-hand side, in blocks of ``chunk`` rows."""
     U, mean = model.basis, model.mean
     n2 = max(float(model.noise) ** 2, 1e-12)
-    K = U.shape[1]
+    D, K = U.shape
     Um = U[3 * m:3 * m + 3]  # (3, K)
+    Ainv, inv = _pattern_inverses(U, model.scale**2, n2, obs, trust, chunk)
+    var = np.einsum("ak,pkl,al->p", Um, Ainv, Um)  # trace(U_m A^-1 U_m^T) per pattern
+    Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
+    b = (Xc @ U) / n2  # (n, K)
     P = np.empty((len(X), 3))
-    S = np.empty(len(X))
     for a in range(0, len(X), chunk):
-        A, b = _system(mean, U, model.scale**2, n2, X[a:a + chunk], obs[a:a + chunk], trust)
-        L = np.linalg.cholesky(A)
-        c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
+        c = np.einsum("nkl,nl->nk", Ainv[inv[a:a + chunk]], b[a:a + chunk])
         P[a:a + chunk] = c @ Um.T + mean[3 * m:3 * m + 3]
-        Z = np.linalg.solve(L, np.broadcast_to(Um.T, (len(L), K, 3)))  # L^-1 U_m^T
-        S[a:a + chunk] = np.sqrt(np.sum(Z * Z, axis=(1, 2)) + 3 * n2)
+    S = np.sqrt(np.maximum(var[inv], 0.0) + 3 * n2)
     return P, S
 
 

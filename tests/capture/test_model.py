@@ -39,6 +39,37 @@ def test_model_recovers_a_low_rank_take_exactly():
     assert np.isfinite(err[filled]).all() and np.isnan(err[~filled]).all()
 
 
+def test_shared_patterns_give_each_frames_own_posterior():
+    """Frames that see the same coordinates share one inverted precision: the conditional
+    mean and the marker's posterior spread equal each frame's own PPCA posterior, solved
+    directly, with and without the locality trust."""
+    from jaxface.capture.model import MarkerModel, _conditional, _marker_conditional
+
+    rng = np.random.default_rng(0)
+    D, K, n, m = 30, 6, 300, 4
+    U = np.linalg.qr(rng.normal(size=(D, K)))[0]
+    model = MarkerModel(tuple(f"m{i}" for i in range(D // 3)), rng.normal(size=D), U,
+                        np.linspace(1, 3, K), 0.3, "mm", n)
+    X = rng.normal(size=(n, D))
+    obs = rng.uniform(size=(n, D)) > 0.2
+    obs[::3] = obs[0]  # a third of the frames share one pattern
+    obs[:, 3 * m:3 * m + 3] = False
+    for trust in (None, rng.uniform(0.1, 1.0, D)):
+        w = obs * (1.0 if trust is None else trust[None])
+        ref_mean, ref_sd = [], []
+        for t in range(n):
+            A = U.T @ (w[t][:, None] * U) / 0.09 + np.diag(1 / model.scale**2)
+            c = np.linalg.solve(A, U.T @ (w[t] * np.where(obs[t], X[t] - model.mean, 0)) / 0.09)
+            ref_mean.append(c @ U.T + model.mean)
+            Um = U[3 * m:3 * m + 3]
+            ref_sd.append(np.sqrt(np.trace(Um @ np.linalg.solve(A, Um.T)) + 3 * 0.09))
+        P, S = _marker_conditional(model, X, obs, m, trust, chunk=64)
+        np.testing.assert_allclose(P, np.array(ref_mean)[:, 3 * m:3 * m + 3], atol=1e-10)
+        np.testing.assert_allclose(S, ref_sd, atol=1e-10)
+        got, _ = _conditional(model.mean, U, model.scale**2, 0.09, X, obs, False, trust)
+        np.testing.assert_allclose(got, ref_mean, atol=1e-10)
+
+
 def test_model_fill_meets_the_marker_at_the_gap_edges_and_beats_cubic_on_long_gaps():
     full = _low_rank_take(noise=0.05, K=5, seed=1)
     spans = [(m, 60 + 35 * m, 180 + 35 * m) for m in range(0, 12, 2)]  # 2 s gaps
