@@ -135,7 +135,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         from ..capture.preprocess import preprocess
         from ..face.checks import quick_checks
         from ..io.takes import read_take
-        from .solving import solve_job, solve_options, solver_for
+        from .solving import model_and_rig, solve_job, solve_options, solver_for
 
         # a killed run's temporary file (allocated at full size) is swept by the writer
         o = dict(job.options)
@@ -144,7 +144,7 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         take, _ = read_take(job.path, units=o.get("units"), fps=o.get("fps"))
         nf = o.get("neutral_frame", 0)
         if sopts is not None:  # a solve: the model's mesh (or the manifest's)
-            model, rig, _ = solver_for(man, sopts, 0)
+            model, rig = model_and_rig(man, sopts)
             st = {"mesh": model.mesh, "rig": rig}
         else:
             st = _reconstructor(man)

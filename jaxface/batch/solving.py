@@ -33,15 +33,24 @@ def _model(man, opts):
     return _MODELS[key]
 
 
-def solver_for(man, opts, neutral_frame: int):
-    """The (model, rig, solver) of these options and neutral frame, built once."""
+def model_and_rig(man, opts):
+    """The model of these options and the manifest's rig on its mesh (loaded once)."""
     from ..face.rig import load_rig
-    from ..solve.solver import ITERATIONS, SMOOTH, SPARSITY, Solver
 
     model = _model(man, opts)
+    key = ("rig", id(model))
+    if key not in _SOLVERS:
+        _SOLVERS[key] = load_rig(man.rig, model.mesh)
+    return model, _SOLVERS[key]
+
+
+def solver_for(man, opts, neutral_frame: int):
+    """The (model, rig, solver) of these options and neutral frame, built once."""
+    from ..solve.solver import ITERATIONS, SMOOTH, SPARSITY, Solver
+
+    model, rig = model_and_rig(man, opts)
     key = (json.dumps(opts, sort_keys=True), neutral_frame)
     if key not in _SOLVERS:
-        rig = load_rig(man.rig, model.mesh)
         residual = opts.get("residual", "surface")
         far = opts.get("far_field_mm", "auto")
         _SOLVERS[key] = (rig, Solver(
