@@ -135,6 +135,24 @@ class BlendEngine:
                 bar.close()
 
     def into(self, pt, D, weights, out, progress=None):
+        if self.native(pt) and out.flags.c_contiguous and out.flags.writeable:
+            # the native kernel and the GEMM write straight into the caller's array
+            dev, T = self.dev, pt.n_frames
+            w = np.asarray(weights, np.float32)
+            r = np.asarray(blend_residual(self.Bm, dev.fill, jnp.asarray(D),
+                                          jnp.asarray(pt.present), jnp.asarray(w),
+                                          fill=not pt.present.all()))
+            bar = progress_bar(progress, T, "solve")
+            try:
+                for s in range(0, T, dev.host_block_frames):
+                    n = min(dev.host_block_frames, T - s)
+                    self._run_host(out[s : s + n], r, w, s, pt.base)
+                    if bar is not None:
+                        bar.update(n)
+            finally:
+                if bar is not None:
+                    bar.close()
+            return out
         for s, block in self.blocks(pt, D, weights, progress):
             out[s : s + block.shape[0]] = block
         return out
