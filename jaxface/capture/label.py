@@ -52,8 +52,12 @@ REFLECTION_MM = 6.5
 #: how much of a marker's new offset from the model a frame takes (the rest: the previous
 #: frames', so the prediction carries less of one sample's noise)
 SMOOTH = 0.5
-#: the gate of a frame registered on its own (``independent``)
-GATE_SINGLE_MM = 5.0
+#: a frame registered on its own (``independent``): rounds of assignment and fit within a
+#: wide gate, so that the model's shape follows an expression the template is far from, then
+#: the final assignment within a tight one (few more wrong labels)
+GATE_SINGLE_MM = 12.0
+SINGLE_ROUNDS = 3
+GATE_SINGLE_FINAL_MM = 5.0
 #: the neighbours that carry a marker back from a gap
 NEIGHBOURS = 4
 #: the fit's noise floor (mm per coordinate): a capture's own noise
@@ -282,6 +286,20 @@ def _track(pts, tpl, mm, independent, max_turn_deg):
         first = idx
         idx, d, second = _assign(guess, Y, gate)
         if first is None or not np.array_equal(first, idx):  # else the fit stands
+            nf = _fit(tpl, Y, idx, noise, off=off)
+            if nf is not None:
+                fit = nf
+        for r in range(SINGLE_ROUNDS + 1 if independent else 0):  # refit on what it sees
+            guess = fit.place(off)
+            last_round = r == SINGLE_ROUNDS
+            g = GATE_SINGLE_FINAL_MM if last_round else GATE_SINGLE_MM
+            gate = np.maximum(g * mm, 2.0 * fit.sd)
+            prev = idx
+            idx, d, second = _assign(guess, Y, gate)
+            if last_round:
+                break
+            if np.array_equal(prev, idx):
+                continue
             nf = _fit(tpl, Y, idx, noise, off=off)
             if nf is not None:
                 fit = nf

@@ -67,14 +67,15 @@ def test_ghosts_gaps_and_head_motion(take, template):
 
 
 def test_single_frames_far_apart(take, template):
-    """Frames registered on their own, each turned up to 30 deg and moved up to 50 mm
-    (measured 0.95 accuracy, 0.1 % wrong labels)."""
+    """Frames registered on their own, each turned up to 30 deg and moved up to 50 mm, then
+    refitted on what they see (measured 0.969 accuracy and no wrong label; 0.952 and 0.07 %
+    without the refit rounds)."""
     frames = take.frames(0, None, 8)
     raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
                          run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
     _, rep = label_take(raw, template, independent=True)
     s = label_scores(rep["source"], truth, raw.fps)
-    assert s["accuracy"] > 0.92 and s["wrong_fraction"] < 0.01, s
+    assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.005, s
     assert rep["totals"]["registered"] == frames.n_frames
 
 
