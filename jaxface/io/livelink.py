@@ -185,13 +185,20 @@ def is_livelink(path) -> bool:
     return [c.strip().lower() for c in first.split(",")[:2]] == ["timecode", "blendshapecount"]
 
 
-def _timecode_rate(codes: list[str]) -> float:
-    """The smallest usual timecode rate above every frame field of ``codes``."""
-    top = max(int(_TC.match(c).group(4)) for c in codes)
-    for r in TIMECODE_RATES:
-        if top < r:
-            return r
-    return float(top + 1)
+def _timecode_rate(codes: list[str]) -> tuple[float, str | None]:
+    """The timecode's rate, from the frame fields of ``codes``: where the seconds roll over,
+    the last frame field before it is the rate less one (the smallest usual rate at least
+    that). A file shorter than a second does not say: the app's 60 fps is assumed (or the
+    smallest usual rate above every frame field), with a note."""
+    parts = [tuple(int(g) for g in _TC.match(c).groups()[:4]) for c in codes]
+    before = [parts[i - 1][3] for i in range(1, len(parts)) if parts[i][:3] != parts[i - 1][:3]]
+    top = max(before) if before else max(p[3] for p in parts)
+    usual = [r for r in TIMECODE_RATES if r > top]
+    if before:
+        return (usual[0] if usual else float(top + 1)), None
+    rate = 60.0 if top < 60 else (usual[0] if usual else float(top + 1))
+    return rate, (f"the timecode's rate is assumed {rate:g} fps (no second boundary in the "
+                  "file; pass timecode_rate)")
 
 
 def read_livelink(path, fps: float | None = None, timecode_rate: float | None = None,
@@ -199,8 +206,9 @@ def read_livelink(path, fps: float | None = None, timecode_rate: float | None = 
     """Read a Live Link Face CSV (and its variants: see the module's notes).
 
     ``fps``: the data's frame rate where the file cannot tell it (integer frames; default
-    60, the app's). ``timecode_rate``: the timecode's rate (default: the smallest usual rate
-    above every frame field). ``head_units``: the unit of the file's angles (``rad`` or
+    60, the app's). ``timecode_rate``: the timecode's rate (default: from the frame field
+    before the seconds roll over, the smallest usual rate at least that; a file shorter than a
+    second is taken at 60). ``head_units``: the unit of the file's angles (``rad`` or
     ``deg``); they are returned in radians."""
     p = os.fspath(path)
     try:
@@ -248,7 +256,12 @@ def read_livelink(path, fps: float | None = None, timecode_rate: float | None = 
         fps = float(fps or 60.0)
         times, start = (fr - fr[0]) / fps, 0.0
     elif all(_TC.match(c) for c in codes):
-        rate = float(timecode_rate or _timecode_rate(codes))
+        if timecode_rate:
+            rate = float(timecode_rate)
+        else:
+            rate, note = _timecode_rate(codes)
+            if note:
+                notes.append(note)
         secs = np.array([parse_timecode(c, rate) for c in codes])
         secs = np.where(secs < secs[0] - 12 * 3600, secs + 86400, secs)  # past midnight
         start, times = float(secs[0]), secs - secs[0]

@@ -215,3 +215,39 @@ def test_solve_writes_livelink_with_the_head_angles(model, rig, tmp_path, capsys
     assert main(["retarget", str(tmp_path / "ll.csv"), "--blendshapes", "demo", "-o",
                  str(tmp_path / "r.h5")]) == 0
     assert "matched by name" in capsys.readouterr().out
+
+
+def test_the_timecode_rate_from_the_second_boundary(tmp_path):
+    """The frame field before the seconds roll over gives the timecode's rate; a file shorter
+    than a second is taken at the app's 60 fps, with a note."""
+    vals = np.zeros(52)
+    for rate, T in ((24, 40), (25, 40), (30, 45), (60, 90)):
+        codes = [format_timecode(3600 + 0.3 + t / rate, rate) for t in range(T)]
+        _write_rows(tmp_path / "r.csv", ["Timecode", "BlendShapeCount", *LIVELINK_52],
+                    [[c, 52, *vals] for c in codes])
+        c = read_livelink(tmp_path / "r.csv")
+        assert c.timecode_rate == rate and c.fps == rate and not c.notes, (rate, c.notes)
+    w, names = _arkit_weights(30)
+    write_livelink(tmp_path / "short.csv", w, names, 60.0)  # half a second: frames 0-29
+    c = read_livelink(tmp_path / "short.csv")
+    assert c.fps == 60.0 and "assumed 60 fps" in c.notes[0]
+    assert read_livelink(tmp_path / "short.csv", timecode_rate=30).fps == 30.0
+
+
+def test_info_describes_curves_and_take_readers_refuse_them(tmp_path, capsys):
+    from jaxface.cli import main
+    from jaxface.io.curves import write_curves
+
+    w, names = _arkit_weights(120)
+    head = np.tile([0.1, -0.05, 0.02], (120, 1))
+    write_livelink(tmp_path / "ll.csv", w, names, 60.0, head=head)
+    write_curves(tmp_path / "c.csv", w[:, :3], names[:3], 60.0)
+    assert main(["info", str(tmp_path / "ll.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "Live Link Face curves, 120 frames x 52 shapes, 60 fps" in out
+    assert "yaw/pitch/roll up to 5.7/2.9/1.1 deg" in out
+    assert main(["info", str(tmp_path / "c.csv")]) == 0
+    assert "weight curves, 120 frames x 3 shapes, 60 fps" in capsys.readouterr().out
+    assert main(["convert", str(tmp_path / "ll.csv"), str(tmp_path / "x.trc")]) == 2
+    err = capsys.readouterr().err
+    assert "Live Link Face weight curves, not a take of marker positions" in err
