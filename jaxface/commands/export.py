@@ -46,9 +46,15 @@ def run(a) -> int:
             return 0
         from ..io.livelink import result_head_angles
 
-        head = None if a.result.lower().endswith(".csv") else result_head_angles(a.result)
-        write_curves(a.output, *read_solve(a.result), "livelink", head=head,
-                     head_units=a.head_units)
+        if a.result.lower().endswith(".csv"):  # curves: a Live Link file's head comes along
+            from ..io.curves import load_curves
+
+            c = load_curves(a.result)
+            w, names, fps, head = c.weights, c.names, c.fps, c.head
+        else:
+            w, names, fps = read_solve(a.result)  # checks the file first
+            head = result_head_angles(a.result)
+        write_curves(a.output, w, names, fps, "livelink", head=head, head_units=a.head_units)
         return 0
     info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
                   shapes_only=a.shapes_only)

@@ -251,3 +251,13 @@ def test_info_describes_curves_and_take_readers_refuse_them(tmp_path, capsys):
     assert main(["convert", str(tmp_path / "ll.csv"), str(tmp_path / "x.trc")]) == 2
     err = capsys.readouterr().err
     assert "Live Link Face weight curves, not a take of marker positions" in err
+    # export: a Live Link file's head angles come along; a missing result is one clear line
+    assert main(["export", str(tmp_path / "ll.csv"), "--format", "livelink", "-o",
+                 str(tmp_path / "again.csv")]) == 0
+    assert "head angles in radians" in capsys.readouterr().out
+    np.testing.assert_allclose(read_livelink(tmp_path / "again.csv").head, head, atol=1e-6)
+    assert main(["export", str(tmp_path / "none.h5"), "--format", "livelink", "-o",
+                 str(tmp_path / "n.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "file not found" in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "n.csv").exists()
