@@ -195,15 +195,13 @@ def _solve_table(t, what: str, rel) -> dict:
     if t.get("names", "model") not in ("model", "arkit"):
         raise JaxfaceError(f"manifest: {what}: names: expected 'model' or 'arkit', got "
                            f"{t['names']!r}")
-    if "residual_smooth_hz" in t and not (isinstance(t["residual_smooth_hz"], (int, float))
-                                          and not isinstance(t["residual_smooth_hz"], bool)
-                                          and t["residual_smooth_hz"] > 0):
-        raise JaxfaceError(f"manifest: {what}: residual_smooth_hz: expected a cutoff in Hz > 0, "
-                           f"got {t['residual_smooth_hz']!r}")
-    for k in ("smooth", "sparsity"):
-        if k in t and not (isinstance(t[k], (int, float)) and not isinstance(t[k], bool)
-                           and t[k] >= 0):
-            raise JaxfaceError(f"manifest: {what}: {k}: expected a number >= 0, got {t[k]!r}")
+    for k, positive, expect in (("residual_smooth_hz", True, "a cutoff in Hz > 0"),
+                                ("smooth", False, "a number >= 0"),
+                                ("sparsity", False, "a number >= 0")):
+        v = t.get(k, 1.0)
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                and (v > 0 if positive else v >= 0)):
+            raise JaxfaceError(f"manifest: {what}: {k}: expected {expect}, got {v!r}")
     if "iterations" in t and not (isinstance(t["iterations"], int) and t["iterations"] > 0):
         raise JaxfaceError(f"manifest: {what}: iterations: expected a positive integer, got "
                            f"{t['iterations']!r}")

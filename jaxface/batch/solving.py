@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import os
 
-#: per worker: the models by (file, mesh, full_mesh), the solvers by their options
+#: per worker: the model and rig by (file, mesh, full_mesh, rig), the solvers by their options
 _MODELS: dict = {}
 _SOLVERS: dict = {}
 
@@ -20,28 +20,19 @@ def solve_options(man, job) -> dict | None:
     return dict(sv) if isinstance(sv, dict) else dict(man.solve)
 
 
-def _model(man, opts):
-    from ..solve.blendshapes import model_on_mesh
-
-    key = (opts["blendshapes"], man.mesh, bool(opts.get("full_mesh")))
-    if key not in _MODELS:
-        _MODELS.clear()
-        _SOLVERS.clear()
-        _MODELS[key] = model_on_mesh(opts["blendshapes"], man.mesh or None,
-                                     full_mesh=bool(opts.get("full_mesh")),
-                                     what="manifest: mesh")
-    return _MODELS[key]
-
-
 def model_and_rig(man, opts):
     """The model of these options and the manifest's rig on its mesh (loaded once)."""
     from ..face.rig import load_rig
+    from ..solve.blendshapes import model_on_mesh
 
-    model = _model(man, opts)
-    key = ("rig", id(model))
-    if key not in _SOLVERS:
-        _SOLVERS[key] = load_rig(man.rig, model.mesh)
-    return model, _SOLVERS[key]
+    key = (opts["blendshapes"], man.mesh, bool(opts.get("full_mesh")), man.rig)
+    if key not in _MODELS:
+        _MODELS.clear()
+        _SOLVERS.clear()
+        model = model_on_mesh(opts["blendshapes"], man.mesh or None,
+                              full_mesh=bool(opts.get("full_mesh")), what="manifest: mesh")
+        _MODELS[key] = (model, load_rig(man.rig, model.mesh))
+    return _MODELS[key]
 
 
 def solver_for(man, opts, neutral_frame: int):
@@ -53,14 +44,14 @@ def solver_for(man, opts, neutral_frame: int):
     if key not in _SOLVERS:
         residual = opts.get("residual", "surface")
         far = opts.get("far_field_mm", "auto")
-        _SOLVERS[key] = (rig, Solver(
+        _SOLVERS[key] = Solver(
             model, rig, residual=None if residual == "none" else residual,
             ranges={k: tuple(v) for k, v in opts.get("ranges", {}).items()},
             smooth=opts.get("smooth", SMOOTH), sparsity=opts.get("sparsity", SPARSITY),
             iterations=opts.get("iterations", ITERATIONS), neutral_frame=neutral_frame,
             far_field_mm=None if far == "off" else far, cache_dir=man.cache_dir,
-            residual_smooth_hz=opts.get("residual_smooth_hz")))
-    return (model, *_SOLVERS[key])
+            residual_smooth_hz=opts.get("residual_smooth_hz"))
+    return model, rig, _SOLVERS[key]
 
 
 def solve_job(solver, take, out: str, head, raw, attrs: dict, opts: dict, fps: float) -> dict:

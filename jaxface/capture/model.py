@@ -148,7 +148,6 @@ def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
     is its pattern's inverse times its own right-hand side, in blocks of ``chunk`` rows."""
     U, mean = model.basis, model.mean
     n2 = max(float(model.noise) ** 2, 1e-12)
-    D, K = U.shape
     Um = U[3 * m:3 * m + 3]  # (3, K)
     Ainv, inv = _pattern_inverses(U, model.scale**2, n2, obs, trust, chunk)
     var = np.einsum("ak,pkl,al->p", Um, Ainv, Um)  # trace(U_m A^-1 U_m^T) per pattern

@@ -33,16 +33,15 @@ def _curves_info(path) -> bool:
     angles. False when the file is not one (a take CSV)."""
     import numpy as np
 
-    from ..io.curves import load_curves
-    from ..io.livelink import format_timecode, is_livelink, read_livelink
+    from ..io.curves import file_curves_format, load_curves
+    from ..io.livelink import format_timecode, read_livelink
     from ..utils.files import check_input
 
     check_input(path, "file")
-    with open(path, encoding="utf-8-sig", errors="replace") as fh:
-        first = fh.readline().lower().split(",")[:2]
-    if [c.strip() for c in first] not in (["timecode", "blendshapecount"], ["frame", "time_s"]):
+    fmt = file_curves_format(path)
+    if fmt is None:
         return False
-    if is_livelink(path):
+    if fmt == "livelink":
         c = read_livelink(path)
         rate = f"{c.fps:g} fps" if c.fps else "rate unknown"
         tc = (f"timecode from {format_timecode(c.start_seconds, c.timecode_rate)} at "

@@ -146,9 +146,11 @@ def _read_wide(path, rows, units, fps):
                 raise FileFormatError(f"{path}:1: column {h!r} does not follow {name + '_X'!r}")
             cols[-1]["XYZ".index(ax)] = i
     if not names:
-        low = [h.lower() for h in header[:2]]
-        if low in (["timecode", "blendshapecount"], ["frame", "time_s"]):
-            kind = ("Live Link Face weight curves" if low[0] == "timecode"
+        from .curves import curves_format
+
+        fmt = curves_format(header)
+        if fmt is not None:
+            kind = ("Live Link Face weight curves" if fmt == "livelink"
                     else "weight curves (jaxface solve --curves)")
             raise FileFormatError(f"{path}: {kind}, not a take of marker positions; "
                                   "jaxface retarget and jaxface.load_curves read it")

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import FileFormatError, JaxfaceError
+from .livelink import HEADER as LIVELINK_HEADER
 
 
 def arkit_curves(weights, names):
@@ -24,6 +25,25 @@ def arkit_curves(weights, names):
 
     Mx, missing, unused = name_map(names, ARKIT_52)
     return np.asarray(weights, np.float64) @ Mx.T, list(ARKIT_52), missing, unused
+
+
+#: the first two header cells (lower case) of each curves layout
+CURVES_HEADERS = {tuple(h.lower() for h in LIVELINK_HEADER[:2]): "livelink",
+                  ("frame", "time_s"): "jaxface"}
+
+
+def curves_format(header) -> str | None:
+    """"livelink", "jaxface" or None (not curves) for a CSV header's cells."""
+    return CURVES_HEADERS.get(tuple(str(c).strip().lower() for c in list(header)[:2]))
+
+
+def file_curves_format(path) -> str | None:
+    """:func:`curves_format` of a file's first line (None: not curves, or not readable)."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            return curves_format(fh.readline().split(","))
+    except (OSError, UnicodeDecodeError):
+        return None
 
 
 def write_curves(path, weights, names, fps: float, convention: str = "model") -> dict:
@@ -86,12 +106,12 @@ def load_curves(path, fps: float | None = None, head_units: str = "rad") -> Curv
     """Weight curves from a CSV: jaxface's ``frame,time_s,NAME,...`` or a Live Link Face
     recording (``Timecode,BlendShapeCount,...``; ``fps`` and ``head_units`` as in
     :func:`jaxface.io.livelink.read_livelink`)."""
-    from .livelink import is_livelink, read_livelink
+    from .livelink import read_livelink
 
     p = os.fspath(path)
     if not os.path.isfile(p):
         raise JaxfaceError(f"curves: file not found: {p}")
-    if is_livelink(p):
+    if file_curves_format(p) == "livelink":
         c = read_livelink(p, fps=fps, head_units=head_units)
         return Curves(c.weights, c.names, c.fps, c.head, "livelink", c.notes)
     w, names, found = read_curves(p)

@@ -28,21 +28,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import FileFormatError, JaxfaceError
+from ..face.shapenames import ARKIT_52
 
-#: the 52 shape columns of a Live Link Face CSV, in the app's order
-LIVELINK_52: tuple[str, ...] = (
-    "EyeBlinkLeft", "EyeLookDownLeft", "EyeLookInLeft", "EyeLookOutLeft", "EyeLookUpLeft",
-    "EyeSquintLeft", "EyeWideLeft", "EyeBlinkRight", "EyeLookDownRight", "EyeLookInRight",
-    "EyeLookOutRight", "EyeLookUpRight", "EyeSquintRight", "EyeWideRight", "JawForward",
-    "JawRight", "JawLeft", "JawOpen", "MouthClose", "MouthFunnel", "MouthPucker", "MouthRight",
-    "MouthLeft", "MouthSmileLeft", "MouthSmileRight", "MouthFrownLeft", "MouthFrownRight",
-    "MouthDimpleLeft", "MouthDimpleRight", "MouthStretchLeft", "MouthStretchRight",
-    "MouthRollLower", "MouthRollUpper", "MouthShrugLower", "MouthShrugUpper", "MouthPressLeft",
-    "MouthPressRight", "MouthLowerDownLeft", "MouthLowerDownRight", "MouthUpperUpLeft",
-    "MouthUpperUpRight", "BrowDownLeft", "BrowDownRight", "BrowInnerUp", "BrowOuterUpLeft",
-    "BrowOuterUpRight", "CheekPuff", "CheekSquintLeft", "CheekSquintRight", "NoseSneerLeft",
-    "NoseSneerRight", "TongueOut",
-)
+
+def _app_order(names) -> list[str]:
+    """Apple's order with the app's two swaps: JawRight before JawLeft, MouthRight before
+    MouthLeft."""
+    out = list(names)
+    for left, right in (("jawLeft", "jawRight"), ("mouthLeft", "mouthRight")):
+        i, j = out.index(left), out.index(right)
+        out[i], out[j] = out[j], out[i]
+    return out
+
+
+#: the 52 shape columns of a Live Link Face CSV, in the app's order (ARKit's in PascalCase)
+LIVELINK_52: tuple[str, ...] = tuple(n[0].upper() + n[1:] for n in _app_order(ARKIT_52))
 #: the head and eye angle columns that follow the shapes
 ANGLES: tuple[str, ...] = ("HeadYaw", "HeadPitch", "HeadRoll", "LeftEyeYaw", "LeftEyePitch",
                            "LeftEyeRoll", "RightEyeYaw", "RightEyePitch", "RightEyeRoll")
@@ -122,14 +122,12 @@ def livelink_weights(weights, names) -> tuple[np.ndarray, list[str], list[str]]:
     """(weights (T, 52) in :data:`LIVELINK_52` order, Live Link names the model lacks, model
     names unused): the model's shapes matched to ARKit's by name
     (:func:`jaxface.face.shapenames.name_map`)."""
-    from ..face.shapenames import ARKIT_52, name_map
+    from ..face.shapenames import name_map
 
-    arkit = {n.lower(): n for n in ARKIT_52}
-    target = [arkit[n.lower()] for n in LIVELINK_52]
+    target = _app_order(ARKIT_52)  # LIVELINK_52's columns, in ARKit's spelling
     Mx, missing, unused = name_map(list(names), target)
     w = np.asarray(weights, np.float64) @ Mx.T
-    pascal = {t: p for t, p in zip(target, LIVELINK_52, strict=True)}
-    return w, [pascal[m] for m in missing], list(unused)
+    return w, [m[0].upper() + m[1:] for m in missing], list(unused)
 
 
 def write_livelink(path, weights, names, fps: float, *, head=None, eyes=None,
@@ -175,16 +173,6 @@ def write_livelink(path, weights, names, fps: float, *, head=None, eyes=None,
             "head": head is not None, "path": os.fspath(path), "timecode_rate": rate}
 
 
-def is_livelink(path) -> bool:
-    """Whether ``path``'s first line is a Live Link Face header (``Timecode,BlendShapeCount``)."""
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            first = fh.readline()
-    except (OSError, UnicodeDecodeError):
-        return False
-    return [c.strip().lower() for c in first.split(",")[:2]] == ["timecode", "blendshapecount"]
-
-
 def _timecode_rate(codes: list[str]) -> tuple[float, str | None]:
     """The timecode's rate, from the frame fields of ``codes``: where the seconds roll over,
     the last frame field before it is the rate less one (the smallest usual rate at least
@@ -222,7 +210,7 @@ def read_livelink(path, fps: float | None = None, timecode_rate: float | None = 
         raise FileFormatError(f"{p}: empty; expected a Live Link Face header "
                               "'Timecode,BlendShapeCount,EyeBlinkLeft,...'")
     header = [c.strip() for c in rows[0]]
-    if [h.lower() for h in header[:2]] != ["timecode", "blendshapecount"]:
+    if [h.lower() for h in header[:2]] != [h.lower() for h in HEADER[:2]]:
         raise FileFormatError(f"{p}: expected a Live Link Face header starting "
                               f"'Timecode,BlendShapeCount', got {','.join(header[:3])!r}")
     if len(rows) < 2:

@@ -59,6 +59,13 @@ class BlendEngine:
         return (self.residual and getattr(dev, "Wp", None) is not None and dev.post is None
                 and pt.head is None and dev.sharding is None)
 
+    def _residual(self, pt, D, weights):
+        """(weights float32, the whole take's residual r (T, M, 3) that W spreads)."""
+        w = np.asarray(weights, np.float32)
+        r = blend_residual(self.Bm, self.dev.fill, jnp.asarray(D), jnp.asarray(pt.present),
+                           jnp.asarray(w), fill=not pt.present.all())
+        return w, np.asarray(r)
+
     def _run_host(self, dst, r, weights, s, base):
         """Frames [s, s + len(dst)) into the host array ``dst``: base + W r, then + B w."""
         from scipy.linalg.blas import sgemm
@@ -84,9 +91,7 @@ class BlendEngine:
 
         dev = self.dev
         T = pt.n_frames
-        w = np.asarray(weights, np.float32)
-        r = np.asarray(blend_residual(self.Bm, dev.fill, jnp.asarray(D), jnp.asarray(pt.present),
-                                      jnp.asarray(w), fill=not pt.present.all()))
+        w, r = self._residual(pt, D, weights)
         if motion_out is not None:
             motion_out[:] = r
         ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxface-blend")
@@ -138,10 +143,7 @@ class BlendEngine:
         if self.native(pt) and out.flags.c_contiguous and out.flags.writeable:
             # the native kernel and the GEMM write straight into the caller's array
             dev, T = self.dev, pt.n_frames
-            w = np.asarray(weights, np.float32)
-            r = np.asarray(blend_residual(self.Bm, dev.fill, jnp.asarray(D),
-                                          jnp.asarray(pt.present), jnp.asarray(w),
-                                          fill=not pt.present.all()))
+            w, r = self._residual(pt, D, weights)
             bar = progress_bar(progress, T, "solve")
             try:
                 for s in range(0, T, dev.host_block_frames):
