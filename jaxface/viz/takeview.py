@@ -99,6 +99,17 @@ class ResultView:
             self.present = np.isfinite(f["take/markers"][()]).all(axis=-1)
         self.motion = f["animation/marker_motion"][()].astype(np.float64) \
             if "animation/marker_motion" in f else None
+        if self.motion is not None and self.anchors is not None and \
+                "solve/dense_weights" in f and "solve/deltas" in f:
+            # a solve's marker motion is the residual its interpolation spread: the markers'
+            # own motion is that plus the model's part at them (S B w)
+            idx, w = self.anchors
+            u, inv = np.unique(idx, return_inverse=True)
+            B = f["solve/deltas"][:, u.tolist(), :].astype(np.float64)[:, inv.reshape(idx.shape)]
+            Bm = np.einsum("mj,kmjd->kmd", w, B)
+            Wd = f["solve/dense_weights"][()].astype(np.float64)
+            if Wd.shape == (self.T, Bm.shape[0]) and Bm.shape[1] == self.motion.shape[1]:
+                self.motion = self.motion + np.einsum("tk,kmd->tmd", Wd, Bm)
         self.head = None
         if "animation/head_rotation" in f and "animation/head_translation" in f:
             self.head = (f["animation/head_rotation"][()].astype(np.float64),

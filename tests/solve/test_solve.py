@@ -649,6 +649,22 @@ def test_blender_reads_the_solve_as_shape_keys(solved, tmp_path):
 
 
 @needs_render
+def test_pictures_of_a_solve_show_the_markers_where_they_are(solved):
+    """A solve stores the residual its interpolation spread as /animation/marker_motion; the
+    pictures' measured markers add the model's part back, so they sit on the surface they
+    drive (the surface residual meets them) and the peaks are picked on the markers' motion."""
+    from jaxface.viz.takeview import ResultView
+
+    d, sol, W = solved
+    with jaxface.open_result(d / "s.h5") as r:
+        v = ResultView(r)
+        t = int(np.argmax(np.abs(W).sum(1)))
+        gap = np.linalg.norm(v.measured(t) - v.driven(v.frame(t)), axis=1)
+        assert np.nanmax(gap) < 1e-3 * np.ptp(v.rest, axis=0).max(), np.nanmax(gap)
+        motion = np.abs(r.file["animation/marker_motion"][()]).max()
+        assert np.abs(v.motion).max() > 5 * motion  # the model's part was added
+
+
 def test_render_and_compare_a_solve(solved, tmp_path):
     """jaxface render reads a solve like any result: its panels show the frames' shapes, and a
     comparison with the model-alone solve shows where the residual changed the face."""
