@@ -11,6 +11,40 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
+#: compiled XLA code is kept for the test run in one folder that both xdist workers and every
+#: ``jaxface`` subprocess share (what the installed command does with ~/.cache/jaxface/xla):
+#: the same functions on the same shapes compile once per run, not once per process. Made by
+#: the controller (pytest_configure), removed when the run ends.
+_XLA_ENV = "JAXFACE_TEST_XLA_CACHE"
+
+
+def _use_run_cache() -> None:
+    d = os.environ.get(_XLA_ENV)
+    if d and os.path.isdir(d):
+        os.environ["JAXFACE_XLA_CACHE"] = d  # subprocesses: jaxface.cli.enable_compile_cache
+        jax.config.update("jax_compilation_cache_dir", d)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    else:  # no run folder: subprocesses write nothing into the user's ~/.cache
+        os.environ["JAXFACE_XLA_CACHE"] = "0"
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput") and not os.environ.get(_XLA_ENV):
+        import tempfile  # the controller, before the workers start
+
+        os.environ[_XLA_ENV] = tempfile.mkdtemp(prefix="jaxface-test-xla-")
+        config._jaxface_xla = os.environ[_XLA_ENV]
+    _use_run_cache()
+
+
+def pytest_unconfigure(config):
+    d = getattr(config, "_jaxface_xla", None)
+    if d:
+        import shutil
+
+        shutil.rmtree(d, ignore_errors=True)
+
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED = pathlib.Path(os.environ.get("JAXFACE_SHARED", ROOT.parent / "shared")) / "data"
 ICT = SHARED / "ict"

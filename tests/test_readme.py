@@ -3,8 +3,9 @@
 Every ``bash``, ``python`` and ``toml`` block after the Quick start is run (the Quick start's
 two commands are what ``.ci/run`` itself runs). The walkthrough runs in bash as a reader would
 type it (activating the environment, each command its own process); in the later blocks each
-``jaxface`` line runs in this process with its arguments exactly as written (``shlex``), which
-saves each command's start-up, and every other line runs in bash. The folder gets what a
+``jaxface`` line runs in this process with its arguments exactly as written (``shlex``), and each
+``python`` block too, which saves each start-up and shares the compiled code; every other line
+runs in bash. The folder gets what a
 reader's checkout has: a ``.venv`` (the environment running the tests), ``docs/`` and
 ``scripts/``. The blocks that use the ICT-FaceKit face and AnimFace takes get those files from
 ``../shared/data`` and skip without it; the export check needs Blender and the glTF validator,
@@ -76,7 +77,7 @@ def _run_bash(text: str, cwd: Path, skip_lines=(), activated=True) -> None:
                        if not any(s in ln for s in skip_lines))
     if activated:
         script = "source .venv/bin/activate\n" + script
-    env = {**os.environ, "JAXFACE_XLA_CACHE": "0", "MPLBACKEND": "Agg"}
+    env = {**os.environ, "MPLBACKEND": "Agg"}
     env.pop("VIRTUAL_ENV", None)
     p = subprocess.run(["bash", "-e", "-c", script], cwd=cwd, capture_output=True, text=True,
                        env=env, timeout=600)
@@ -109,6 +110,17 @@ def _run_block(lang: str, text: str, cwd: Path, skip_lines=(), shell=True) -> No
         _run_in_process(text, cwd, skip_lines)
     elif lang == "bash":
         _run_bash(text, cwd, skip_lines, activated=False)  # the walkthrough activates itself
+    elif lang == "python" and not shell:  # in this process, as the commands run
+        import contextlib
+        import io
+
+        old = os.getcwd()
+        os.chdir(cwd)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                exec(compile(text, "README.md (python block)", "exec"), {"__name__": "__main__"})
+        finally:
+            os.chdir(old)
     elif lang == "python":
         p = subprocess.run([sys.executable, "-c", text], cwd=cwd, capture_output=True,
                            text=True, timeout=600)

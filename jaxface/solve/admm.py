@@ -82,7 +82,7 @@ def gap_layout(present, n_rows: int, K: int, step: int = 64):
     return rows(dense), rows(low), lm
 
 
-@partial(jax.jit, static_argnames=("iterations", "smooth_on"))
+@partial(jax.jit, static_argnames=("smooth_on",))
 def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, tol,
                   low_rows=None, low_missing=None, *, iterations: int, smooth_on: bool):
     """Weights (T, K) for marker motion ``D`` (T, M, 3) with presence ``present`` (T, M).
@@ -95,7 +95,7 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     ``low_missing`` (L, c): frames that miss few markers (which, M: none) and whose inverse is
     the shared one with a low-rank correction (:func:`gap_layout` makes all three). Iterates
     until the residual (the largest primal residual |x - z| and step of z, in weight units) is
-    at most ``tol``, or ``iterations`` times.
+    at most ``tol``, or ``iterations`` times (traced: another count does not recompile).
     Returns (weights, residual, iterations run)."""
     dt = D.dtype
     T = present.shape[0]

@@ -18,7 +18,7 @@ RUN = [sys.executable, "-c"]
 
 
 def _child(code: str, cwd=None) -> subprocess.CompletedProcess:
-    env = {**os.environ, "JAXFACE_XLA_CACHE": "0"}
+    env = {**os.environ}
     return subprocess.run(RUN + [code], capture_output=True, text=True, cwd=cwd, env=env,
                           timeout=240)
 

@@ -37,7 +37,7 @@ def files(tmp_path_factory, demo):
 
 
 def _run(*args, env=None, **kw):
-    e = {**os.environ, "JAXFACE_XLA_CACHE": "0", **(env or {})}
+    e = {**os.environ, **(env or {})}
     return subprocess.run([sys.executable, "-m", "jaxface.cli", *map(str, args)],
                           capture_output=True, text=True, env=e, cwd=ROOT, **kw)
 
@@ -409,7 +409,7 @@ sys.exit(main(sys.argv[2:]))
 def _limited(limit, *args):
     return subprocess.run([sys.executable, "-c", _LIMITED, str(limit), *map(str, args)],
                           capture_output=True, text=True, cwd=ROOT,
-                          env={**os.environ, "JAXFACE_XLA_CACHE": "0"})
+                          env={**os.environ})
 
 
 def test_disk_full_is_one_line_and_leaves_nothing(files, tmp_path):
@@ -460,7 +460,7 @@ def test_a_real_full_disk(files, tmp_path, kb):
                               mesh=files / "face.obj", rig=files / "rig.json")
     for cmd in (["unshare", "-m"], ["unshare", "-rm"]):
         p = subprocess.run([*cmd, "sh", "-c", script], capture_output=True, text=True,
-                           cwd=ROOT, env={**os.environ, "JAXFACE_XLA_CACHE": "0"})
+                           cwd=ROOT, env={**os.environ})
         if p.returncode != 77 and "rc=" in p.stdout:
             break
     else:
@@ -504,7 +504,7 @@ def test_sigterm_ends_cleanly(files, tmp_path, demo):
             [sys.executable, "-m", "jaxface.cli", "reconstruct", str(tmp_path / "long.h5"),
              "--mesh", str(files / "face.obj"), "--rig", str(files / "rig.json"), "-o",
              str(out), "--no-progress"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
-            env={**os.environ, "JAXFACE_XLA_CACHE": "0"})
+            env={**os.environ})
         t0 = time.time()
         while not _leftovers(tmp_path) and p.poll() is None and time.time() - t0 < 60:
             time.sleep(0.005)

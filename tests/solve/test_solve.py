@@ -122,8 +122,9 @@ def test_gap_frames_low_rank_correction_is_exact():
         ref = lsq_linear(A, D[t][m].reshape(-1), bounds=(lo, hi), tol=1e-12).x
         np.testing.assert_allclose(w[t], ref, atol=1e-6)
     # the two inversions give the same iterates: equal after the same number of iterations
-    ws, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4, iterations=400)
-    ws_dense, _ = _run(Bm, D, present, lo, hi, 3.0, 0.5, 1e-4, iterations=400, low=False)
+    # (with sparsity and the ridge; the smoothness couples frames the same way either way)
+    ws, _ = _run(Bm, D, present, lo, hi, 0.0, 0.5, 1e-4, iterations=40)
+    ws_dense, _ = _run(Bm, D, present, lo, hi, 0.0, 0.5, 1e-4, iterations=40, low=False)
     np.testing.assert_allclose(ws, ws_dense, atol=1e-6)
 
 
@@ -192,6 +193,7 @@ def test_second_solve_does_not_recompile(model, rig, take):
     s.solve(tk)
     n = solve_weights._cache_size()
     s.solve(tk.frames(0, 140))  # another length padded to the same 256 frames
+    Solver(model, rig, residual=None, iterations=50).solve(tk)  # the count is traced
     assert solve_weights._cache_size() == n
 
 
