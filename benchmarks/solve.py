@@ -365,8 +365,9 @@ def _rss_probe(what: str, T: int) -> None:
     t0 = time.perf_counter()
     if what == "rbf":
         jaxface.Reconstructor(model.mesh, rig, method="rbf").reconstruct_to_h5(take, out)
-    else:
-        Solver(model, rig).solve_to_h5(take, out)
+    else:  # "solve": in windows (the default); "solve-whole": the take in one call
+        Solver(model, rig, window_frames=0 if what == "solve-whole" else None).solve_to_h5(
+            take, out)
     wall = time.perf_counter() - t0
     os.remove(out)
     print(json.dumps({"peak_mb": hwm(),
@@ -377,7 +378,7 @@ def memory(npz, out, T=36000):
     import subprocess
 
     res = {}
-    for what in ("rbf", "solve"):
+    for what in ("rbf", "solve", "solve-whole"):
         p = subprocess.run([sys.executable, __file__, "--rss-probe", what, str(T)],
                            capture_output=True, text=True, env={**os.environ,
                                                                 "JAXFACE_ICT": str(npz)})
@@ -385,15 +386,20 @@ def memory(npz, out, T=36000):
             raise RuntimeError(f"rss probe {what}: {p.stderr[-2000:]}")
         res[what] = json.loads(p.stdout.strip().splitlines()[-1])
     res["ratio"] = res["solve"]["peak_mb"] / res["rbf"]["peak_mb"]
+    res["ratio_whole"] = res["solve-whole"]["peak_mb"] / res["rbf"]["peak_mb"]
+    res["wall_ratio"] = res["solve"]["wall_s"] / res["rbf"]["wall_s"]
+    res["wall_ratio_whole"] = res["solve-whole"]["wall_s"] / res["rbf"]["wall_s"]
     out["memory"] = res
     print(f"\n### Memory: {T:,} frames, one marker missing in every frame, to HDF5 (peak RSS "
           "of a fresh process)\n")
     print("| run | peak RSS (MB) | before the run (MB) | wall (s) |")
     print("|---|---|---|---|")
-    for what in ("rbf", "solve"):
+    for what in ("rbf", "solve", "solve-whole"):
         r = res[what]
         print(f"| {what} | {r['peak_mb']:.0f} | {r['before_mb']:.0f} | {r['wall_s']:.1f} |")
-    print(f"\nsolve / rbf peak RSS: {res['ratio']:.2f}x")
+    print(f"\nsolve / rbf peak RSS: {res['ratio']:.2f}x (the whole take in one call: "
+          f"{res['ratio_whole']:.2f}x); wall {res['wall_ratio']:.2f}x (whole: "
+          f"{res['wall_ratio_whole']:.2f}x)")
 
 
 def main(argv=None):
@@ -424,6 +430,7 @@ def main(argv=None):
         real(model, shared, out, a.quick)
     if "speed" in parts:
         speed(model, out, a.quick)
+    if "speed" in parts or "memory" in parts:
         memory(npz, out)
     if "residual" in parts:
         residual_smoothing(model, out, a.quick)

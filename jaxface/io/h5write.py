@@ -152,8 +152,9 @@ class ResultWriter:
         return out
 
     def write(self, start: int, block: np.ndarray) -> None:
-        """Write frames [start, start + len(block)). Blocks that are whole HDF5 chunks (or the
-        last, partial one) go straight to the file (``write_direct_chunk``, no chunk cache)."""
+        """Write frames [start, start + len(block)). The whole HDF5 chunks a block covers (and
+        the last, partial one) go straight to the file (``write_direct_chunk``, no chunk
+        cache); only the frames of a chunk it covers in part go through HDF5's selection."""
         from ..utils.timing import phase
 
         with phase("write"):
@@ -163,17 +164,26 @@ class ResultWriter:
         n = block.shape[0]
         cf = self.chunk_frames
         T = self.dset.shape[0]
-        if self._direct and start % cf == 0 and (n % cf == 0 or start + n == T):
-            block = np.ascontiguousarray(block, dtype=np.float32)
-            for i in range(0, n, cf):
-                b = block[i : i + cf]
-                if b.shape[0] < cf:
-                    b = np.concatenate([b, np.zeros((cf - b.shape[0],) + b.shape[1:],
+        end = start + n
+        if not self._direct:
+            self.dset[start:end] = block
+            self.written = max(self.written, end)
+            return
+        a = min(-(-start // cf) * cf, end)  # the first chunk boundary in the block
+        b = T if end == T else max(a, end // cf * cf)  # the last one (the file's end counts)
+        if a > start:
+            self.dset[start:a] = block[: a - start]
+        if b > a:
+            whole = np.ascontiguousarray(block[a - start : b - start], dtype=np.float32)
+            for i in range(0, b - a, cf):
+                c = whole[i : i + cf]
+                if c.shape[0] < cf:
+                    c = np.concatenate([c, np.zeros((cf - c.shape[0],) + c.shape[1:],
                                                     np.float32)])
-                self.dset.id.write_direct_chunk((start + i, 0, 0), b)
-        else:
-            self.dset[start : start + n] = block
-        self.written = max(self.written, start + n)
+                self.dset.id.write_direct_chunk((a + i, 0, 0), c)
+        if end > b:
+            self.dset[b:end] = block[b - start :]
+        self.written = max(self.written, end)
 
     def _discard(self) -> None:
         """Close and remove the partial. Its blocks are freed first (truncated to 0): on a full

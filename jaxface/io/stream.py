@@ -46,7 +46,7 @@ def write_overlapped(writer, chunks, depth: int = 4) -> None:
 
 def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk_frames=None,
                  overlapped: bool = False, started: float | None = None,
-                 extra: dict | None = None, linear: bool = True) -> str:
+                 extra: dict | None = None, linear: bool = True, finish=None) -> str:
     """Write a prepared take's result into a jaxface HDF5 file (layout v1).
 
     ``blocks(motion_out)`` returns the engine's ``(start, view)`` iterator, filling the marker
@@ -54,7 +54,9 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
     stabilisation) the head motion, its residual and the stabilisers are stored under /take,
     and the mesh-space motion re-applied (``pt.head``) under /animation. ``extra``: more
     datasets {path: array}; ``linear``: store the operator, the marker motion and the base
-    (``vertices = base + operator @ marker_motion``, plus ``/solve`` for a solve)."""
+    (``vertices = base + operator @ marker_motion``, plus ``/solve`` for a solve);
+    ``finish(file, vertices dataset)``: called after the frames (to fill in what was known
+    only then: a streamed solve's weights)."""
     from ..units import scale_factor
     from ..utils.timing import phase
     from .h5 import ResultWriter
@@ -120,6 +122,8 @@ def stream_to_h5(path, op, pt, blocks, *, head=None, raw=None, attrs=None, chunk
                 g.create_dataset("operator", data=op.W.astype(np.float32))
                 g.create_dataset("marker_motion", data=motion)
                 g.create_dataset("base", data=np.asarray(pt.base, np.float32))
+            if finish is not None:
+                finish(w.f, w.dset)
             w.dset.attrs["head_motion_kept"] = bool(pt.head is not None)
             if head is not None:
                 w.f["take"].attrs["stabilizers"] = json.dumps(list(head.markers))

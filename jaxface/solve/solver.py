@@ -167,6 +167,10 @@ class Solver:
     block_bytes : memory budget of one block of dense frames.
     residual_smooth_hz : low-pass the residual in time at this cutoff (Hz) before it is
         spread (:mod:`jaxface.solve.residual`); None (default): as measured.
+    window_frames : a take longer than this is solved in overlapping windows of this many
+        frames (:mod:`jaxface.solve.windows`; default ``WINDOW``, 1,024; 0: the whole take
+        at once), and :meth:`solve_to_h5` writes the first windows' frames while the later
+        ones are solved.
     """
 
     def __init__(self, model: BlendshapeModel, rig: Rig, *, residual: str | None = "surface",
@@ -176,7 +180,7 @@ class Solver:
                  tol: float = TOL,
                  neutral_frame: int = 0, far_field_mm="auto", cache_dir=None,
                  block_bytes: int = 8 << 20, residual_smooth_hz: float | None = None,
-                 **options):
+                 window_frames: int | None = None, **options):
         from ..deform.reconstructor import Reconstructor
         from ..units import normalize_unit
 
@@ -199,6 +203,15 @@ class Solver:
             raise JaxfaceError(f"iterations: expected an int >= 1, got {iterations!r}")
         if block_bytes <= 0:
             raise JaxfaceError(f"block_bytes: expected a positive byte count, got {block_bytes}")
+        from .windows import OVERLAP, WINDOW
+
+        if window_frames is None:
+            window_frames = WINDOW
+        if not isinstance(window_frames, int) or not (window_frames == 0
+                                                      or window_frames >= 4 * OVERLAP):
+            raise JaxfaceError(f"window_frames: expected 0 (the whole take) or an int >= "
+                               f"{4 * OVERLAP}, got {window_frames!r}")
+        self.window_frames = int(window_frames)
         from .residual import check_hz
 
         self.model = model
@@ -274,42 +287,65 @@ class Solver:
         pt = take if isinstance(take, PreparedTake) else self.prepare(take)
         return self._solve(pt, self._motion(pt))
 
-    def _solve(self, pt, D) -> Solution:
-        t0 = time.perf_counter()
-        T = pt.n_frames
-        Tp = pad_frames(T)
-        D = D * self.mm
-        present = jnp.asarray(pt.present)
-        if Tp > T:
-            D = jnp.concatenate([D, jnp.zeros((Tp - T,) + D.shape[1:], D.dtype)])
-            present = jnp.concatenate([present, jnp.zeros((Tp - T, present.shape[1]), bool)])
-        valid = jnp.arange(Tp) < T
-        gap_rows, low_rows, low_missing = gap_layout(pt.present, Tp, len(self.names))
+    def _solve_window(self, pt, D, x0: int, x1: int):
+        """Weights (n, K), marker RMS (n,) mm, residual and iterations of frames [x0, x1) of
+        ``D`` (the take's motion, mesh units) solved alone (one jitted call)."""
+        n = x1 - x0
+        Tp = pad_frames(n)
+        Dw = D[x0:x1] * self.mm
+        pres = pt.present[x0:x1]
+        present = jnp.asarray(pres)
+        if Tp > n:
+            Dw = jnp.concatenate([Dw, jnp.zeros((Tp - n,) + Dw.shape[1:], Dw.dtype)])
+            present = jnp.concatenate([present, jnp.zeros((Tp - n, present.shape[1]), bool)])
+        valid = jnp.arange(Tp) < n
+        gap_rows, low_rows, low_missing = gap_layout(pres, Tp, len(self.names))
         smooth = self.smooth * (pt.fps / 60.0) ** 2
-        w, res, n_it = solve_weights(self._Bm_mm, D, present, valid, self._lo, self._hi,
+        w, res, n_it = solve_weights(self._Bm_mm, Dw, present, valid, self._lo, self._hi,
                                      jnp.float32(smooth), jnp.float32(self.sparsity),
                                      jnp.float32(self.ridge), jnp.asarray(gap_rows),
                                      jnp.float32(self.tol), jnp.asarray(low_rows),
                                      jnp.asarray(low_missing), iterations=self.iterations,
                                      smooth_on=smooth > 0)
-        rms = np.asarray(marker_rms(self._Bm_mm, D, present, w))[:T]
-        w = np.asarray(w)[:T]
-        res = float(res)
+        rms = np.asarray(marker_rms(self._Bm_mm, Dw, present, w))[:n]
+        return np.asarray(w)[:n], rms, float(res), int(n_it)
+
+    def _solve(self, pt, D) -> Solution:
+        """The take's weights, window by window (:mod:`jaxface.solve.windows`)."""
+        from .windows import windows
+
+        t0 = time.perf_counter()
+        T = pt.n_frames
+        w = np.zeros((T, len(self.names)), np.float32)
+        rms = np.zeros(T, np.float32)
+        res, n_it = 0.0, 0
+        for c0, c1, x0, x1 in windows(T, self.window_frames):
+            wi, ri, res_i, n_i = self._solve_window(pt, D, x0, x1)
+            w[c0:c1], rms[c0:c1] = wi[c0 - x0 : c1 - x0], ri[c0 - x0 : c1 - x0]
+            res, n_it = max(res, res_i), max(n_it, n_i)
+        judged = None
+        if self.residual is not None and self.residual_smooth_hz is not None:
+            from .residual import smoothed_rms
+
+            judged = smoothed_rms(np.asarray(D * self.mm), pt.present, self.Bm * self.mm, w,
+                                  pt.fps, self.residual_smooth_hz)
+        return self._finish(pt, w, rms, res, n_it, t0, judged)
+
+    def _confidence(self, rms) -> np.ndarray:
+        """The gate of the dense frames for their marker RMS (mm)."""
+        rms = np.asarray(rms, np.float64)
+        if self.gate_mm is None or self.residual is None:
+            return np.ones(rms.shape, np.float32)
+        return (self.gate_mm ** 2 / (self.gate_mm ** 2 + rms ** 2)).astype(np.float32)
+
+    def _finish(self, pt, w, rms, res, n_it, t0, judged=None) -> Solution:
         if not np.isfinite(w).all():
             raise JaxfaceError("solve: the weights are not finite (a degenerate model or take)")
         if res > TOLERANCE:
             warnings.warn(f"solve: not converged after {int(n_it)} iterations (residual "
-                          f"{res:.2g} > {TOLERANCE:g}); raise iterations", stacklevel=3)
-        judged = rms.astype(np.float64)
-        if self.residual is not None and self.residual_smooth_hz is not None:
-            from .residual import smoothed_rms
-
-            low = smoothed_rms(np.asarray(D)[:T], pt.present, self.Bm * self.mm, w, pt.fps,
-                               self.residual_smooth_hz)
-            judged = judged if low is None else low
-        conf = (np.ones(T, np.float32) if self.gate_mm is None or self.residual is None else
-                (self.gate_mm ** 2 / (self.gate_mm ** 2 + judged ** 2)).astype(np.float32))
-        return Solution(w, self.names, self.ranges.copy(), rms, conf, res,
+                          f"{res:.2g} > {TOLERANCE:g}); raise iterations", stacklevel=4)
+        conf = self._confidence(rms if judged is None else judged)
+        return Solution(w, self.names, self.ranges.copy(), rms, conf, float(res),
                         int(n_it), time.perf_counter() - t0, pt.fps, dict(self.params))
 
     # ---------------------------------------------------------------------- dense frames
@@ -348,30 +384,10 @@ class Solver:
     def solve_to_h5(self, take: Take, path: str | os.PathLike, progress=None, head=None,
                     raw: Take | None = None, extra_attrs: dict | None = None) -> Solution:
         """Solve a take and stream its dense frames into a jaxface HDF5 file with the weights
-        under /solve (docs/hdf5-layout.md); returns the :class:`Solution`."""
-        from ..io.stream import stream_to_h5
+        under /solve (docs/hdf5-layout.md); returns the :class:`Solution`. A take longer than
+        a window has its first windows' frames written while the later ones are solved
+        (:mod:`jaxface.solve.tofile`)."""
+        from .tofile import solve_to_h5
 
-        started = time.perf_counter()
-        pt = self.rec._with_head(self.prepare(take), head)
-        D = self._motion(pt)
-        sol = self._solve(pt, D)
-        attrs = {"method": "solve", "kernel": self.rec.kernel if self.residual else "",
-                 "params": {**self.params, "neutral_frame": self.neutral_frame,
-                            "primal_residual": sol.residual}}
-        attrs["solve_seconds"] = sol.seconds
-        attrs.update(extra_attrs or {})
-        op = self.rec.op
-        extra = {"solve/weights": sol.weights.astype(np.float32),
-                 "solve/names": np.array(self.names, dtype=object).astype("S"),
-                 "solve/ranges": self.ranges.astype(np.float32),
-                 "solve/marker_rms": (sol.marker_rms).astype(np.float32),
-                 "solve/deltas": self.model.deltas.astype(np.float32)}
-        dense = self._dense_weights(sol)
-        extra["solve/dense_weights"] = dense
-        D = self._spread(pt, D, dense)
-        extra["solve/confidence"] = sol.confidence.astype(np.float32)
-        stream_to_h5(path, op, pt,
-                     lambda motion: self._engine.blocks(pt, D, dense, progress, motion),
-                     head=head, raw=raw, attrs=attrs, extra=extra,
-                     chunk_frames=None, started=started, linear=self.residual is not None)
-        return sol
+        return solve_to_h5(self, take, path, progress=progress, head=head, raw=raw,
+                           extra_attrs=extra_attrs)

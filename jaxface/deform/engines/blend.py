@@ -86,14 +86,29 @@ class BlendEngine:
         if not np.shares_memory(out, dst):  # pragma: no cover - a BLAS that copied
             dst.reshape(n, -1)[:] = out.T
 
-    def _native_blocks(self, pt, D, weights, progress, motion_out):
+    def window_residual(self, pt, D, weights, c0: int, c1: int) -> np.ndarray:
+        """The residual (n, M, 3) of frames [c0, c1) for their ``weights`` (n, K) (padded to
+        a multiple of 256 frames: a few compiled shapes for every window)."""
+        n = c1 - c0
+        Tp = max(256, -(-n // 256) * 256)
+        d = np.zeros((Tp,) + tuple(D.shape[1:]), np.float32)
+        d[:n] = np.asarray(D[c0:c1])
+        pres = np.ones((Tp, pt.present.shape[1]), bool)
+        pres[:n] = pt.present[c0:c1]
+        w = np.zeros((Tp, self.K), np.float32)
+        w[:n] = weights
+        r = blend_residual(self.Bm, self.dev.fill, jnp.asarray(d), jnp.asarray(pres),
+                           jnp.asarray(w), fill=not pres.all())
+        return np.asarray(r)[:n]
+
+    def native_blocks(self, pt, w, r, progress=None, motion_out=None, wait=None):
+        """The native blocks for dense weights ``w`` (T, K) and residual ``r`` (T, M, 3);
+        ``wait(upto)``: block until frames [0, upto) of both are known (a streamed solve:
+        each block's worker waits for its frames, never the caller)."""
         from concurrent.futures import ThreadPoolExecutor
 
         dev = self.dev
         T = pt.n_frames
-        w, r = self._residual(pt, D, weights)
-        if motion_out is not None:
-            motion_out[:] = r
         ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxface-blend")
 
         def cleanup(bufs, handles):
@@ -104,20 +119,29 @@ class BlendEngine:
                     pass
             ex.shutdown(wait=True)
 
+        def run(blk, s, n):
+            if wait is not None:
+                wait(s + n)
+            self._run_host(blk, r, w, s, pt.base)
+
         B = dev.block_frames
         yield from rotate_blocks(
             T, B, progress, None, max(dev.blocks_in_flight - 1, 1),
             lambda: np.empty((B, dev.n_vertices, 3), np.float32),
-            dispatch=lambda blk, s, n: (blk, ex.submit(self._run_host, blk[:n], r, w, s,
-                                                           pt.base)),
+            dispatch=lambda blk, s, n: (blk, ex.submit(run, blk[:n], s, n)),
             settle=lambda h, n: (h[0], h[0][:n], h[1].result()), cleanup=cleanup)
+        if motion_out is not None:
+            if wait is not None:
+                wait(T)
+            motion_out[:] = r
 
     def blocks(self, pt, D, weights, progress=None, motion_out=None):
         """Yield (start, vertices (n, V, 3) float32 numpy) in frame order for the marker
         motion ``D`` (T, M, 3, mesh units); ``motion_out`` (T, M, 3) receives the residual the
         interpolation spread. A block's array is reused once the caller asks for the next."""
         if self.native(pt) and pt.n_frames:
-            yield from self._native_blocks(pt, D, weights, progress, motion_out)
+            w, r = self._residual(pt, D, weights)
+            yield from self.native_blocks(pt, w, r, progress, motion_out)
             return
         D = np.asarray(D, np.float32)
         T = pt.n_frames
