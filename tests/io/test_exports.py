@@ -146,8 +146,10 @@ def test_obj_vtk_series_and_unused_vertices(tmp_path):
     assert pvd.count("<DataSet") == 2 and 'file="frame_00001.vtp"' in pvd
     import pyvista as pv
 
-    v1 = pv.read(tmp_path / "vtk" / "frame_00001.vtp")
+    v0, v1 = (pv.read(tmp_path / "vtk" / f"frame_0000{i}.vtp") for i in (0, 1))
+    np.testing.assert_allclose(v0.points, anim[0, [0, 1, 2, 4]], atol=1e-6)
     np.testing.assert_allclose(v1.points, anim[1, [0, 1, 2, 4]], atol=1e-6)
+    assert v1.n_cells == v0.n_cells == 1 and v1.faces.tolist() == [4, 0, 1, 3, 2]
     # SVD basis when no operator is stored
     info = export(tmp_path / "r.h5", "gltf", tmp_path / "r.glb")
     assert info["basis"] == "svd" and info["max_abs_error"] < 1e-6

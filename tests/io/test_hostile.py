@@ -417,8 +417,7 @@ def test_disk_full_is_one_line_and_leaves_nothing(files, tmp_path):
     out = tmp_path / "o.h5"
     args = ["reconstruct", files / "take.trc", "--mesh", files / "face.obj", "--rig",
             files / "rig.json", "-o", out, "--no-progress"]
-    full = _run(*args)
-    assert full.returncode == 0, full.stderr
+    assert main([str(a) for a in args]) == 0  # the size a full run writes (no limit: here)
     size = out.stat().st_size
     out.write_bytes(b"old")
     for short in (size // 2, size - 1):

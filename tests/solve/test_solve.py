@@ -264,7 +264,8 @@ def test_smoothness_and_sparsity_help_with_noise(model, rig):
     W = _curves(T=240, seed=3)
     tk = synthesize(model, rig, W, fps=60.0, noise_mm=0.5, drop=0.2, seed=2).take
     e = {}
-    for kw in ({"smooth": 0.0, "sparsity": 0.0}, {}):
+    # smooth 1e-12: no smoothness to speak of, in the same compiled solve as the defaults
+    for kw in ({"smooth": 1e-12, "sparsity": 0.0}, {}):
         w = Solver(model, rig, residual=None, **kw).solve(tk).weights
         e[len(kw)] = np.sqrt(np.mean((w - W) ** 2))
     assert e[0] < 0.9 * e[2]  # the defaults: 18 % lower here

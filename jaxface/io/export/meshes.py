@@ -56,15 +56,27 @@ def write_obj_sequence(src: _Source, folder, stem="frame"):
 
 
 def write_vtk_series(src: _Source, folder, stem="frame"):
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
     from ...face.mesh import to_polydata
 
     entries = []
     poly = to_polydata(src.rest, src.faces)
+    # float32 points (what the result holds) as raw appended binary: what every VTK XML reader
+    # reads, about 5x faster to write than VTK's default zlib (and 1.7x the size)
+    writer = vtkXMLPolyDataWriter()
+    writer.SetInputData(poly)
+    writer.SetDataModeToAppended()
+    writer.EncodeAppendedDataOff()
+    writer.SetCompressorTypeToNone()
     for s, block in src.frames():
         for i, P in enumerate(block):
             name = f"{stem}_{s + i:05d}.vtp"
-            poly.points = np.asarray(P, np.float64)
-            poly.save(os.path.join(folder, name), binary=True)
+            poly.points = np.asarray(P, np.float32)
+            writer.SetFileName(os.path.join(folder, name))
+            writer.Modified()
+            if not writer.Write():
+                raise OSError(f"could not write {os.path.join(folder, name)}")
             entries.append(f'    <DataSet timestep="{(s + i) / src.fps:.9g}" part="0" '
                            f'file="{name}"/>')
     with open(os.path.join(folder, f"{stem}.pvd"), "w") as fh:
