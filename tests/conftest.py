@@ -1,9 +1,16 @@
 import os
 import pathlib
 
-import jax
-import numpy as np
-import pytest
+#: the tests' problems are small: compile time dominates, and LLVM's optimisation of XLA's
+#: CPU code (not XLA's own passes: the same fusion and the same float semantics) is skipped.
+#: Set before JAX's backend starts; subprocesses inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 # Tests run with x64 enabled and strict dtype and rank promotion, so that any silent promotion
 # inside jaxface's jitted code fails here.
