@@ -2,7 +2,7 @@
 """Blendshape solves measured: weight recovery, leave-one-blendshape-out, real takes, speed.
 
     python benchmarks/solve.py [--shared ../shared/data] [--json benchmarks/results/solve.json]
-                               [--only recovery,lobo,real,speed,residual] [--quick]
+                               [--only recovery,lobo,real,speed,long,memory,residual] [--quick]
 
 1. **Weight recovery** on synthetic ICT takes (the mixed performance; noise 0.2 mm, head motion
    3 deg / 10 mm removed by ``--stabilize auto``, 30 % of the samples dropped): RMS weight error
@@ -18,10 +18,13 @@
 4. **Speed**: a 3,600-frame take (9,409 vertices, 68 markers, 57 shapes): the solve into memory
    and into HDF5 against the ``rbf`` reconstruction of the same take, in the same run; compile
    apart (first call), then the median of 3.
-5. **Memory** (with ``speed``): the peak RSS of a 36,000-frame take (10 minutes at 60 fps) with
-   one marker missing in every frame, solved to HDF5 and reconstructed by ``rbf`` to HDF5,
-   each in a fresh process (the same model, rig and take).
-6. **The residual low-passed** (``residual``): ``residual_smooth_hz`` 3 and 6 Hz against the
+5. **A long take** (with ``speed``, or ``long``): 10,800 frames without gaps to HDF5, the
+   solve in windows (the default) and in one call against ``rbf``.
+6. **Memory** (with ``speed``, or ``memory``): the peak RSS of a 36,000-frame take (10 minutes
+   at 60 fps) with one marker missing in every frame, solved to HDF5 (in windows, and in one
+   call) and reconstructed by ``rbf`` to HDF5, each in a fresh process (the same model, rig
+   and take).
+7. **The residual low-passed** (``residual``): ``residual_smooth_hz`` 3 and 6 Hz against the
    default and the model alone, in span and leave-one-blendshape-out.
 """
 
@@ -342,6 +345,34 @@ def speed(model, out, quick):
         f"{cond} {row['solve: solve_to_h5']['vs_rbf']:.2f}x" for cond, row in res.items()))
 
 
+def long_take(model, out, T=10800):
+    """A 3-minute take without gaps to HDF5: rbf, the solve in windows (the default: the first
+    windows' frames written while the later ones are solved) and the whole take in one call."""
+    rig = _rig("ict_landmarks68.json", model.mesh)
+    Wp, _ = preset_curves(model, "performance")
+    take = synthesize(model, rig, np.tile(Wp, (-(-T // len(Wp)), 1))[:T], noise_mm=0.2,
+                      seed=0).take
+    tmp = tempfile.mkdtemp()
+    rec = jaxface.Reconstructor(model.mesh, rig, method="rbf")
+    runs = {"rbf reconstruct_to_h5": lambda: rec.reconstruct_to_h5(take, os.path.join(tmp, "r.h5"))}
+    for label, wf in (("solve_to_h5 (windows)", None), ("solve_to_h5 (whole take)", 0)):
+        s = Solver(model, rig, window_frames=wf)
+        runs[label] = lambda s=s: s.solve_to_h5(take, os.path.join(tmp, "s.h5"))
+    row = {}
+    for label, fn in runs.items():
+        fn()  # compiles
+        row[label] = {"median_s": _median(fn)}
+    base = row["rbf reconstruct_to_h5"]["median_s"]
+    for v in row.values():
+        v["vs_rbf"] = v["median_s"] / base
+    out["long"] = {"frames": T, **row}
+    print(f"\n### A long take: {T:,} frames without gaps, to HDF5 (median of 3)\n")
+    print("| run | median (s) | vs rbf |")
+    print("|---|---|---|")
+    for label, v in row.items():
+        print(f"| {label} | {v['median_s']:.2f} | {v['vs_rbf']:.2f}x |")
+
+
 def _rss_probe(what: str, T: int) -> None:
     """In a fresh process: the peak RSS (MB, VmHWM: ru_maxrss would carry the parent's peak
     across the exec) of one run, printed as JSON."""
@@ -430,6 +461,8 @@ def main(argv=None):
         real(model, shared, out, a.quick)
     if "speed" in parts:
         speed(model, out, a.quick)
+    if "speed" in parts or "long" in parts:
+        long_take(model, out)
     if "speed" in parts or "memory" in parts:
         memory(npz, out)
     if "residual" in parts:

@@ -60,6 +60,11 @@ SINGLE_ROUNDS = 3
 GATE_SINGLE_FINAL_MM = 5.0
 #: the neighbours that carry a marker back from a gap
 NEIGHBOURS = 4
+#: a registration refines every start with these gates (mm), then the REGISTER_KEEP best
+#: with the fine ones
+REGISTER_COARSE_MM = (20.0, 10.0)
+REGISTER_FINE_MM = (6.0, 4.0, GATE_TRACKED_MM)
+REGISTER_KEEP = 4
 #: the fit's noise floor (mm per coordinate): a capture's own noise
 NOISE_MM = 0.3
 #: a label is uncertain when its point is farther than this fraction of its gate, or a second
@@ -189,24 +194,38 @@ def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
 
 def _register(tpl: Template, Y, noise, mm, turns):
     """Global registration without a prior: the mean shape turned by each of ``turns`` about
-    the points' centroid, refined by assignment and fits with shrinking gates; the best fit."""
-    best, best_cost = None, np.inf
+    the points' centroid, refined by assignment and fits with shrinking gates; the best fit.
+    Every turn gets the coarse gates; only the ``REGISTER_KEEP`` best go on to the fine ones
+    (a turn far from the face's own does not recover there)."""
     c_s = tpl.mean.mean(0)
     c_y = Y.mean(0)
     M = tpl.n_markers
-    for R0 in turns:
-        f = _Fit(R0, c_y - R0 @ c_s, tpl.mean, None)
-        for g in (20.0, 10.0, 6.0, 4.0, GATE_TRACKED_MM):
+
+    def refine(f, gates):
+        for g in gates:
             idx, d, _ = _assign(f.place(), Y, np.full(M, g * mm))
             nf = _fit(tpl, Y, idx, noise, shape=g <= 6.0)
             if nf is None:
-                break
+                return None
             f = nf
-        else:
-            idx, d, _ = _assign(f.place(), Y, np.full(M, GATE_TRACKED_MM * mm))
-            cost = np.sum(np.where(idx >= 0, (d / (GATE_TRACKED_MM * mm)) ** 2, 1.0))
-            if cost < best_cost:
-                best, best_cost = f, cost
+        return f
+
+    def cost(f, g):
+        idx, d, _ = _assign(f.place(), Y, np.full(M, g * mm))
+        return float(np.sum(np.where(idx >= 0, (d / (g * mm)) ** 2, 1.0)))
+
+    coarse = []
+    for R0 in turns:
+        f = refine(_Fit(R0, c_y - R0 @ c_s, tpl.mean, None), REGISTER_COARSE_MM)
+        if f is not None:
+            coarse.append((cost(f, REGISTER_COARSE_MM[-1]), len(coarse), f))
+    best, best_cost = None, np.inf
+    for _c, _i, f in sorted(coarse, key=lambda x: x[:2])[:REGISTER_KEEP]:
+        f = refine(f, REGISTER_FINE_MM)
+        if f is not None:
+            c = cost(f, GATE_TRACKED_MM)
+            if c < best_cost:
+                best, best_cost = f, c
     return best
 
 
