@@ -373,7 +373,7 @@ def long_take(model, out, T=10800):
         print(f"| {label} | {v['median_s']:.2f} | {v['vs_rbf']:.2f}x |")
 
 
-def _rss_probe(what: str, T: int) -> None:
+def _rss_probe(what: str, T: int, n_missing: int = 1) -> None:
     """In a fresh process: the peak RSS (MB, VmHWM: ru_maxrss would carry the parent's peak
     across the exec) of one run, printed as JSON."""
 
@@ -388,8 +388,9 @@ def _rss_probe(what: str, T: int) -> None:
     take = synthesize(model, rig, np.tile(Wp, (-(-T // len(Wp)), 1))[:T], noise_mm=0.2,
                       seed=0).take
     m = take.markers.copy()
-    miss = np.random.default_rng(0).integers(0, m.shape[1], T)
-    m[np.arange(1, T), miss[1:]] = np.nan  # one marker missing in every frame but the first
+    rng = np.random.default_rng(0)
+    for t in range(1, T):  # n markers missing in every frame but the first
+        m[t, rng.choice(m.shape[1], n_missing, replace=False)] = np.nan
     take = jaxface.Take(m, take.names, take.fps, take.units)
     before = hwm()
     out = os.path.join(tempfile.mkdtemp(), "o.h5")
@@ -405,37 +406,41 @@ def _rss_probe(what: str, T: int) -> None:
                       "before_mb": before, "wall_s": wall}))
 
 
-def memory(npz, out, T=36000):
+def memory(npz, out, T=36000, missing=(1, 12)):
+    """Peak RSS of fresh processes: rbf, the solve in windows and in one call, for takes
+    missing 1 marker in every frame (the low-rank correction) and 12 (a K x K inverse each)."""
     import subprocess
 
+    runs = ("rbf", "solve", "solve-whole")
     res = {}
-    for what in ("rbf", "solve", "solve-whole"):
-        p = subprocess.run([sys.executable, __file__, "--rss-probe", what, str(T)],
-                           capture_output=True, text=True, env={**os.environ,
-                                                                "JAXFACE_ICT": str(npz)})
-        if p.returncode:
-            raise RuntimeError(f"rss probe {what}: {p.stderr[-2000:]}")
-        res[what] = json.loads(p.stdout.strip().splitlines()[-1])
-    res["ratio"] = res["solve"]["peak_mb"] / res["rbf"]["peak_mb"]
-    res["ratio_whole"] = res["solve-whole"]["peak_mb"] / res["rbf"]["peak_mb"]
-    res["wall_ratio"] = res["solve"]["wall_s"] / res["rbf"]["wall_s"]
-    res["wall_ratio_whole"] = res["solve-whole"]["wall_s"] / res["rbf"]["wall_s"]
+    for n in missing:
+        r = {}
+        for what in runs:
+            p = subprocess.run([sys.executable, __file__, "--rss-probe", what, str(T), str(n)],
+                               capture_output=True, text=True,
+                               env={**os.environ, "JAXFACE_ICT": str(npz)})
+            if p.returncode:
+                raise RuntimeError(f"rss probe {what}: {p.stderr[-2000:]}")
+            r[what] = json.loads(p.stdout.strip().splitlines()[-1])
+        for what in runs[1:]:
+            r[f"{what} / rbf"] = r[what]["peak_mb"] / r["rbf"]["peak_mb"]
+        res[f"{n} missing"] = r
     out["memory"] = res
-    print(f"\n### Memory: {T:,} frames, one marker missing in every frame, to HDF5 (peak RSS "
-          "of a fresh process)\n")
-    print("| run | peak RSS (MB) | before the run (MB) | wall (s) |")
-    print("|---|---|---|---|")
-    for what in ("rbf", "solve", "solve-whole"):
-        r = res[what]
-        print(f"| {what} | {r['peak_mb']:.0f} | {r['before_mb']:.0f} | {r['wall_s']:.1f} |")
-    print(f"\nsolve / rbf peak RSS: {res['ratio']:.2f}x (the whole take in one call: "
-          f"{res['ratio_whole']:.2f}x); wall {res['wall_ratio']:.2f}x (whole: "
-          f"{res['wall_ratio_whole']:.2f}x)")
+    print(f"\n### Memory: {T:,} frames to HDF5, markers missing in every frame (peak RSS of a "
+          "fresh process, compile included)\n")
+    print("| missing per frame | run | peak RSS (MB) | before the run (MB) | wall (s) | vs rbf |")
+    print("|---|---|---|---|---|---|")
+    for key, r in res.items():
+        for what in runs:
+            v = r[what]
+            ratio = r.get(f"{what} / rbf", 1.0)
+            print(f"| {key.split()[0]} | {what} | {v['peak_mb']:.0f} | {v['before_mb']:.0f} | "
+                  f"{v['wall_s']:.1f} | {ratio:.2f}x |")
 
 
 def main(argv=None):
-    if argv is None and len(sys.argv) == 4 and sys.argv[1] == "--rss-probe":
-        _rss_probe(sys.argv[2], int(sys.argv[3]))
+    if argv is None and len(sys.argv) == 5 and sys.argv[1] == "--rss-probe":
+        _rss_probe(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
         return 0
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
