@@ -147,7 +147,9 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
     ``REID_FRAMES`` frames is accepted, in this frame (``idx``) and the candidate's earlier
     frames (``src``)."""
     lost = np.flatnonzero(idx < 0)
-    free = np.setdiff1d(np.arange(len(Y)), idx[idx >= 0])
+    taken = np.zeros(len(Y), bool)
+    taken[idx[idx >= 0]] = True
+    free = np.flatnonzero(~taken)
     if len(free) and (idx >= 0).any():
         dmin = np.linalg.norm(Y[free][:, None] - Y[idx[idx >= 0]][None], axis=2)
         free = free[(dmin > near[idx >= 0][None]).all(1)]
@@ -183,12 +185,15 @@ def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
     out = np.full((M, 3), np.nan)
     now = np.full((M, 3), np.nan)
     now[cur_seen] = cur
-    for m in np.flatnonzero(want & (last_seen >= 0)):
-        then = loc[last_seen[m], nbr[m]]
-        moved = now[nbr[m]] - then
-        ok = np.isfinite(moved).all(1)
-        if ok.sum() >= 2:
-            out[m] = loc[last_seen[m], m] + moved[ok].mean(0)
+    ms = np.flatnonzero(want & (last_seen >= 0))
+    if not len(ms):
+        return out
+    moved = now[nbr[ms]] - loc[last_seen[ms][:, None], nbr[ms]]  # (n, neighbours, 3)
+    ok = np.isfinite(moved).all(2)
+    n = ok.sum(1)
+    mean = np.where(ok[..., None], moved, 0.0).sum(1) / np.maximum(n, 1)[:, None]
+    good = n >= 2
+    out[ms[good]] = loc[last_seen[ms[good]], ms[good]] + mean[good]
     return out
 
 

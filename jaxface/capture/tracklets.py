@@ -6,6 +6,18 @@ from __future__ import annotations
 import numpy as np
 
 
+def _two_nearest(D):
+    """The nearest and second nearest column of every row of ``D`` (n, m >= 2), as
+    ``cKDTree.query(k=2)`` gives them: (distances (n, 2), indices (n, 2)), nearest first. A
+    few dozen points a frame: the distance matrix is cheaper than building two trees."""
+    j = np.argpartition(D, 1, axis=1)[:, :2]
+    d = np.take_along_axis(D, j, axis=1)
+    swap = d[:, 1] < d[:, 0]
+    j[swap] = j[swap][:, ::-1]
+    d[swap] = d[swap][:, ::-1]
+    return d, j
+
+
 def vote(pts, src, link, ratio: float = 2.0):
     """Tracklet voting: chain each point to its unambiguous nearest neighbour in the next frame
     (within ``link``, mutual, the second nearest ``ratio`` times farther) and give every
@@ -13,8 +25,6 @@ def vote(pts, src, link, ratio: float = 2.0):
     majority holds 60 % of its frames. Returns the mended ``src`` and the per-frame count of
     labels it changed; a frame where the vote would give one marker two points keeps its own
     labels."""
-    from scipy.spatial import cKDTree
-
     T, P, _ = pts.shape
     M = src.shape[1]
     label = np.full((T, P), -1)  # the marker each slot's point took (-1: none)
@@ -32,8 +42,9 @@ def vote(pts, src, link, ratio: float = 2.0):
         a, b = np.flatnonzero(fin[f]), np.flatnonzero(fin[f + 1])
         if len(a) < 2 or len(b) < 2:
             continue
-        d, j = cKDTree(pts[f + 1, b]).query(pts[f, a], k=2)
-        bd, bj = cKDTree(pts[f, a]).query(pts[f + 1, b], k=2)
+        D = np.linalg.norm(pts[f, a][:, None] - pts[f + 1, b][None], axis=2)
+        d, j = _two_nearest(D)
+        bd, bj = _two_nearest(D.T)
         i = np.flatnonzero((d[:, 0] < link) & (d[:, 1] > ratio * d[:, 0]))
         k = j[i, 0]
         mutual = (bj[k, 0] == i) & (bd[k, 1] > ratio * bd[k, 0])
