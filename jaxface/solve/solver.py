@@ -319,7 +319,7 @@ class Solver:
         w = np.zeros((T, len(self.names)), np.float32)
         rms = np.zeros(T, np.float32)
         res, n_it = 0.0, 0
-        for c0, c1, x0, x1 in windows(T, self.window_frames):
+        for c0, c1, x0, x1 in windows(T, self._window(pt)):
             wi, ri, res_i, n_i = self._solve_window(pt, D, x0, x1)
             w[c0:c1], rms[c0:c1] = wi[c0 - x0 : c1 - x0], ri[c0 - x0 : c1 - x0]
             res, n_it = max(res, res_i), max(n_it, n_i)
@@ -330,6 +330,12 @@ class Solver:
             judged = smoothed_rms(np.asarray(D * self.mm), pt.present, self.Bm * self.mm, w,
                                   pt.fps, self.residual_smooth_hz)
         return self._finish(pt, w, rms, res, n_it, t0, judged)
+
+    def _window(self, pt) -> int:
+        """The window length for a prepared take (:func:`jaxface.solve.windows.window_for`)."""
+        from .windows import window_for
+
+        return window_for(pt.present, len(self.names), self.window_frames)
 
     def _confidence(self, rms) -> np.ndarray:
         """The gate of the dense frames for their marker RMS (mm)."""

@@ -24,7 +24,7 @@ def solve_to_h5(solver, take, path, *, progress=None, head=None, raw=None, extra
     D = s._motion(pt)
     T, K = pt.n_frames, len(s.names)
     streamed = (s.residual_smooth_hz is None and s._engine.native(pt)
-                and len(windows(T, s.window_frames)) > 1)
+                and len(windows(T, s._window(pt))) > 1)
     done = []  # the Solution, once known
     if streamed:
         ws = WeightStream(s, pt, D)

@@ -1,7 +1,8 @@
 """Long takes solved in windows, and the dense frames started before the last window is solved.
 
 A take longer than ``WINDOW`` frames is solved in windows of exactly ``WINDOW`` frames (one
-compiled shape for every long take) that overlap by at least ``OVERLAP`` frames on each side
+compiled shape for every long take; shorter where most frames miss many markers) that
+overlap by at least ``OVERLAP`` frames on each side
 of the frames they keep (their core). The temporal term couples frames over a few frames only
 (its reach is about ``sqrt(smooth / curvature)`` frames), so a window's core equals the
 whole-take solve within the solver's tolerance (``tests/solve/test_windows.py``), and the
@@ -24,6 +25,24 @@ import numpy as np
 WINDOW = 4096
 #: frames of context on each side of a window's core
 OVERLAP = 32
+#: a window's frames that miss many markers each get their own K x K inverse: the window is
+#: halved (down to MIN_WINDOW) until those inverses take at most this many bytes
+DENSE_BYTES = 32 << 20
+MIN_WINDOW = 1024
+
+
+def window_for(present, K: int, window: int | None = WINDOW) -> int:
+    """The window length for a take with presence ``present`` (T, M) and K shapes: ``window``,
+    or shorter where most frames miss so many markers (6n >= K) that each needs its own
+    inverse (0 or None: the whole take)."""
+    if not window:
+        return 0
+    miss = (~np.asarray(present, bool)).sum(axis=1)
+    dense = float(np.mean(6 * miss >= K)) if miss.size else 0.0
+    w = int(window)
+    while w > MIN_WINDOW and dense * w * K * K * 4 > DENSE_BYTES:
+        w //= 2
+    return w
 
 
 def windows(T: int, window: int | None = WINDOW, overlap: int = OVERLAP):
@@ -69,7 +88,7 @@ class WeightStream:
     def _work(self):
         s, pt = self._solver, self._pt
         try:
-            for c0, c1, x0, x1 in windows(pt.n_frames, s.window_frames):
+            for c0, c1, x0, x1 in windows(pt.n_frames, s._window(pt)):
                 if self._cancel:
                     return
                 w, rms, res, n_it = s._solve_window(pt, self._D, x0, x1)

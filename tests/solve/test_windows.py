@@ -110,3 +110,23 @@ def test_window_frames_is_checked(model, rig):
         Solver(model, rig, window_frames=100)
     with pytest.raises(JaxfaceError, match="window_frames"):
         Solver(model, rig, window_frames=512.0)
+
+
+def test_windows_shorten_where_frames_need_their_own_inverse():
+    """A window of frames missing many markers (6n >= K: a K x K inverse each) is halved until
+    those inverses fit DENSE_BYTES; frames missing few markers (a low-rank correction) keep
+    the full window."""
+    T, M, K = 20000, 68, 57
+    present = np.ones((T, M), bool)
+    assert win.window_for(present, K) == win.WINDOW
+    present[:, :1] = False  # one marker missing everywhere: low-rank corrections
+    assert win.window_for(present, K) == win.WINDOW
+    present[:, :12] = False  # 12 missing: 6 * 12 >= 57, an inverse per frame
+    w = win.window_for(present, K)
+    assert w == 2048 and w * K * K * 4 <= win.DENSE_BYTES < 2 * w * K * K * 4
+    many = present.copy()
+    many[:, :60] = False  # 300 shapes: 6 * 60 >= 300
+    assert win.window_for(many, 300) == win.MIN_WINDOW  # never shorter than that
+    assert win.window_for(present, K, 0) == 0
+    present[: T // 2] = True  # half the take whole: 4,096 frames fit again
+    assert win.window_for(present, K) == win.WINDOW
