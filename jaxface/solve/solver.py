@@ -344,7 +344,7 @@ class Solver:
             return np.ones(rms.shape, np.float32)
         return (self.gate_mm ** 2 / (self.gate_mm ** 2 + rms ** 2)).astype(np.float32)
 
-    def _finish(self, pt, w, rms, res, n_it, t0, judged=None) -> Solution:
+    def _finish(self, pt, w, rms, res, n_it, t0, judged=None, t1=None) -> Solution:
         if not np.isfinite(w).all():
             raise JaxfaceError("solve: the weights are not finite (a degenerate model or take)")
         if res > TOLERANCE:
@@ -352,7 +352,8 @@ class Solver:
                           f"{res:.2g} > {TOLERANCE:g}); raise iterations", stacklevel=4)
         conf = self._confidence(rms if judged is None else judged)
         return Solution(w, self.names, self.ranges.copy(), rms, conf, float(res),
-                        int(n_it), time.perf_counter() - t0, pt.fps, dict(self.params))
+                        int(n_it), (time.perf_counter() if t1 is None else t1) - t0, pt.fps,
+                        dict(self.params))
 
     # ---------------------------------------------------------------------- dense frames
     def reconstruct(self, take: Take, solution: Solution | None = None, head=None,

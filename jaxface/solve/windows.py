@@ -80,7 +80,7 @@ class WeightStream:
         self._cancel = False
         self._cv = threading.Condition()
         self._res, self._its = 0.0, 0
-        self._t0 = time.perf_counter()
+        self._t0 = self._t1 = time.perf_counter()
         self._thread = threading.Thread(target=self._work, name="jaxface-solve-windows",
                                         daemon=True)
         self._thread.start()
@@ -100,6 +100,7 @@ class WeightStream:
                     self.dense[c0:c1], self.residual[c0:c1] = dense, r
                     self._res, self._its = max(self._res, res), max(self._its, n_it)
                     self._ready = c1
+                    self._t1 = time.perf_counter()  # the weights' time: the last window's end
                     self._cv.notify_all()
         except BaseException as exc:  # noqa: BLE001 - re-raised where the frames are awaited
             with self._cv:
@@ -121,4 +122,4 @@ class WeightStream:
         self.wait(self._pt.n_frames)
         self._thread.join()
         return self._solver._finish(self._pt, self._w, self._rms, self._res, self._its,
-                                    self._t0)
+                                    self._t0, t1=self._t1)
