@@ -68,13 +68,15 @@ def load_model_and_mesh(a):
                          what="--mesh")
 
 
-def write_curves(path, w, names, fps, convention, head=None, head_units="rad"):
+def write_curves(path, w, names, fps, convention, head=None, head_units="rad", start_s=0.0):
     """Write curves as jaxface CSV (``convention`` "model" or "arkit") or as Live Link Face
-    CSV ("livelink", with ``head``: (T, 3) yaw/pitch/roll in radians or None) and say so."""
+    CSV ("livelink", with ``head``: (T, 3) yaw/pitch/roll in radians or None, the timecode
+    from ``start_s``, the take's own start) and say so."""
     if convention == "livelink":
         from ..io.livelink import write_livelink
 
-        info = write_livelink(path, w, names, fps, head=head, head_units=head_units)
+        info = write_livelink(path, w, names, fps, head=head, head_units=head_units,
+                              start_seconds=start_s)
         line = (f"{path}: Live Link Face CSV, {info['frames']} frames x 52 shapes, head "
                 + (f"angles in {'degrees' if head_units == 'deg' else 'radians'}"
                    if head is not None else "angles 0 (the take was not stabilised)"))

@@ -44,17 +44,19 @@ def run(a) -> int:
         if a.format == "curves":
             write_curves(a.output, *read_solve(a.result), a.names)
             return 0
-        from ..io.livelink import result_head_angles
+        from ..io.livelink import result_head_angles, result_start_seconds
 
         if a.result.lower().endswith(".csv"):  # curves: a Live Link file's head comes along
             from ..io.curves import load_curves
 
             c = load_curves(a.result)
             w, names, fps, head = c.weights, c.names, c.fps, c.head
+            start = c.start_seconds
         else:
             w, names, fps = read_solve(a.result)  # checks the file first
-            head = result_head_angles(a.result)
-        write_curves(a.output, w, names, fps, "livelink", head=head, head_units=a.head_units)
+            head, start = result_head_angles(a.result), result_start_seconds(a.result)
+        write_curves(a.output, w, names, fps, "livelink", head=head, head_units=a.head_units,
+                     start_s=start)
         return 0
     info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
                   shapes_only=a.shapes_only)

@@ -123,8 +123,8 @@ def run(a) -> int:
     if a.curves:
         write_curves(a.curves, w, sol.names, take.fps, a.names)
     if a.livelink:
-        from ..io.livelink import result_head_angles
+        from ..io.livelink import result_head_angles, result_start_seconds
 
         write_curves(a.livelink, w, sol.names, take.fps, "livelink",
-                     head=result_head_angles(a.output))
+                     head=result_head_angles(a.output), start_s=result_start_seconds(a.output))
     return 0

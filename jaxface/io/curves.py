@@ -92,7 +92,8 @@ def read_curves(path) -> tuple[np.ndarray, tuple[str, ...], float | None]:
 class Curves:
     """Weight curves read from a file: ``weights`` (T, K), their ``names``, ``fps`` (None: not
     known), ``head`` (T, 3) yaw/pitch/roll in radians where the file has them, and the file's
-    ``format`` ("jaxface" or "livelink")."""
+    ``format`` ("jaxface" or "livelink") and ``start_seconds``, a Live Link recording's first
+    timecode (0 for jaxface's curves)."""
 
     weights: np.ndarray
     names: tuple[str, ...]
@@ -100,6 +101,7 @@ class Curves:
     head: np.ndarray | None = None
     format: str = "jaxface"
     notes: list = field(default_factory=list)
+    start_seconds: float = 0.0
 
 
 def load_curves(path, fps: float | None = None, head_units: str = "rad") -> Curves:
@@ -113,6 +115,6 @@ def load_curves(path, fps: float | None = None, head_units: str = "rad") -> Curv
         raise JaxfaceError(f"curves: file not found: {p}")
     if file_curves_format(p) == "livelink":
         c = read_livelink(p, fps=fps, head_units=head_units)
-        return Curves(c.weights, c.names, c.fps, c.head, "livelink", c.notes)
+        return Curves(c.weights, c.names, c.fps, c.head, "livelink", c.notes, c.start_seconds)
     w, names, found = read_curves(p)
     return Curves(w, names, found if found is not None else fps)

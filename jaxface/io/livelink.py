@@ -281,6 +281,17 @@ def read_livelink(path, fps: float | None = None, timecode_rate: float | None = 
         count=count, timecode_rate=rate, notes=notes)
 
 
+def result_start_seconds(path) -> float:
+    """The take's own start time (s) a result keeps (``/take`` attribute ``start_s``: the
+    first value of a TRC or CSV Time column), 0 when it has none."""
+    import h5py
+
+    with h5py.File(os.fspath(path), "r") as f:
+        v = f["take"].attrs.get("start_s", 0.0) if "take" in f else 0.0
+    v = float(v)
+    return v if np.isfinite(v) and v >= 0 else 0.0
+
+
 def result_head_angles(path) -> np.ndarray | None:
     """(T, 3) head yaw, pitch, roll (radians, :func:`head_angles`) of a result whose take was
     stabilised (``/take/head_rotation_mesh``: the head pose in the mesh's axes, relative to the

@@ -111,19 +111,29 @@ def _isfloat(s: str) -> bool:
 
 def write_trc(path: str | os.PathLike, take: Take, name: str | None = None) -> None:
     """Write ``take`` as TRC (NaN written as empty cells). Numbers use 9 significant digits,
-    enough to round-trip float32 exactly."""
+    enough to round-trip float32 exactly. The Time column is the take's own clock where it
+    has one (``meta["times"]``, read from a TRC or CSV: a cut keeps its place), else
+    frame / fps from 0."""
     path = os.fspath(path)
     T, M, _ = take.markers.shape
+    times = np.arange(T) / take.fps
+    kept = (take.meta or {}).get("times")  # the take's own clock (a cut keeps its place)
+    if kept is not None and np.ndim(kept) == 1 and len(kept) == T and T:
+        kept = np.asarray(kept, np.float64)
+        if np.isfinite(kept).all() and kept[0] >= 0 and (np.diff(kept) > 0).all():
+            times = kept
+    start = int(round(times[0] * take.fps)) + 1 if T else 1
     with open(path, "w") as fh:
         fh.write(f"PathFileType\t4\t(X/Y/Z)\t{name or os.path.basename(path)}\n")
         fh.write(
             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\t"
             "OrigDataStartFrame\tOrigNumFrames\n"
         )
-        fh.write(f"{take.fps:g}\t{take.fps:g}\t{T}\t{M}\t{take.units}\t{take.fps:g}\t1\t{T}\n")
+        fh.write(f"{take.fps:g}\t{take.fps:g}\t{T}\t{M}\t{take.units}\t{take.fps:g}\t{start}\t"
+                 f"{T}\n")
         fh.write("Frame#\tTime\t" + "\t".join(f"{n}\t\t" for n in take.names) + "\n")
         fh.write("\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, M + 1)) + "\n\n")
         for t in range(T):
             vals = take.markers[t].ravel()
             txt = ["" if np.isnan(v) else f"{v:.9g}" for v in vals]
-            fh.write(f"{t + 1}\t{t / take.fps:.6f}\t" + "\t".join(txt) + "\n")
+            fh.write(f"{t + 1}\t{times[t]:.6f}\t" + "\t".join(txt) + "\n")

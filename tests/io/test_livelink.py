@@ -2,10 +2,12 @@
 variants found in the wild, the head angles, and the commands that write and read it."""
 
 import csv
+import json
 
 import numpy as np
 import pytest
 
+import jaxface
 from jaxface.errors import FileFormatError
 from jaxface.io.curves import load_curves
 from jaxface.io.livelink import (
@@ -261,3 +263,48 @@ def test_info_describes_curves_and_take_readers_refuse_them(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "file not found" in err[0] and "Traceback" not in err[0]
     assert not (tmp_path / "n.csv").exists()
+
+
+def test_the_timecode_starts_at_the_takes_own_clock(model, rig, tmp_path, capsys):
+    """A take whose Time column starts at 20.5 s (cut from a longer capture) keeps its place:
+    `solve --livelink` and `export --format livelink` start the timecode there, the result
+    keeps the start (/take start_s), re-exporting a Live Link file keeps its timecode, and a
+    take without a clock starts at 0."""
+    from jaxface.cli import main
+    from jaxface.io import save_take
+    from jaxface.solve.blendshapes import synthesize
+
+    W = np.zeros((700, len(model.names)), np.float32)
+    take = synthesize(model, rig, W, fps=60.0, seed=1).take  # 1,400 frames saved, 170 kept
+    save_take(tmp_path / "full.trc", jaxface.Take(
+        np.concatenate([take.markers] * 2), take.names, take.fps, take.units))
+    assert main(["convert", str(tmp_path / "full.trc"), str(tmp_path / "cut.trc"),
+                 "--frames", "1230:"]) == 0
+    cut = jaxface.load_take(tmp_path / "cut.trc")
+    assert cut.meta["times"][0] == pytest.approx(20.5)
+    (tmp_path / "rig.json").write_text(json.dumps(rig.to_dict()))
+    assert main(["solve", str(tmp_path / "cut.trc"), "--blendshapes", "demo", "--rig",
+                 str(tmp_path / "rig.json"), "-o", str(tmp_path / "s.h5"),
+                 "--livelink", str(tmp_path / "a.csv")]) == 0
+    capsys.readouterr()
+    import h5py
+
+    with h5py.File(tmp_path / "s.h5") as f:
+        assert f["take"].attrs["start_s"] == pytest.approx(20.5)
+    a = read_livelink(tmp_path / "a.csv")
+    assert a.start_seconds == pytest.approx(20.5)
+    rows = (tmp_path / "a.csv").read_text().splitlines()
+    assert rows[1].startswith("00:00:20:30.000,61,") and rows[2].startswith("00:00:20:31.")
+    assert main(["export", str(tmp_path / "s.h5"), "--format", "livelink", "-o",
+                 str(tmp_path / "b.csv")]) == 0
+    assert (tmp_path / "b.csv").read_text().splitlines()[1].split(",")[0] == \
+        rows[1].split(",")[0]
+    assert main(["export", str(tmp_path / "a.csv"), "--format", "livelink", "-o",
+                 str(tmp_path / "c.csv")]) == 0  # a Live Link file keeps its timecode
+    assert read_livelink(tmp_path / "c.csv").start_seconds == pytest.approx(20.5)
+    out = tmp_path / "nc.h5"  # no clock (the take made in memory): from 0
+    from jaxface.solve.solver import Solver
+
+    Solver(model, rig).solve_to_h5(take, out)
+    assert main(["export", str(out), "--format", "livelink", "-o", str(tmp_path / "d.csv")]) == 0
+    assert (tmp_path / "d.csv").read_text().splitlines()[1].startswith("00:00:00:00.000,")
