@@ -284,7 +284,7 @@ def test_the_timecode_starts_at_the_takes_own_clock(model, rig, tmp_path, capsys
     assert cut.meta["times"][0] == pytest.approx(20.5)
     (tmp_path / "rig.json").write_text(json.dumps(rig.to_dict()))
     assert main(["solve", str(tmp_path / "cut.trc"), "--blendshapes", "demo", "--rig",
-                 str(tmp_path / "rig.json"), "-o", str(tmp_path / "s.h5"),
+                 str(tmp_path / "rig.json"), "-o", str(tmp_path / "s.h5"), "--residual", "none",
                  "--livelink", str(tmp_path / "a.csv")]) == 0
     capsys.readouterr()
     import h5py
@@ -305,6 +305,6 @@ def test_the_timecode_starts_at_the_takes_own_clock(model, rig, tmp_path, capsys
     out = tmp_path / "nc.h5"  # no clock (the take made in memory): from 0
     from jaxface.solve.solver import Solver
 
-    Solver(model, rig).solve_to_h5(take, out)
+    Solver(model, rig, residual=None).solve_to_h5(take.frames(0, 60), out)
     assert main(["export", str(out), "--format", "livelink", "-o", str(tmp_path / "d.csv")]) == 0
     assert (tmp_path / "d.csv").read_text().splitlines()[1].startswith("00:00:00:00.000,")
