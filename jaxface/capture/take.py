@@ -124,6 +124,16 @@ class Take:
             object.__setattr__(out, k, v)
         return out
 
+    def clock(self) -> np.ndarray | None:
+        """The take's own clock (T,) in seconds, where its file had one (a TRC or CSV Time
+        column, ``meta["times"]``: finite, from 0 or later, increasing), else None."""
+        t = (self.meta or {}).get("times")
+        if t is None or np.ndim(t) != 1 or len(t) != self.n_frames or not len(t):
+            return None
+        t = np.asarray(t, np.float64)
+        ok = np.isfinite(t).all() and t[0] >= 0 and (np.diff(t) > 0).all()
+        return t if ok else None
+
     def with_meta(self, **items) -> Take:
         """The same take with ``items`` added to its ``meta``."""
         return Take(self.markers, self.names, self.fps, self.units, {**self.meta, **items})

@@ -92,10 +92,9 @@ class ResultWriter:
             g.create_dataset("names", data=np.array(take.names, dtype=object), dtype=_STR)
             g.attrs["units"] = take.units
             g.attrs["fps"] = take.fps
-            times = (take.meta or {}).get("times")  # a TRC or CSV Time column: its own clock
-            if (times is not None and np.ndim(times) == 1 and len(times) == n_frames
-                    and len(times) and np.isfinite(times[0]) and times[0] >= 0):
-                g.attrs["start_s"] = float(times[0])
+            clock = take.clock() if take.n_frames == n_frames else None
+            if clock is not None:  # a TRC or CSV Time column: the take's own start
+                g.attrs["start_s"] = float(clock[0])
         if control_points is not None:
             f.create_group("rig").create_dataset(
                 "control_points", data=np.asarray(control_points, np.float32)

@@ -116,12 +116,9 @@ def write_trc(path: str | os.PathLike, take: Take, name: str | None = None) -> N
     frame / fps from 0."""
     path = os.fspath(path)
     T, M, _ = take.markers.shape
-    times = np.arange(T) / take.fps
-    kept = (take.meta or {}).get("times")  # the take's own clock (a cut keeps its place)
-    if kept is not None and np.ndim(kept) == 1 and len(kept) == T and T:
-        kept = np.asarray(kept, np.float64)
-        if np.isfinite(kept).all() and kept[0] >= 0 and (np.diff(kept) > 0).all():
-            times = kept
+    times = take.clock()  # the take's own clock (a cut keeps its place)
+    if times is None:
+        times = np.arange(T) / take.fps
     start = int(round(times[0] * take.fps)) + 1 if T else 1
     with open(path, "w") as fh:
         fh.write(f"PathFileType\t4\t(X/Y/Z)\t{name or os.path.basename(path)}\n")

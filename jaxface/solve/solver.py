@@ -168,7 +168,7 @@ class Solver:
     residual_smooth_hz : low-pass the residual in time at this cutoff (Hz) before it is
         spread (:mod:`jaxface.solve.residual`); None (default): as measured.
     window_frames : a take longer than this is solved in overlapping windows of this many
-        frames (:mod:`jaxface.solve.windows`; default ``WINDOW``, 1,024; 0: the whole take
+        frames (:mod:`jaxface.solve.windows`; default ``WINDOW``, 4,096; 0: the whole take
         at once), and :meth:`solve_to_h5` writes the first windows' frames while the later
         ones are solved.
     """
@@ -310,18 +310,24 @@ class Solver:
         rms = np.asarray(marker_rms(self._Bm_mm, Dw, present, w))[:n]
         return np.asarray(w)[:n], rms, float(res), int(n_it)
 
-    def _solve(self, pt, D) -> Solution:
-        """The take's weights, window by window (:mod:`jaxface.solve.windows`)."""
-        from .windows import windows
+    def _cores(self, pt, D):
+        """Each window's core in frame order: (c0, c1, weights, marker RMS, residual,
+        iterations) of frames [c0, c1) (:mod:`jaxface.solve.windows`)."""
+        from .windows import window_for, windows
 
+        window = window_for(pt.present, len(self.names), self.window_frames)
+        for c0, c1, x0, x1 in windows(pt.n_frames, window):
+            w, rms, res, n_it = self._solve_window(pt, D, x0, x1)
+            yield c0, c1, w[c0 - x0 : c1 - x0], rms[c0 - x0 : c1 - x0], res, n_it
+
+    def _solve(self, pt, D) -> Solution:  # the take's weights, window by window
         t0 = time.perf_counter()
         T = pt.n_frames
         w = np.zeros((T, len(self.names)), np.float32)
         rms = np.zeros(T, np.float32)
         res, n_it = 0.0, 0
-        for c0, c1, x0, x1 in windows(T, self._window(pt)):
-            wi, ri, res_i, n_i = self._solve_window(pt, D, x0, x1)
-            w[c0:c1], rms[c0:c1] = wi[c0 - x0 : c1 - x0], ri[c0 - x0 : c1 - x0]
+        for c0, c1, wi, ri, res_i, n_i in self._cores(pt, D):
+            w[c0:c1], rms[c0:c1] = wi, ri
             res, n_it = max(res, res_i), max(n_it, n_i)
         judged = None
         if self.residual is not None and self.residual_smooth_hz is not None:
@@ -330,12 +336,6 @@ class Solver:
             judged = smoothed_rms(np.asarray(D * self.mm), pt.present, self.Bm * self.mm, w,
                                   pt.fps, self.residual_smooth_hz)
         return self._finish(pt, w, rms, res, n_it, t0, judged)
-
-    def _window(self, pt) -> int:
-        """The window length for a prepared take (:func:`jaxface.solve.windows.window_for`)."""
-        from .windows import window_for
-
-        return window_for(pt.present, len(self.names), self.window_frames)
 
     def _confidence(self, rms) -> np.ndarray:
         """The gate of the dense frames for their marker RMS (mm)."""

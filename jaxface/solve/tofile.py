@@ -16,7 +16,7 @@ import numpy as np
 
 def solve_to_h5(solver, take, path, *, progress=None, head=None, raw=None, extra_attrs=None):
     from ..io.stream import stream_to_h5
-    from .windows import WeightStream, windows
+    from .windows import WeightStream, window_for, windows
 
     s = solver
     started = time.perf_counter()
@@ -24,7 +24,7 @@ def solve_to_h5(solver, take, path, *, progress=None, head=None, raw=None, extra
     D = s._motion(pt)
     T, K = pt.n_frames, len(s.names)
     streamed = (s.residual_smooth_hz is None and s._engine.native(pt)
-                and len(windows(T, s._window(pt))) > 1)
+                and len(windows(T, window_for(pt.present, K, s.window_frames))) > 1)
     done = []  # the Solution, once known
     if streamed:
         ws = WeightStream(s, pt, D)

@@ -88,11 +88,9 @@ class WeightStream:
     def _work(self):
         s, pt = self._solver, self._pt
         try:
-            for c0, c1, x0, x1 in windows(pt.n_frames, s._window(pt)):
+            for c0, c1, w, rms, res, n_it in s._cores(pt, self._D):
                 if self._cancel:
                     return
-                w, rms, res, n_it = s._solve_window(pt, self._D, x0, x1)
-                w, rms = w[c0 - x0 : c1 - x0], rms[c0 - x0 : c1 - x0]
                 dense = w * s._confidence(rms)[:, None]
                 r = s._engine.window_residual(pt, self._D, dense, c0, c1)
                 with self._cv:
