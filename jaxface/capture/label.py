@@ -17,6 +17,10 @@ is labelled in three steps:
    again from that fit, and assign once more (a marker seen again after a gap is found where the
    face says it is).
 
+A lost marker is looked for again among the points nobody took; one taken back that way keeps
+its label only if its point lasts (:data:`REID_CONFIRM_S`): a reflection off a hidden marker is
+brief. Each marker's remembered offset from the model is held within :data:`OFFSET_MAX_MM`.
+
 Then **tracklets**: points that continue from frame to frame without ambiguity are chained,
 and a chain whose labels disagree takes its majority label (a frame where two neighbours
 swapped is mended; a chain that is mostly no marker is left out as a whole). A label that is
@@ -27,14 +31,11 @@ handles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from ..errors import JaxfaceError
 from ..units import scale_factor
-from .rigid import kabsch_small as kabsch
+from .fitting import Fit, assign, fit_pose
 from .take import Take
 from .template import Template, build_template
 from .tracklets import vote
@@ -49,6 +50,13 @@ GATE_PREDICTED_MM = 2.5
 GATE_REID_MM = 15.0
 REID_FRAMES = 10
 REFLECTION_MM = 6.5
+#: a marker taken back that way stays labelled only if its point then lasts this long (s): a
+#: reflection off a hidden marker is brief, the marker itself comes back to stay
+REID_CONFIRM_S = 0.5
+#: how far (mm) a marker may sit from where the template's shape puts it, in the head frame:
+#: what it was last seen to differ by, and where its neighbours carry it back from a gap, are
+#: held within this (a label that went astray once does not send its guess astray for good)
+OFFSET_MAX_MM = 8.0
 #: how much of a marker's new offset from the model a frame takes (the rest: the previous
 #: frames', so the prediction carries less of one sample's noise)
 SMOOTH = 0.5
@@ -69,7 +77,7 @@ REGISTER_KEEP = 4
 NOISE_MM = 0.3
 #: a label is uncertain when its point is farther than this fraction of its gate, or a second
 #: point is within this factor of the first's distance
-UNCERTAIN_GATE = 0.85
+UNCERTAIN_GATE = 0.95
 UNCERTAIN_RATIO = 1.25
 #: tracking is lost (a global registration follows) when fewer than this fraction of the
 #: markers are assigned
@@ -80,72 +88,13 @@ LINK_MM = 3.0
 LINK_RATIO = 2.0
 
 
-@dataclass
-class _Fit:
-    R: np.ndarray
-    t: np.ndarray
-    S: np.ndarray  # (M, 3) the model's shape in the head frame
-    sd: np.ndarray  # (M,) posterior standard deviation of each marker (units)
 
-    def place(self, off=None) -> np.ndarray:
-        """Every marker where the fit puts it (M, 3), with per-marker head-frame ``off``sets."""
-        return (self.S if off is None else self.S + off) @ self.R.T + self.t
-
-
-def _fit(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> _Fit | None:
-    """Head pose and shape from the assigned points: ``idx`` (M,) point index or -1; ``off``
-    (M, 3): what each marker is known to differ from the model by, in the head frame."""
-    obs = idx >= 0
-    if obs.sum() < 3:
-        return None
-    off = np.zeros_like(tpl.mean) if off is None else off
-    S = tpl.mean
-    P = Y[idx[obs]]
-    K = tpl.basis.shape[1]
-    R, t = kabsch((S + off)[obs], P)
-    n2 = noise**2
-    U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
-    A = U.T @ U / n2 + np.diag(1.0 / tpl.scale**2)
-    for _ in range(1 if shape else 0):
-        local = (P - t) @ R - off[obs]  # R^T (p - t), less the known offsets
-        c = np.linalg.solve(A, U.T @ (local - tpl.mean[obs]).ravel() / n2)
-        S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
-        R, t = kabsch((S + off)[obs], P)
-    # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
-    Ai = np.linalg.inv(A)
-    var = np.sum((tpl.basis @ Ai) * tpl.basis, axis=1).reshape(-1, 3).sum(1) + 3 * n2
-    return _Fit(R, t, S, np.sqrt(var))
-
-
-def _assign(pred, Y, gate):
-    """Optimal one-to-one assignment of points Y (n, 3) to markers at ``pred`` (M, 3) with a
-    null choice per marker at its ``gate`` (M,): (idx (M,), d (M,) distances, second (M,) the
-    distance of the second nearest point)."""
-    M, n = len(pred), len(Y)
-    diff = pred[:, None] - Y[None]
-    D = np.sqrt(np.sum(diff * diff, axis=2))
-    C = np.full((M, n + M), 1e9)
-    C[:, :n] = np.where(D < gate[:, None], (D / gate[:, None]) ** 2, 1e9)
-    C[np.arange(M), n + np.arange(M)] = 1.0
-    _, col = linear_sum_assignment(C)  # rows come back in order: col[m] is marker m's
-    idx = np.where(col < n, col, -1)
-    hit = np.flatnonzero(idx >= 0)
-    d = np.full(M, np.inf)
-    d[hit] = D[hit, idx[hit]]
-    if n >= 2:
-        D[hit, idx[hit]] = np.inf
-        second = D.min(1)
-    else:
-        second = np.full(M, np.inf)
-    return idx, d, second
-
-
-def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
+def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back):
     """Markers still without a point, matched to the points nobody took (within
     ``GATE_REID_MM`` of their guess, not a reflection of a labelled point): a match that
     continues the marker's candidate of the previous frames (within ``LINK_MM``) for
     ``REID_FRAMES`` frames is accepted, in this frame (``idx``) and the candidate's earlier
-    frames (``src``)."""
+    frames (``src``); ``taken_back`` gets (marker, first frame) of each."""
     lost = np.flatnonzero(idx < 0)
     taken = np.zeros(len(Y), bool)
     taken[idx[idx >= 0]] = True
@@ -157,7 +106,7 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
         for m in lost:
             cand.pop(int(m), None)
         return
-    j, d, _ = _assign(guess[lost], Y[free], np.full(len(lost), GATE_REID_MM * mm))
+    j, d, _ = assign(guess[lost], Y[free], np.full(len(lost), GATE_REID_MM * mm))
     for m, jj in zip(lost, j, strict=True):
         m = int(m)
         if jj < 0:
@@ -171,10 +120,32 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm):
         cand[m] = hist
         if len(hist) >= REID_FRAMES:
             idx[m] = free[jj]
+            taken_back.append((m, hist[0][0]))
             for ff, slot, _p in hist[:-1]:
                 if src[ff, m] < 0 and slot not in src[ff]:
                     src[ff, m] = slot
             cand.pop(m, None)
+
+
+def _held(v, limit):
+    """Vectors ``v`` (n, 3) shortened to at most ``limit`` long."""
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return v * np.minimum(1.0, limit / np.maximum(n, 1e-300))
+
+
+def _unconfirmed(pts, src, taken_back, frames, link):
+    """Labels of markers taken back by :func:`_reidentify` whose point did not last
+    ``frames`` (from its first frame, while each frame's point continues the last within
+    ``link``) are withdrawn from ``src``: such a short chain is most often a reflection off
+    the hidden marker, a wrong label that a gap avoids."""
+    T = len(src)
+    for m, f0 in taken_back:
+        f = f0
+        while f < T and src[f, m] >= 0 and (f == f0 or np.linalg.norm(
+                pts[f, src[f, m]] - pts[f - 1, src[f - 1, m]]) <= link):
+            f += 1
+        if f - f0 < frames:
+            src[f0:f, m] = -1
 
 
 def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
@@ -208,20 +179,20 @@ def _register(tpl: Template, Y, noise, mm, turns):
 
     def refine(f, gates):
         for g in gates:
-            idx, d, _ = _assign(f.place(), Y, np.full(M, g * mm))
-            nf = _fit(tpl, Y, idx, noise, shape=g <= 6.0)
+            idx, d, _ = assign(f.place(), Y, np.full(M, g * mm))
+            nf = fit_pose(tpl, Y, idx, noise, shape=g <= 6.0)
             if nf is None:
                 return None
             f = nf
         return f
 
     def cost(f, g):
-        idx, d, _ = _assign(f.place(), Y, np.full(M, g * mm))
+        idx, d, _ = assign(f.place(), Y, np.full(M, g * mm))
         return float(np.sum(np.where(idx >= 0, (d / (g * mm)) ** 2, 1.0)))
 
     coarse = []
     for R0 in turns:
-        f = refine(_Fit(R0, c_y - R0 @ c_s, tpl.mean, None), REGISTER_COARSE_MM)
+        f = refine(Fit(R0, c_y - R0 @ c_s, tpl.mean, None), REGISTER_COARSE_MM)
         if f is not None:
             coarse.append((cost(f, REGISTER_COARSE_MM[-1]), len(coarse), f))
     best, best_cost = None, np.inf
@@ -250,7 +221,7 @@ def _turns(max_deg: float = 40.0):
     return out
 
 
-def _track(pts, tpl, mm, independent, max_turn_deg):
+def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     """One labelling pass over the points ``pts`` (T, P, 3): (src, uncertain, registered,
     where) before the tracklet vote."""
     T, P, _ = pts.shape
@@ -270,6 +241,7 @@ def _track(pts, tpl, mm, independent, max_turn_deg):
     # a point this close to a labelled one is its reflection, not another marker
     near = np.minimum(REFLECTION_MM * mm, 0.6 * np.sort(dist, axis=1)[:, 1])
     cand = {}  # marker -> [(frame, slot, point)]: a lost marker's candidate, frame by frame
+    taken_back = []  # (marker, first frame) of each marker taken back by _reidentify
     vel = np.zeros((M, 3))
     for f in range(T):
         ok = np.flatnonzero(np.isfinite(pts[f]).all(1))
@@ -281,7 +253,7 @@ def _track(pts, tpl, mm, independent, max_turn_deg):
         if fit is not None and not independent:
             gate = np.where(prev_seen, GATE_TRACKED_MM * mm,
                             np.maximum(GATE_PREDICTED_MM * mm, 2.0 * fit.sd))
-            idx, d, _ = _assign(fit.place(off) + vel, Y, gate)
+            idx, d, _ = assign(fit.place(off) + vel, Y, gate)
             if (idx >= 0).sum() < LOST * M:
                 idx = None
         last = fit
@@ -294,7 +266,7 @@ def _track(pts, tpl, mm, independent, max_turn_deg):
             last_seen[:] = -1
             prev_seen = np.ones(M, bool)
         else:
-            fit = _fit(tpl, Y, idx, noise, off=off) or fit
+            fit = fit_pose(tpl, Y, idx, noise, off=off) or fit
         # the second assignment, around this frame's own fit; a marker back from a gap where
         # its neighbours moved it since it was last seen
         guess = fit.place(off)
@@ -302,15 +274,16 @@ def _track(pts, tpl, mm, independent, max_turn_deg):
             back = _neighbour_guess(loc, last_seen, nbr, (Y[idx[idx >= 0]] - fit.t) @ fit.R,
                                     idx >= 0, ~prev_seen)
             good = np.isfinite(back).all(1)
+            back[good] = fit.S[good] + _held(back[good] - fit.S[good], OFFSET_MAX_MM * mm)
             guess[good] = back[good] @ fit.R.T + fit.t
         gate = np.where(prev_seen, GATE_TRACKED_MM * mm,
                         np.maximum(GATE_PREDICTED_MM * mm, 2.0 * fit.sd))
         if independent:  # the frame's own fit is all there is
             gate = np.maximum(GATE_SINGLE_MM * mm, 2.0 * fit.sd)
         first = idx
-        idx, d, second = _assign(guess, Y, gate)
+        idx, d, second = assign(guess, Y, gate)
         if first is None or not np.array_equal(first, idx):  # else the fit stands
-            nf = _fit(tpl, Y, idx, noise, off=off)
+            nf = fit_pose(tpl, Y, idx, noise, off=off)
             if nf is not None:
                 fit = nf
         for r in range(SINGLE_ROUNDS + 1 if independent else 0):  # refit on what it sees
@@ -319,29 +292,31 @@ def _track(pts, tpl, mm, independent, max_turn_deg):
             g = GATE_SINGLE_FINAL_MM if last_round else GATE_SINGLE_MM
             gate = np.maximum(g * mm, 2.0 * fit.sd)
             prev = idx
-            idx, d, second = _assign(guess, Y, gate)
+            idx, d, second = assign(guess, Y, gate)
             if last_round:
                 break
             if np.array_equal(prev, idx):
                 continue
-            nf = _fit(tpl, Y, idx, noise, off=off)
+            nf = fit_pose(tpl, Y, idx, noise, off=off)
             if nf is not None:
                 fit = nf
         seen = idx >= 0
         if not independent and not seen.all() and len(Y) > seen.sum():
-            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm)
+            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back)
             seen = idx >= 0
         where[f] = guess
         loc[f, seen] = (Y[idx[seen]] - fit.t) @ fit.R
         new = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
         w = np.where(prev_seen[seen] & (last_seen[seen] == f - 1), SMOOTH, 1.0)[:, None]
         off[seen] = (1.0 - w) * off[seen] + w * new  # the offsets' noise averaged out
+        off[:] = _held(off, OFFSET_MAX_MM * mm)
         last_seen[seen] = f
         if last is not None:  # the model's own motion, damped, for the next prediction
             vel = 0.7 * (fit.place() - last.place())
         src[f] = np.where(seen, ok[np.maximum(idx, 0)], -1)
         uncertain[f] = seen & ((d > UNCERTAIN_GATE * gate) | (second < UNCERTAIN_RATIO * d))
         prev_seen = seen
+    _unconfirmed(pts, src, taken_back, int(round(REID_CONFIRM_S * fps)), LINK_MM * mm)
     return src, uncertain, registered, where
 
 
@@ -362,7 +337,7 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     mm = scale_factor("mm", tpl.units)  # template units per mm
     pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
         raw.markers.astype(np.float64)
-    src, uncertain, registered, where = _track(pts, tpl, mm, independent, max_turn_deg)
+    src, uncertain, registered, where = _track(pts, tpl, mm, raw.fps, independent, max_turn_deg)
     T, M = src.shape
     src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO)
     uncertain &= src >= 0

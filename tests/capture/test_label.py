@@ -45,7 +45,7 @@ def test_shuffled_points_are_labelled_exactly(take, template):
 def test_ghosts_gaps_and_head_motion(take, template):
     """Occlusion in runs, a wandering ghost, reflections 3-6 mm off a marker, 0.3 mm noise and
     a slow 20 deg / 30 mm head motion, on the demo's 60 markers (some only 3 mm apart):
-    measured 0.971 accuracy, 1.5 % wrong labels."""
+    measured 0.973 accuracy, 1.0 % wrong labels."""
     raw, truth = corrupt(take, seed=3, turn_deg=20.0, move_mm=30.0, ghost_tracks=1,
                          reflections=1, occlusion=0.1, noise_mm=0.3)
     lab, rep = label_take(raw, template)
@@ -144,12 +144,35 @@ SHARED = __import__("pathlib").Path(__file__).resolve().parents[3] / "shared" / 
 @pytest.mark.skipif(not (SHARED / "CheeksMoCap.trc").is_file(), reason="../shared/data not found")
 def test_real_take_labelled_by_another_take():
     """JawMoCap (600 frames, the benchmark's corruption) labelled with CheeksMoCap as the
-    template: measured 0.971 accuracy and 1.6 % wrong labels (the naive tracker given the true
-    first frame: 0.957)."""
+    template: measured 0.967 accuracy and 0.66 % wrong labels (1.6 % before short re-identified
+    chains were withdrawn and the offsets held; the naive tracker given the true first frame:
+    0.957)."""
     jaw = jaxface.load_take(SHARED / "JawMoCap.trc").frames(0, 600)
     cheeks = jaxface.load_take(SHARED / "CheeksMoCap.trc").select(jaw.names)
     raw, truth = corrupt(jaw, seed=0)
     _, rep = label_take(raw, build_template(cheeks))
     s = label_scores(rep["source"], truth, raw.fps)
-    assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.025, s
+    assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.011, s
 
+
+
+def test_a_reflection_off_a_hidden_marker_takes_no_label(take, template):
+    """A marker hidden for 1.5 s, and a reflection 4.5 mm off it for 0.3 s of that: taken back
+    by re-identification (its point stays near the marker's guess for more than 10 frames),
+    but a point that does not outlast a reflection loses the label again. The marker itself,
+    back for good, is labelled."""
+    X = take.markers.astype(np.float64).copy()
+    m = 20
+    hidden = slice(60, 150)
+    ghost = np.full((take.n_frames, 1, 3), np.nan)
+    ghost[80:98, 0] = X[80:98, m] + np.array([3.0, 3.0, 2.12])  # 4.5 mm off
+    X[hidden, m] = np.nan
+    pts = np.concatenate([X, ghost], axis=1)
+    slots = tuple(f"Unlabeled {i}" for i in range(pts.shape[1]))
+    raw = jaxface.Take(pts.astype(np.float32), slots, take.fps, take.units)
+    lab, rep = label_take(raw, template)
+    src = rep["source"]
+    assert (src[80:98, m] == -1).all(), src[80:98, m]  # the reflection is no label
+    assert not (src == X.shape[1]).any()  # nor any other marker's
+    back = src[150:, m]
+    assert (back == m).mean() > 0.9, back  # the marker back from its gap has its own point

@@ -1,0 +1,75 @@
+"""The labeller's two primitives (:mod:`jaxface.capture.label`): the template's fit to assigned
+points (a rigid head pose and the marker model's shape, with each marker's posterior spread),
+and the gated one-to-one assignment of points to predicted markers with a null choice for
+each marker (a ghost left out, a marker without its point a gap)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .rigid import kabsch_small as kabsch
+from .template import Template
+
+
+@dataclass
+class Fit:
+    R: np.ndarray
+    t: np.ndarray
+    S: np.ndarray  # (M, 3) the model's shape in the head frame
+    sd: np.ndarray  # (M,) posterior standard deviation of each marker (units)
+
+    def place(self, off=None) -> np.ndarray:
+        """Every marker where the fit puts it (M, 3), with per-marker head-frame ``off``sets."""
+        return (self.S if off is None else self.S + off) @ self.R.T + self.t
+
+
+def fit_pose(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> Fit | None:
+    """Head pose and shape from the assigned points: ``idx`` (M,) point index or -1; ``off``
+    (M, 3): what each marker is known to differ from the model by, in the head frame."""
+    obs = idx >= 0
+    if obs.sum() < 3:
+        return None
+    off = np.zeros_like(tpl.mean) if off is None else off
+    S = tpl.mean
+    P = Y[idx[obs]]
+    K = tpl.basis.shape[1]
+    R, t = kabsch((S + off)[obs], P)
+    n2 = noise**2
+    U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
+    A = U.T @ U / n2 + np.diag(1.0 / tpl.scale**2)
+    for _ in range(1 if shape else 0):
+        local = (P - t) @ R - off[obs]  # R^T (p - t), less the known offsets
+        c = np.linalg.solve(A, U.T @ (local - tpl.mean[obs]).ravel() / n2)
+        S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
+        R, t = kabsch((S + off)[obs], P)
+    # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
+    Ai = np.linalg.inv(A)
+    var = np.sum((tpl.basis @ Ai) * tpl.basis, axis=1).reshape(-1, 3).sum(1) + 3 * n2
+    return Fit(R, t, S, np.sqrt(var))
+
+
+def assign(pred, Y, gate):
+    """Optimal one-to-one assignment of points Y (n, 3) to markers at ``pred`` (M, 3) with a
+    null choice per marker at its ``gate`` (M,): (idx (M,), d (M,) distances, second (M,) the
+    distance of the second nearest point)."""
+    M, n = len(pred), len(Y)
+    diff = pred[:, None] - Y[None]
+    D = np.sqrt(np.sum(diff * diff, axis=2))
+    C = np.full((M, n + M), 1e9)
+    C[:, :n] = np.where(D < gate[:, None], (D / gate[:, None]) ** 2, 1e9)
+    C[np.arange(M), n + np.arange(M)] = 1.0
+    _, col = linear_sum_assignment(C)  # rows come back in order: col[m] is marker m's
+    idx = np.where(col < n, col, -1)
+    hit = np.flatnonzero(idx >= 0)
+    d = np.full(M, np.inf)
+    d[hit] = D[hit, idx[hit]]
+    if n >= 2:
+        D[hit, idx[hit]] = np.inf
+        second = D.min(1)
+    else:
+        second = np.full(M, np.inf)
+    return idx, d, second
+
