@@ -8,8 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
+from ..utils.assignment import linear_sum_assignment
 from .rigid import kabsch_small as kabsch
 from .template import Template
 
@@ -40,13 +40,13 @@ def fit_pose(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> Fit 
     n2 = noise**2
     U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
     A = U.T @ U / n2 + np.diag(1.0 / tpl.scale**2)
+    Ai = np.linalg.inv(A)  # K x K, symmetric positive definite: the shape's and the spread's
     for _ in range(1 if shape else 0):
         local = (P - t) @ R - off[obs]  # R^T (p - t), less the known offsets
-        c = np.linalg.solve(A, U.T @ (local - tpl.mean[obs]).ravel() / n2)
+        c = Ai @ (U.T @ (local - tpl.mean[obs]).ravel() / n2)
         S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
         R, t = kabsch((S + off)[obs], P)
     # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
-    Ai = np.linalg.inv(A)
     var = np.sum((tpl.basis @ Ai) * tpl.basis, axis=1).reshape(-1, 3).sum(1) + 3 * n2
     return Fit(R, t, S, np.sqrt(var))
 
@@ -57,10 +57,12 @@ def assign(pred, Y, gate):
     distance of the second nearest point)."""
     M, n = len(pred), len(Y)
     diff = pred[:, None] - Y[None]
-    D = np.sqrt(np.sum(diff * diff, axis=2))
+    D2 = np.einsum("mnk,mnk->mn", diff, diff)
+    D = np.sqrt(D2)
+    g2 = (gate * gate)[:, None]
     C = np.full((M, n + M), 1e9)
-    C[:, :n] = np.where(D < gate[:, None], (D / gate[:, None]) ** 2, 1e9)
-    C[np.arange(M), n + np.arange(M)] = 1.0
+    C[:, :n] = np.where(D2 < g2, D2 / g2, 1e9)
+    C[:, n:][np.diag_indices(M)] = 1.0
     _, col = linear_sum_assignment(C)  # rows come back in order: col[m] is marker m's
     idx = np.where(col < n, col, -1)
     hit = np.flatnonzero(idx >= 0)

@@ -205,11 +205,15 @@ def _register(tpl: Template, Y, noise, mm, turns):
     return best
 
 
+def _turn(axis, angle):
+    """The rotation matrix of ``angle`` (rad) about the unit ``axis`` (Rodrigues' formula)."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
 def _turns(max_deg: float = 40.0):
     """Rotations to start a global registration from: none, and turns of 20 and ``max_deg``
     degrees about 14 axes (faces, edges of a cube)."""
-    from scipy.spatial.transform import Rotation
-
     axes = [np.array(a, float) for a in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0),
                                          (0, 0, 1), (0, 0, -1))]
     axes += [np.array([x, y, 0.0]) for x in (1, -1) for y in (1, -1)]
@@ -217,7 +221,7 @@ def _turns(max_deg: float = 40.0):
     out = [np.eye(3)]
     for deg in (20.0, max_deg):
         for a in axes:
-            out.append(Rotation.from_rotvec(np.radians(deg) * a / np.linalg.norm(a)).as_matrix())
+            out.append(_turn(a / np.linalg.norm(a), np.radians(deg)))
     return out
 
 

@@ -43,8 +43,10 @@ def kabsch_small(P: np.ndarray, Q: np.ndarray):
     cp, cq = P.mean(0), Q.mean(0)
     H = (P - cp).T @ (Q - cq)
     U, _, Vt = np.linalg.svd(H)
-    d = 1.0 if np.linalg.det(Vt.T @ U.T) >= 0 else -1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    R = Vt.T @ U.T
+    if np.linalg.det(R) < 0:  # a reflection: turn the least axis over
+        Vt[2] = -Vt[2]
+        R = Vt.T @ U.T
     return R, cq - R @ cp
 
 
