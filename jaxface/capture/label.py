@@ -148,6 +148,22 @@ def _unconfirmed(pts, src, taken_back, frames, link):
             src[f0:f, m] = -1
 
 
+def _neighbours_say(fit, Y, idx, nbr):
+    """Every marker where the fit puts it, moved by the mean of its neighbours' offsets from
+    the fit (head frame; the points ``idx`` assigned them, at least two of its ``nbr``): an
+    expression the template's shape misses moves a region of markers alike."""
+    M = len(idx)
+    res = np.full((M, 3), np.nan)
+    hit = idx >= 0
+    res[hit] = (Y[idx[hit]] - fit.t) @ fit.R - fit.S[hit]
+    near = res[nbr]  # (M, neighbours, 3)
+    have = np.isfinite(near).all(2)
+    n = have.sum(1)
+    corr = np.where(have[..., None], near, 0.0).sum(1) / np.maximum(n, 1)[:, None]
+    corr[n < 2] = 0.0
+    return (fit.S + corr) @ fit.R.T + fit.t
+
+
 def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
     """Head-frame guesses (M, 3; NaN: none) for the markers ``want``: where each was last
     seen, moved as its neighbours moved since then (the mean of their displacements, those
@@ -293,10 +309,15 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
         for r in range(SINGLE_ROUNDS + 1 if independent else 0):  # refit on what it sees
             guess = fit.place(off)
             last_round = r == SINGLE_ROUNDS
+            if last_round:  # the fit moved where its neighbours' points say it errs
+                guess = _neighbours_say(fit, Y, idx, nbr)
             g = GATE_SINGLE_FINAL_MM if last_round else GATE_SINGLE_MM
             gate = np.maximum(g * mm, 2.0 * fit.sd)
             prev = idx
             idx, d, second = assign(guess, Y, gate)
+            if last_round:  # and once more, from the points the tight gate took
+                guess = _neighbours_say(fit, Y, idx, nbr)
+                idx, d, second = assign(guess, Y, gate)
             if last_round:
                 break
             if np.array_equal(prev, idx):

@@ -79,6 +79,19 @@ def test_single_frames_far_apart(take, template):
     assert rep["totals"]["registered"] == frames.n_frames
 
 
+def test_single_frames_from_a_template_that_lacks_their_expressions(take):
+    """A template of the take's first half only: the final, tight assignment looks for each
+    marker where its neighbours' points say the template's shape errs (measured 0.944
+    accuracy; 0.929 around the shape alone)."""
+    tpl = build_template(take.frames(0, 120))
+    frames = take.frames(0, None, 8)
+    raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
+                         run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
+    _, rep = label_take(raw, tpl, independent=True)
+    s = label_scores(rep["source"], truth, raw.fps)
+    assert s["accuracy"] > 0.937 and s["wrong_fraction"] < 0.01, s
+
+
 def test_template_errors(take):
     m = take.markers.copy()
     m[:, 2] = np.nan
