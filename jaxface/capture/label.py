@@ -14,8 +14,9 @@ is labelled in three steps:
    one coming back from a gap), so a point that is no marker (a ghost, a reflection a few
    millimetres off) is left out, and a marker without its point is a gap.
 3. **Fit** the head pose and the model's shape to the assigned points, predict every marker
-   again from that fit, and assign once more (a marker seen again after a gap is found where the
-   face says it is).
+   again from that fit, and assign once more (a marker seen again after a gap is looked for
+   between where its neighbours have carried it since it was last seen and where their points
+   say the model's shape errs now).
 
 A lost marker is looked for again among the points nobody took; one taken back that way keeps
 its label only if its point lasts (:data:`REID_CONFIRM_S`): a reflection off a hidden marker is
@@ -296,6 +297,12 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
             good = np.isfinite(back).all(1)
             back[good] = fit.S[good] + _held(back[good] - fit.S[good], OFFSET_MAX_MM * mm)
             guess[good] = back[good] @ fit.R.T + fit.t
+            # and where the neighbours' points say the template's shape errs now: the mean of
+            # both where the marker was seen before, the neighbours' alone where not
+            lost = ~prev_seen
+            said = _neighbours_say(fit, Y, idx, nbr)
+            guess[lost & good] = 0.5 * (guess[lost & good] + said[lost & good])
+            guess[lost & ~good] = said[lost & ~good]
         gate = np.where(prev_seen, GATE_TRACKED_MM * mm,
                         np.maximum(GATE_PREDICTED_MM * mm, 2.0 * fit.sd))
         if independent:  # the frame's own fit is all there is

@@ -45,13 +45,14 @@ def test_shuffled_points_are_labelled_exactly(take, template):
 def test_ghosts_gaps_and_head_motion(take, template):
     """Occlusion in runs, a wandering ghost, reflections 3-6 mm off a marker, 0.3 mm noise and
     a slow 20 deg / 30 mm head motion, on the demo's 60 markers (some only 3 mm apart):
-    measured 0.973 accuracy, 1.0 % wrong labels."""
+    measured 0.998 accuracy and no wrong label (0.973 and 1.0 % before a marker lost was
+    looked for where its neighbours' points say the template's shape errs)."""
     raw, truth = corrupt(take, seed=3, turn_deg=20.0, move_mm=30.0, ghost_tracks=1,
                          reflections=1, occlusion=0.1, noise_mm=0.3)
     lab, rep = label_take(raw, template)
     s = label_scores(rep["source"], truth, raw.fps)
-    assert s["accuracy"] > 0.95, s
-    assert s["wrong_fraction"] < 0.03, s
+    assert s["accuracy"] > 0.995, s
+    assert s["wrong_fraction"] < 0.002, s
     # the report adds up: every point present is labelled, left out as no marker or uncertain
     tot = rep["totals"]
     assert tot["labelled"] + tot["ghosts"] + tot["uncertain"] == tot["points"]
@@ -157,7 +158,7 @@ SHARED = __import__("pathlib").Path(__file__).resolve().parents[3] / "shared" / 
 @pytest.mark.skipif(not (SHARED / "CheeksMoCap.trc").is_file(), reason="../shared/data not found")
 def test_real_take_labelled_by_another_take():
     """JawMoCap (600 frames, the benchmark's corruption) labelled with CheeksMoCap as the
-    template: measured 0.967 accuracy and 0.66 % wrong labels (1.6 % before short re-identified
+    template: measured 0.969 accuracy and 0.77 % wrong labels (1.6 % before short re-identified
     chains were withdrawn and the offsets held; the naive tracker given the true first frame:
     0.957)."""
     jaw = jaxface.load_take(SHARED / "JawMoCap.trc").frames(0, 600)
