@@ -63,10 +63,11 @@ OFFSET_MAX_MM = 8.0
 SMOOTH = 0.5
 #: a frame registered on its own (``independent``): rounds of assignment and fit within a
 #: wide gate, so that the model's shape follows an expression the template is far from, then
-#: the final assignment within a tight one (few more wrong labels)
+#: the final assignment within a tight one (few more wrong labels): 0.4 times the distance to
+#: the marker's nearest neighbour, within these bounds (mm)
 GATE_SINGLE_MM = 12.0
 SINGLE_ROUNDS = 3
-GATE_SINGLE_FINAL_MM = 5.0
+GATE_SINGLE_FINAL_MM = (5.0, 6.0)
 #: the neighbours that carry a marker back from a gap
 NEIGHBOURS = 4
 #: a registration refines every start with these gates (mm), then the REGISTER_KEEP best
@@ -261,6 +262,10 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     nbr = np.argsort(dist, axis=1)[:, 1:NEIGHBOURS + 1]
     # a point this close to a labelled one is its reflection, not another marker
     near = np.minimum(REFLECTION_MM * mm, 0.6 * np.sort(dist, axis=1)[:, 1])
+    # a single frame's final gate: wide enough for an expression the template misses, but
+    # short of where a marker's neighbour could be
+    final_gate = np.clip(0.4 * np.sort(dist, axis=1)[:, 1], GATE_SINGLE_FINAL_MM[0] * mm,
+                         GATE_SINGLE_FINAL_MM[1] * mm)
     cand = {}  # marker -> [(frame, slot, point)]: a lost marker's candidate, frame by frame
     taken_back = []  # (marker, first frame) of each marker taken back by _reidentify
     vel = np.zeros((M, 3))
@@ -318,8 +323,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
             last_round = r == SINGLE_ROUNDS
             if last_round:  # the fit moved where its neighbours' points say it errs
                 guess = _neighbours_say(fit, Y, idx, nbr)
-            g = GATE_SINGLE_FINAL_MM if last_round else GATE_SINGLE_MM
-            gate = np.maximum(g * mm, 2.0 * fit.sd)
+            gate = np.maximum(final_gate if last_round else GATE_SINGLE_MM * mm, 2.0 * fit.sd)
             prev = idx
             idx, d, second = assign(guess, Y, gate)
             if last_round:  # and once more, from the points the tight gate took

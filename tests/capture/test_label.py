@@ -69,8 +69,8 @@ def test_ghosts_gaps_and_head_motion(take, template):
 
 def test_single_frames_far_apart(take, template):
     """Frames registered on their own, each turned up to 30 deg and moved up to 50 mm, then
-    refitted on what they see (measured 0.969 accuracy and no wrong label; 0.952 and 0.07 %
-    without the refit rounds)."""
+    refitted on what they see (measured 0.969 accuracy and 3 wrong labels, 0.2 %; 0.952 and
+    0.07 % without the refit rounds)."""
     frames = take.frames(0, None, 8)
     raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
                          run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
