@@ -37,6 +37,7 @@ import numpy as np
 from ..errors import JaxfaceError
 from ..units import scale_factor
 from .fitting import Fit, assign, fit_pose
+from .reentry import doubtful_starts, held, neighbour_guess, neighbours_say, unconfirmed
 from .take import Take
 from .template import Template, build_template
 from .tracklets import vote
@@ -51,8 +52,9 @@ GATE_PREDICTED_MM = 2.5
 GATE_REID_MM = 15.0
 REID_FRAMES = 10
 REFLECTION_MM = 6.5
-#: a marker taken back that way stays labelled only if its point then lasts this long (s): a
-#: reflection off a hidden marker is brief, the marker itself comes back to stay
+#: a marker taken back that way, or one that moved to a new point with an uncertain label,
+#: stays labelled only if its point then lasts this long (s): a reflection off a hidden marker
+#: is brief, the marker itself comes back to stay
 REID_CONFIRM_S = 0.5
 #: how far (mm) a marker may sit from where the template's shape puts it, in the head frame:
 #: what it was last seen to differ by, and where its neighbours carry it back from a gap, are
@@ -127,63 +129,6 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back):
                 if src[ff, m] < 0 and slot not in src[ff]:
                     src[ff, m] = slot
             cand.pop(m, None)
-
-
-def _held(v, limit):
-    """Vectors ``v`` (n, 3) shortened to at most ``limit`` long."""
-    n = np.linalg.norm(v, axis=1, keepdims=True)
-    return v * np.minimum(1.0, limit / np.maximum(n, 1e-300))
-
-
-def _unconfirmed(pts, src, taken_back, frames, link):
-    """Labels of markers taken back by :func:`_reidentify` whose point did not last
-    ``frames`` (from its first frame, while each frame's point continues the last within
-    ``link``) are withdrawn from ``src``: such a short chain is most often a reflection off
-    the hidden marker, a wrong label that a gap avoids."""
-    T = len(src)
-    for m, f0 in taken_back:
-        f = f0
-        while f < T and src[f, m] >= 0 and (f == f0 or np.linalg.norm(
-                pts[f, src[f, m]] - pts[f - 1, src[f - 1, m]]) <= link):
-            f += 1
-        if f - f0 < frames:
-            src[f0:f, m] = -1
-
-
-def _neighbours_say(fit, Y, idx, nbr):
-    """Every marker where the fit puts it, moved by the mean of its neighbours' offsets from
-    the fit (head frame; the points ``idx`` assigned them, at least two of its ``nbr``): an
-    expression the template's shape misses moves a region of markers alike."""
-    M = len(idx)
-    res = np.full((M, 3), np.nan)
-    hit = idx >= 0
-    res[hit] = (Y[idx[hit]] - fit.t) @ fit.R - fit.S[hit]
-    near = res[nbr]  # (M, neighbours, 3)
-    have = np.isfinite(near).all(2)
-    n = have.sum(1)
-    corr = np.where(have[..., None], near, 0.0).sum(1) / np.maximum(n, 1)[:, None]
-    corr[n < 2] = 0.0
-    return (fit.S + corr) @ fit.R.T + fit.t
-
-
-def _neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
-    """Head-frame guesses (M, 3; NaN: none) for the markers ``want``: where each was last
-    seen, moved as its neighbours moved since then (the mean of their displacements, those
-    seen now, ``cur`` (n, 3) for the markers ``cur_seen``, and then)."""
-    M = len(last_seen)
-    out = np.full((M, 3), np.nan)
-    now = np.full((M, 3), np.nan)
-    now[cur_seen] = cur
-    ms = np.flatnonzero(want & (last_seen >= 0))
-    if not len(ms):
-        return out
-    moved = now[nbr[ms]] - loc[last_seen[ms][:, None], nbr[ms]]  # (n, neighbours, 3)
-    ok = np.isfinite(moved).all(2)
-    n = ok.sum(1)
-    mean = np.where(ok[..., None], moved, 0.0).sum(1) / np.maximum(n, 1)[:, None]
-    good = n >= 2
-    out[ms[good]] = loc[last_seen[ms[good]], ms[good]] + mean[good]
-    return out
 
 
 def _register(tpl: Template, Y, noise, mm, turns):
@@ -297,15 +242,15 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
         # its neighbours moved it since it was last seen
         guess = fit.place(off)
         if idx is not None:
-            back = _neighbour_guess(loc, last_seen, nbr, (Y[idx[idx >= 0]] - fit.t) @ fit.R,
+            back = neighbour_guess(loc, last_seen, nbr, (Y[idx[idx >= 0]] - fit.t) @ fit.R,
                                     idx >= 0, ~prev_seen)
             good = np.isfinite(back).all(1)
-            back[good] = fit.S[good] + _held(back[good] - fit.S[good], OFFSET_MAX_MM * mm)
+            back[good] = fit.S[good] + held(back[good] - fit.S[good], OFFSET_MAX_MM * mm)
             guess[good] = back[good] @ fit.R.T + fit.t
             # and where the neighbours' points say the template's shape errs now: the mean of
             # both where the marker was seen before, the neighbours' alone where not
             lost = ~prev_seen
-            said = _neighbours_say(fit, Y, idx, nbr)
+            said = neighbours_say(fit, Y, idx, nbr)
             guess[lost & good] = 0.5 * (guess[lost & good] + said[lost & good])
             guess[lost & ~good] = said[lost & ~good]
         gate = np.where(prev_seen, GATE_TRACKED_MM * mm,
@@ -322,12 +267,12 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
             guess = fit.place(off)
             last_round = r == SINGLE_ROUNDS
             if last_round:  # the fit moved where its neighbours' points say it errs
-                guess = _neighbours_say(fit, Y, idx, nbr)
+                guess = neighbours_say(fit, Y, idx, nbr)
             gate = np.maximum(final_gate if last_round else GATE_SINGLE_MM * mm, 2.0 * fit.sd)
             prev = idx
             idx, d, second = assign(guess, Y, gate)
             if last_round:  # and once more, from the points the tight gate took
-                guess = _neighbours_say(fit, Y, idx, nbr)
+                guess = neighbours_say(fit, Y, idx, nbr)
                 idx, d, second = assign(guess, Y, gate)
             if last_round:
                 break
@@ -345,14 +290,15 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
         new = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
         w = np.where(prev_seen[seen] & (last_seen[seen] == f - 1), SMOOTH, 1.0)[:, None]
         off[seen] = (1.0 - w) * off[seen] + w * new  # the offsets' noise averaged out
-        off[:] = _held(off, OFFSET_MAX_MM * mm)
+        off[:] = held(off, OFFSET_MAX_MM * mm)
         last_seen[seen] = f
         if last is not None:  # the model's own motion, damped, for the next prediction
             vel = 0.7 * (fit.place() - last.place())
         src[f] = np.where(seen, ok[np.maximum(idx, 0)], -1)
         uncertain[f] = seen & ((d > UNCERTAIN_GATE * gate) | (second < UNCERTAIN_RATIO * d))
         prev_seen = seen
-    _unconfirmed(pts, src, taken_back, int(round(REID_CONFIRM_S * fps)), LINK_MM * mm)
+    taken_back += doubtful_starts(pts, src, uncertain, LINK_MM * mm)
+    unconfirmed(pts, src, taken_back, int(round(REID_CONFIRM_S * fps)), LINK_MM * mm)
     return src, uncertain, registered, where
 
 

@@ -91,3 +91,25 @@ def test_tracklet_links_in_batches_are_the_frame_by_frame_ones():
     assert (want >= 0).sum() > 300  # most points link, some do not
     for chunk in (7, 256):
         np.testing.assert_array_equal(_links(walk, fin, 2.0, 2.0, chunk=chunk), want)
+
+
+def test_a_doubtful_move_to_a_new_point_must_last():
+    """A marker's label moves 4 mm to a new point in a frame where it is uncertain: withdrawn
+    unless the new point lasts (30 frames here); a sure move, or one that lasts, is kept."""
+    from jaxface.capture.reentry import doubtful_starts, unconfirmed
+
+    T = 100
+    pts = np.zeros((T, 2, 3))
+    pts[:, 0, 0] = np.linspace(0.0, 5.0, T)  # slot 0: the marker's first point, moving slowly
+    pts[:, 1] = pts[:, 0] + [0.0, 4.0, 0.0]  # slot 1: a point 4 mm off it
+    for new_run, doubt, kept in ((15, True, False), (15, False, True), (40, True, True)):
+        src = np.full((T, 1), -1)
+        src[:50, 0] = 0
+        src[50:50 + new_run, 0] = 1
+        uncertain = np.zeros((T, 1), bool)
+        uncertain[50, 0] = doubt
+        starts = doubtful_starts(pts, src, uncertain, 3.0)
+        assert starts == ([(0, 50)] if doubt else [])
+        unconfirmed(pts, src, starts, 30, 3.0)
+        assert (src[:50, 0] == 0).all()  # what came before stays
+        assert (src[50:50 + new_run, 0] == (1 if kept else -1)).all(), (new_run, doubt)

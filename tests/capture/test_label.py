@@ -158,7 +158,7 @@ SHARED = __import__("pathlib").Path(__file__).resolve().parents[3] / "shared" / 
 @pytest.mark.skipif(not (SHARED / "CheeksMoCap.trc").is_file(), reason="../shared/data not found")
 def test_real_take_labelled_by_another_take():
     """JawMoCap (600 frames, the benchmark's corruption) labelled with CheeksMoCap as the
-    template: measured 0.969 accuracy and 0.77 % wrong labels (1.6 % before short re-identified
+    template: measured 0.969 accuracy and 0.73 % wrong labels (1.6 % before short re-identified
     chains were withdrawn and the offsets held; the naive tracker given the true first frame:
     0.957)."""
     jaw = jaxface.load_take(SHARED / "JawMoCap.trc").frames(0, 600)
