@@ -126,7 +126,8 @@ class Take:
 
     def clock(self) -> np.ndarray | None:
         """The take's own clock (T,) in seconds, where its file had one (a TRC or CSV Time
-        column, ``meta["times"]``: finite, from 0 or later, increasing), else None."""
+        column, a C3D's first frame number: ``meta["times"]``, finite, from 0 or later,
+        increasing), else None."""
         t = (self.meta or {}).get("times")
         if t is None or np.ndim(t) != 1 or len(t) != self.n_frames or not len(t):
             return None

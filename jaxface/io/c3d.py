@@ -82,8 +82,12 @@ units = (pt.get("UNITS", {}).get("value", [""]) or [""])[0]
 rate = np.atleast_1d(np.asarray(pt.get("RATE", {}).get("value", [0]), np.float64)).ravel()
 res = c["data"].get("meta_points", {}).get("residuals")
 res = np.zeros(0) if res is None else np.asarray(res, np.float64)
+first = float(c["header"]["points"].get("first_frame", 0))  # 0-based
+start = c["parameters"].get("TRIAL", {}).get("ACTUAL_START_FIELD", {}).get("value")
+if start is not None and len(start) >= 2:  # 1-based, two 16-bit words: takes past 65,535
+    first = float(start[0]) + 65536.0 * float(start[1]) - 1.0
 np.savez(sys.argv[2], points=pts, labels=np.array([str(s) for s in labels], dtype=str),
-         units=np.array(str(units)), rate=rate, residuals=res)
+         units=np.array(str(units)), rate=rate, residuals=res, first=np.float64(first))
 """
 
 
@@ -136,7 +140,11 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
         r = res.reshape(-1, n, pts.shape[2])[0].T  # (T, M)
         xyz[(r < 0) | np.isnan(r)] = np.nan
     xyz = clean_coordinates(xyz, unit, path)
-    return Take(xyz, tuple(labels), fps, unit, {"source": path, "format": "c3d"})
+    meta = {"source": path, "format": "c3d"}
+    first = float(z["first"]) if "first" in z else 0.0
+    if np.isfinite(first) and first >= 1:  # a cut of a longer capture keeps its own clock
+        meta["times"] = (first + np.arange(xyz.shape[0])) / fps
+    return Take(xyz, tuple(labels), fps, unit, meta)
 
 
 def write_c3d(path: str | os.PathLike, take: Take) -> None:
@@ -149,4 +157,10 @@ def write_c3d(path: str | os.PathLike, take: Take) -> None:
     p[:3] = take.markers.transpose(2, 1, 0)
     c["data"]["points"] = p
     c.add_parameter("POINT", "UNITS", take.units)
+    clock = take.clock()
+    first = int(round(clock[0] * take.fps)) if clock is not None else 0
+    if first > 0:  # the take's own clock: its first frame's number (0-based here)
+        if first + T <= 65535:
+            c["header"]["points"]["first_frame"] = first
+        c.add_parameter("TRIAL", "ACTUAL_START_FIELD", [(first + 1) % 65536, (first + 1) // 65536])
     c.write(os.fspath(path))

@@ -39,6 +39,38 @@ def test_convert_round_trip_exact(tmp_path, ext):
     np.testing.assert_array_equal(np.nan_to_num(r.markers), np.nan_to_num(t.markers))
 
 
+def test_a_c3d_keeps_its_own_clock(tmp_path, capsys):
+    """A C3D cut from a longer capture (its first frame is not 1) reads with its frames' times;
+    a cut of it keeps its place, in C3D (header and TRIAL:ACTUAL_START_FIELD) and in TRC; one
+    that starts at frame 1 has no clock of its own. A clock past the header's 65,535 frames
+    travels in the TRIAL parameter alone."""
+    ezc3d = pytest.importorskip("ezc3d")
+    t = _take()
+    save_take(tmp_path / "plain.c3d", t)
+    assert jaxface.load_take(tmp_path / "plain.c3d").clock() is None
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [120.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = t.names
+    p = np.ones((4, t.n_markers, t.n_frames))
+    p[:3] = np.nan_to_num(t.markers).transpose(2, 1, 0)
+    c["data"]["points"] = p
+    c.add_parameter("POINT", "UNITS", "mm")
+    c["header"]["points"]["first_frame"] = 240  # 0-based: the file's frame 241, at 2 s
+    c.write(str(tmp_path / "cut.c3d"))
+    r = jaxface.load_take(tmp_path / "cut.c3d")
+    np.testing.assert_allclose(r.clock()[[0, -1]], [2.0, 2.0 + (t.n_frames - 1) / 120.0])
+    assert main(["convert", str(tmp_path / "cut.c3d"), str(tmp_path / "cut2.c3d"),
+                 "--frames", "3:"]) == 0
+    again = jaxface.load_take(tmp_path / "cut2.c3d")
+    assert again.clock()[0] == pytest.approx(2.0 + 3 / 120.0)
+    assert ezc3d.c3d(str(tmp_path / "cut2.c3d"))["header"]["points"]["first_frame"] == 243
+    save_take(tmp_path / "cut.trc", again)
+    assert jaxface.load_take(tmp_path / "cut.trc").clock()[0] == pytest.approx(2.0 + 3 / 120.0)
+    late = t.with_meta(times=1000.0 + np.arange(t.n_frames) / 120.0)  # frame 120,000
+    save_take(tmp_path / "late.c3d", late)
+    assert jaxface.load_take(tmp_path / "late.c3d").clock()[0] == pytest.approx(1000.0)
+
+
 def test_convert_cli_chain(tmp_path, capsys):
     t = _take()
     save_take(tmp_path / "a.trc", t)
