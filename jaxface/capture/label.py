@@ -274,7 +274,6 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
             if last_round:  # and once more, from the points the tight gate took
                 guess = neighbours_say(fit, Y, idx, nbr)
                 idx, d, second = assign(guess, Y, gate)
-            if last_round:
                 break
             if np.array_equal(prev, idx):
                 continue

@@ -6,18 +6,6 @@ from __future__ import annotations
 import numpy as np
 
 
-def _two_nearest(D):
-    """The nearest and second nearest column of every row of ``D`` (n, m >= 2), as
-    ``cKDTree.query(k=2)`` gives them: (distances (n, 2), indices (n, 2)), nearest first. A
-    few dozen points a frame: the distance matrix is cheaper than building two trees."""
-    j = np.argpartition(D, 1, axis=1)[:, :2]
-    d = np.take_along_axis(D, j, axis=1)
-    swap = d[:, 1] < d[:, 0]
-    j[swap] = j[swap][:, ::-1]
-    d[swap] = d[swap][:, ::-1]
-    return d, j
-
-
 def _links(pts, fin, link, ratio, chunk: int = 256):
     """(T - 1, P): the slot in frame f + 1 that each slot's point in frame f continues as (-1:
     none): its nearest point within ``link``, ``ratio`` times nearer than the second, and the

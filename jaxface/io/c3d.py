@@ -141,7 +141,7 @@ def read_c3d(path: str | os.PathLike, units: str | None = None) -> Take:
         xyz[(r < 0) | np.isnan(r)] = np.nan
     xyz = clean_coordinates(xyz, unit, path)
     meta = {"source": path, "format": "c3d"}
-    first = float(z["first"]) if "first" in z else 0.0
+    first = float(z["first"])  # 0-based
     if np.isfinite(first) and first >= 1:  # a cut of a longer capture keeps its own clock
         meta["times"] = (first + np.arange(xyz.shape[0])) / fps
     return Take(xyz, tuple(labels), fps, unit, meta)

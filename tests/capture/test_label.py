@@ -67,15 +67,21 @@ def test_ghosts_gaps_and_head_motion(take, template):
     assert (~np.isnan(kept.markers[..., 0])).sum() >= (~np.isnan(lab.markers[..., 0])).sum()
 
 
+def _single_frames(frames, template):
+    """``frames`` each turned up to 30 deg and moved up to 50 mm, one ghost track and one
+    reflection, 0.2 mm noise, labelled one by one: (scores, report)."""
+    raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
+                         run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
+    _, rep = label_take(raw, template, independent=True)
+    return label_scores(rep["source"], truth, raw.fps), rep
+
+
 def test_single_frames_far_apart(take, template):
     """Frames registered on their own, each turned up to 30 deg and moved up to 50 mm, then
     refitted on what they see (measured 0.969 accuracy and 3 wrong labels, 0.2 %; 0.952 and
     0.07 % without the refit rounds)."""
     frames = take.frames(0, None, 8)
-    raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
-                         run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
-    _, rep = label_take(raw, template, independent=True)
-    s = label_scores(rep["source"], truth, raw.fps)
+    s, rep = _single_frames(frames, template)
     assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.005, s
     assert rep["totals"]["registered"] == frames.n_frames
 
@@ -85,11 +91,7 @@ def test_single_frames_from_a_template_that_lacks_their_expressions(take):
     marker where its neighbours' points say the template's shape errs (measured 0.944
     accuracy; 0.929 around the shape alone)."""
     tpl = build_template(take.frames(0, 120))
-    frames = take.frames(0, None, 8)
-    raw, truth = corrupt(frames, seed=5, turn_deg=30.0, move_mm=50.0, per_frame_pose=True,
-                         run_frames=(1, 1), ghost_tracks=1, reflections=1, noise_mm=0.2)
-    _, rep = label_take(raw, tpl, independent=True)
-    s = label_scores(rep["source"], truth, raw.fps)
+    s, _ = _single_frames(take.frames(0, None, 8), tpl)
     assert s["accuracy"] > 0.937 and s["wrong_fraction"] < 0.01, s
 
 
