@@ -2,19 +2,23 @@
 the head frame, learned from the take itself (gaps and all), used to fill long gaps.
 
 The model is probabilistic PCA of the stacked coordinates ``x_t`` (3M,) of a stabilised take:
-``x = mean + U c + noise``, with ``c ~ N(0, diag(s^2))``. It is fitted by EM for PCA with
-missing values (Tipping & Bishop 1999; Roweis 1998): start from a time interpolation of the
-gaps, then alternate a rank-K eigendecomposition of the covariance with the conditional mean of
-the missing coordinates, so that gaps do not bias it toward what was there before. Every step
-costs a K x K solve per frame with a gap, and the fit learns from at most 3,000 frames spread
-over the take, so its cost does not grow with the take; the fill is linear in the gaps.
+``x = mean + U c + noise``, with ``c ~ N(0, diag(s^2))``. Its gaps are first imputed (a time
+interpolation, then the conditional mean of a rank-K PCA of the rows as imputed so far, until
+they settle); from there EM for PPCA with missing values and the posterior covariance
+(:mod:`jaxface.capture.ppca`) learns 40 components with the noise variance held at 1 % of a
+coordinate's variance. That noise is the ridge of every conditional: with the small noise a
+PCA leaves over, a gap's estimate trusts every other marker's every wobble and misses by
+1.4-2x as much on gaps of 2-5 s (benchmarks/gaps.py). Every step costs a K x K solve per
+pattern of markers seen, and the fit learns from at most 2,000 frames spread over the take,
+so its cost does not grow with the take; the fill is linear in the gaps.
 
 A frame's missing coordinates are their conditional mean given the coordinates present in
 that frame (a K x K solve per frame with a gap, batched). The fill then adds a correction that
 is linear over the gap and meets the marker's own samples at both ends: the model's error
-changes slowly, so its offset at the gap's edges is the best guess of its offset inside
-(the distance-weighted fill of Gløersen & Federolf 2016 lacks this, and misses by the model's
-bias at the edges). Each filled sample gets an expected error from the model's posterior
+changes slowly, so its offset at the gap's edges is the best guess of its offset near them,
+fading toward the model alone with a time constant of 2 s inside long gaps (the
+distance-weighted fill of Gløersen & Federolf 2016 lacks this, and misses by the model's bias
+at the edges). Each filled sample gets an expected error from the model's posterior
 variance and the length of the gap.
 """
 
@@ -26,11 +30,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import JaxfaceError
+from .ppca import conditional as _conditional
+from .ppca import em_ppca
+from .ppca import imputed as _imputed
+from .ppca import pattern_inverses as _pattern_inverses
 from .take import Take, runs
 
-#: the rank keeps this fraction of the variance (at most MAX_RANK components)
+#: the fill's model has this many components, and a noise variance of RIDGE times the mean
+#: variance of a coordinate: the ridge of every conditional (benchmarks/gaps.py)
+MAX_RANK = 40
+RIDGE = 0.01
+#: ``ridge=None`` (a labelling template): the rank keeps this fraction of the variance, at
+#: most TEMPLATE_RANK components, and the noise is the variance left over
 ENERGY = 0.999
-MAX_RANK = 24
+TEMPLATE_RANK = 24
 #: a gap is filled trusting each other marker by exp(-d^2 / (2 L^2)) of its distance d (mm)
 #: to the missing one (None: every marker alike)
 LOCALITY_MM = 25.0
@@ -38,12 +51,14 @@ LOCALITY_MM = 25.0
 EDGE_FRAMES = 1
 #: and fades toward the model alone with this time constant (s) inside long gaps (None: a
 #: straight line between the edges)
-DECAY_S = None
+DECAY_S = 2.0
 #: the fit learns from at most this many frames, spread evenly over the takes (linear in T
 #: beyond: only the fill then visits every frame)
-FIT_FRAMES = 3000
+FIT_FRAMES = 2000
 #: EM iterations of the fit (it stops earlier when the filled values settle)
-ITERATIONS = 60
+ITERATIONS = 20
+#: iterations of the imputation the EM starts from (it stops earlier when they settle)
+START_ITERATIONS = 60
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,49 +109,7 @@ class MarkerModel:
         return pred, sd
 
 
-def _system(mean, U, s2, n2, X, obs, trust):
-    """The normal equations of the PPCA posterior of each row of X (T, D) given the coordinates
-    ``obs`` (T, D): ``A`` (T, K, K) = U^T diag(w) U / n2 + diag(1/s2) and ``b`` (T, K), with
-    ``w`` the presence times ``trust`` (D,; a weight per coordinate, None: 1)."""
-    w = obs.astype(np.float64) if trust is None else obs * trust[None]
-    Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
-    D, K = U.shape
-    # U^T diag(w_t) U for every row as one GEMM: (T, D) x (D, K*K)
-    A = (w @ (U[:, :, None] * U[:, None, :]).reshape(D, K * K)).reshape(-1, K, K) / n2
-    A[:, np.arange(K), np.arange(K)] += 1.0 / s2
-    return A, (Xc @ U) / n2
 
-
-def _pattern_inverses(U, s2, n2, obs, trust, chunk: int = 4096):
-    """The posterior precision's inverse once per distinct pattern of ``obs`` (T, D): rows
-    that see the same coordinates share it. Returns (inverses (P, K, K), row -> pattern)."""
-    D, K = U.shape
-    uniq, inv = np.unique(np.packbits(obs, axis=1), axis=0, return_inverse=True)
-    obs_u = np.unpackbits(uniq, axis=1, count=D).astype(bool)
-    w_u = obs_u.astype(np.float64) if trust is None else obs_u * trust[None]
-    Ainv = np.empty((len(uniq), K, K))
-    UU = (U[:, :, None] * U[:, None, :]).reshape(D, K * K)
-    for a in range(0, len(uniq), chunk):
-        A = (w_u[a:a + chunk] @ UU).reshape(-1, K, K) / n2
-        A[:, np.arange(K), np.arange(K)] += 1.0 / s2
-        Ainv[a:a + chunk] = np.linalg.inv(A)
-    return Ainv, np.asarray(inv).reshape(-1)
-
-
-def _conditional(mean, U, s2, n2, X, obs, variance, trust=None):
-    """PPCA conditional mean of rows X (T, D) given the coordinates ``obs`` (T, D), and the
-    posterior variance of each coordinate (with the noise) when ``variance``."""
-    n2 = max(float(n2), 1e-12)
-    if not variance:  # the precision once per pattern of coordinates seen
-        Ainv, inv = _pattern_inverses(U, s2, n2, obs, trust)
-        Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
-        c = np.einsum("nkl,nl->nk", Ainv[inv], (Xc @ U) / n2)
-        return c @ U.T + mean, None
-    A, b = _system(mean, U, s2, n2, X, obs, trust)
-    L = np.linalg.cholesky(A)
-    c = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, b[..., None]))[..., 0]
-    V = U[None] @ np.swapaxes(np.linalg.inv(L), 1, 2)  # (T, D, K): U L^-T
-    return c @ U.T + mean, np.sum(V * V, axis=2) + n2
 
 
 def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
@@ -204,12 +177,18 @@ def _rank(X: np.ndarray, obs: np.ndarray, energy: float) -> int:
     return int(np.searchsorted(np.cumsum(ev) / max(ev.sum(), 1e-300), energy) + 1)
 
 
+
 def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
-              iterations: int = ITERATIONS, tol: float = 1e-4) -> MarkerModel:
+              iterations: int | None = None, tol: float = 1e-4,
+              ridge: float | None = RIDGE) -> MarkerModel:
     """Learn a :class:`MarkerModel` from one take or several of the same marker set (the takes
     should be stabilised: the model is of the face in the head frame). ``rank``: the number of
-    components (default: the fewest that keep ``energy`` of the variance, at most
-    :data:`MAX_RANK`)."""
+    components (default :data:`MAX_RANK`). ``ridge``: the noise variance as a fraction of a
+    coordinate's mean variance, fitted by EM with the posterior covariance
+    (:func:`jaxface.capture.ppca.em_ppca`); None: the labelling template's model, the fewest
+    components that keep ``energy`` of the variance (at most :data:`TEMPLATE_RANK`), the noise
+    what they leave over. ``iterations``: of the EM and of the imputation it starts from
+    (default :data:`ITERATIONS` and :data:`START_ITERATIONS`)."""
     takes = [takes] if isinstance(takes, Take) else list(takes)
     if not takes:
         raise JaxfaceError("marker model: no take to learn from")
@@ -237,28 +216,17 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
     Xf = _interpolated(X, miss).reshape(T, -1)
     obs = np.repeat(~miss, 3, axis=1)
     D = 3 * M
-    K = rank or _rank(X.reshape(T, -1), obs, energy)
-    K = int(min(K, MAX_RANK, D - 1, max(T - 1, 1)))
     Xo = X.reshape(T, -1)
-    gap_rows = np.nonzero(~obs.all(1))[0]
-    for _ in range(max(1, iterations)):
-        mean = Xf.mean(0)
-        Xc = Xf - mean
-        ev, U = np.linalg.eigh(Xc.T @ Xc / T)
-        ev, U = ev[::-1].clip(0), U[:, ::-1]
-        n2 = max(ev[K:].mean() if K < D else 0.0, 1e-12)
-        s2 = np.maximum(ev[:K] - n2, n2)
-        # E-step: each gap frame's missing coordinates from its own samples only (a fill
-        # that fed on its own values would keep the interpolation's artefacts)
-        change = 0.0
-        for a0 in range(0, gap_rows.size, 2048):
-            r = gap_rows[a0:a0 + 2048]
-            p, _ = _conditional(mean, U[:, :K], s2, n2, Xo[r], obs[r], False)
-            new = np.where(obs[r], Xo[r], p)
-            change = max(change, float(np.abs(new - Xf[r]).max()))
-            Xf[r] = new
-        if change < tol:
-            break
+    K = rank or _rank(X.reshape(T, -1), obs, energy)
+    K = int(min(K, TEMPLATE_RANK, D - 1, max(T - 1, 1)))
+    Xf = _imputed(Xo, obs, Xf, K, iterations or START_ITERATIONS, tol)
+    if ridge:  # the fill's model: many components, the noise held at the ridge, proper EM
+        K = int(min(rank or MAX_RANK, D - 1, max(T - 1, 1)))
+        n2 = max(ridge * float(np.var(Xf, axis=0).sum()) / D, 1e-12)
+        W, mean = em_ppca(Xo, obs, Xf, K, n2, iterations or ITERATIONS, tol)
+        U, scale, _ = np.linalg.svd(W, full_matrices=False)
+        return MarkerModel(tuple(names), mean, U, np.maximum(scale, 1e-9 * max(scale[0], 1e-300)),
+                           float(np.sqrt(n2)), units, frames)
     mean = Xf.mean(0)
     Xc = Xf - mean
     ev, U = np.linalg.eigh(Xc.T @ Xc / T)
@@ -273,8 +241,9 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
                decay_s: float | None = DECAY_S) -> tuple[Take, np.ndarray, np.ndarray]:
     """Fill the gaps of ``take`` (in the head frame, as the model) that last at least
     ``min_gap_s`` and at most ``max_gap_s`` seconds: the model's conditional mean given the
-    frame's other markers, corrected linearly over the gap so that it meets the marker's own
-    samples at both ends (at one end for a gap at the take's start or end). Returns the take,
+    frame's other markers, corrected over the gap so that it meets the marker's own samples at
+    both ends (at one end for a gap at the take's start or end), the correction fading toward
+    the model alone with the time constant ``decay_s`` inside long gaps. Returns the take,
     the filled mask (T, M) and the expected error of each filled sample (T, M; take units,
     NaN where nothing was filled). Markers the model lacks are left as they are."""
     from ..units import scale_factor

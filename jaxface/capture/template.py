@@ -42,7 +42,7 @@ def build_template(take: Take, model=None) -> Template:
             gone = [n for n, s in zip(take.names, seen, strict=True) if not s]
             raise JaxfaceError(f"template: marker(s) {', '.join(gone[:5])} are never seen in the "
                                "labelled take; a template needs every marker in some frame")
-        model = fit_model(_head_frame(take))
+        model = fit_model(_head_frame(take), ridge=None)
     M = len(model.names)
     return Template(tuple(model.names), model.mean.reshape(M, 3), model.basis,
                     np.asarray(model.scale, np.float64), model.units)

@@ -28,15 +28,77 @@ def _drop(take, spans):
     return Take(X, take.names, take.fps, take.units)
 
 
-def test_model_recovers_a_low_rank_take_exactly():
+@pytest.mark.parametrize("ridge", [None, 0.01])
+def test_model_recovers_a_low_rank_take(ridge):
+    """Without a ridge (the template's model) a low-rank take comes back exactly; the fill's
+    model holds its noise at 1 % of a coordinate's variance, which shrinks its estimate by
+    about as much (the take moves 6 mm on average)."""
     full = _low_rank_take()
     gappy = _drop(full, [(0, 100, 400), (5, 50, 350), (7, 0, 30), (9, 580, 600)])
-    model = fit_model(gappy)
-    assert model.rank >= 3 and model.noise < 1e-3
+    model = fit_model(gappy, ridge=ridge)
+    if ridge is None:
+        assert 3 <= model.rank <= 24 and model.noise < 1e-3
+    else:
+        X = full.markers.reshape(len(full.markers), -1).astype(np.float64)
+        assert model.rank == 40
+        assert model.noise == pytest.approx(np.sqrt(ridge * X.var(0).mean()), rel=0.02)
     out, filled, err = model_fill(gappy, model)
     assert filled.sum() == 300 + 300 + 30 + 20 and not out.missing.any()
-    np.testing.assert_allclose(out.markers, full.markers, atol=2e-3)  # float32 take
+    np.testing.assert_allclose(out.markers, full.markers, atol=2e-3 if ridge is None else 0.1)
     assert np.isfinite(err[filled]).all() and np.isnan(err[~filled]).all()
+
+
+def test_em_with_the_posterior_covariance_learns_the_covariance_through_gaps():
+    """30 % of the samples missing at random: the EM's model covariance W W^T + n2 I, from the
+    imputation fit_model starts it from, is as close to the true one as the sample covariance
+    of the complete data, and far closer than that of the mean-imputed data."""
+    from jaxface.capture.model import _imputed
+    from jaxface.capture.ppca import em_ppca
+
+    rng = np.random.default_rng(4)
+    T, D, K, n2 = 2000, 30, 5, 0.05
+    Wt = rng.normal(size=(D, K))
+    X = rng.normal(size=(T, K)) @ Wt.T + rng.normal(0, np.sqrt(n2), (T, D)) + 3.0
+    obs = rng.uniform(size=(T, D)) > 0.3
+    start = np.where(obs, X, np.nanmean(np.where(obs, X, np.nan), 0))
+    W, mean = em_ppca(X, obs, _imputed(np.where(obs, X, 0.0), obs, start, K, 60, 1e-4), K, n2)
+    true = Wt @ Wt.T + n2 * np.eye(D)
+
+    def err(C):
+        return np.linalg.norm(C - true) / np.linalg.norm(true)
+
+    got = err(W @ W.T + n2 * np.eye(D))
+    assert got < 1.1 * err(np.cov(X.T)), (got, err(np.cov(X.T)))
+    assert got < 0.2 * err(np.cov(start.T))
+    np.testing.assert_allclose(mean, 3.0 + 0 * mean, atol=0.15)
+
+
+@needs_animface
+def test_the_ridge_model_beats_the_plain_pca_on_long_gaps_of_a_real_take():
+    """Three markers each lose 5 s of a stabilised real take: the fill's model (noise held at
+    the ridge, EM with the posterior covariance) misses by well under the template's plain
+    PCA (whose small leftover noise lets a conditional trust every marker fully)."""
+    from jaxface.capture.stabilize import auto_stabilizers, stabilize
+    from jaxface.io import load_take
+
+    take = load_take(ANIMFACE / "JawMoCap.trc")
+    st = stabilize(take, auto_stabilizers(take), 0).take
+    truth = st.markers.astype(np.float64)
+    rng = np.random.default_rng(0)
+    errs = {None: [], 0.01: []}
+    for _ in range(2):
+        X = truth.copy()
+        mask = np.zeros(X.shape[:2], bool)
+        for m in rng.choice(X.shape[1], 3, replace=False):
+            s = int(rng.integers(1, len(X) - 301))
+            mask[s:s + 300, m] = True
+        X[mask] = np.nan
+        gappy = Take(X.astype(np.float32), st.names, st.fps, st.units)
+        for ridge in errs:
+            out, _, _ = model_fill(gappy, fit_model(gappy, ridge=ridge))
+            errs[ridge].append(np.linalg.norm(out.markers[mask] - truth[mask], axis=1))
+    plain, ridged = (np.concatenate(errs[k]).mean() for k in (None, 0.01))
+    assert ridged < 0.8 * plain, (ridged, plain)
 
 
 def test_shared_patterns_give_each_frames_own_posterior():
@@ -115,7 +177,7 @@ def test_model_from_other_takes_saved_and_loaded(tmp_path):
     np.testing.assert_array_equal(again.basis, model.basis)
     gappy = _drop(rom, [(4, 10, 800)])
     out, _, _ = model_fill(gappy, again)
-    np.testing.assert_allclose(out.markers, rom.markers, atol=2e-3)
+    np.testing.assert_allclose(out.markers, rom.markers, atol=0.1)  # the ridge's shrinkage
 
 
 def test_model_errors(tmp_path):
