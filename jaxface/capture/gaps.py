@@ -27,7 +27,8 @@ def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None
     ``linear`` / ``cubic`` interpolate each marker over time; ``rigid`` moves the marker's
     neutral position with the rigid motion of its nearest present neighbours in that frame;
     ``model`` fills from the marker-space model of the actor (:mod:`jaxface.capture.model`:
-    ``model``, or one learned from this take); ``auto`` uses the cubic spline for gaps up to
+    ``model``, or one learned from this take, of the markers it sees in at least 10 frames);
+    ``auto`` uses the cubic spline for gaps up to
     ``switch_s`` seconds and the model beyond. The take should be stabilised (the fills work
     in its frame). Gaps at the start or end of a take are left to the model alone (nothing to
     interpolate from). The report holds ``filled`` (T, M) and, where a model filled,
@@ -90,19 +91,22 @@ def fill_gaps(take: Take, method: str = "linear", max_gap_s: float | None = None
 
 
 def _model_fills(take, method, max_gap_s, model, switch_s):
-    from .model import fit_model, model_fill
+    from .model import model_fill, own_model
 
     if not take.missing.any():
         return take, {"filled_samples": 0, "left_missing": 0, "method": method,
                       "max_gap_s": max_gap_s, "filled": np.zeros(take.missing.shape, bool),
                       "expected_error": np.full(take.missing.shape, np.nan)}
     if model is None:
-        model = fit_model(take)
+        model = own_model(take)
     short = np.zeros(take.missing.shape, bool)
     if method == "auto" and switch_s > 0:
         take, r = fill_gaps(take, "cubic", min(switch_s, max_gap_s or np.inf))
         short = r["filled"]
-    out, filled, err = model_fill(take, model, max_gap_s, min_gap_s=0.0)
+    if model is None:  # too few markers seen to learn from: the spline's fill alone
+        out, filled, err = take, np.zeros(short.shape, bool), np.full(short.shape, np.nan)
+    else:
+        out, filled, err = model_fill(take, model, max_gap_s, min_gap_s=0.0)
     filled = filled | short
     return out, {"filled_samples": int(filled.sum()), "left_missing": int(out.missing.sum()),
                  "method": method, "max_gap_s": max_gap_s, "filled": filled,

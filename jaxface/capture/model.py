@@ -55,6 +55,8 @@ DECAY_S = 2.0
 #: the fit learns from at most this many frames, spread evenly over the takes (linear in T
 #: beyond: only the fill then visits every frame)
 FIT_FRAMES = 2000
+#: a take's own model learns the markers it sees in at least this many frames
+MIN_SEEN = 10
 #: EM iterations of the fit (it stops earlier when the filled values settle)
 ITERATIONS = 20
 #: iterations of the imputation the EM starts from (it stops earlier when they settle)
@@ -320,6 +322,17 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
     ferr[:, idx] = err / f
     return Take(A.astype(np.float32), take.names, take.fps, take.units, dict(take.meta)), \
         full, ferr
+
+
+def own_model(take: Take) -> MarkerModel | None:
+    """The model of ``take`` itself, of the markers it sees in at least :data:`MIN_SEEN`
+    frames (the others are left to the reconstruction), or None where fewer than 3 markers
+    are seen that often."""
+    seen = (~take.missing).sum(0) >= MIN_SEEN
+    if seen.sum() < 3:
+        return None
+    names = [n for n, s in zip(take.names, seen, strict=True) if s]
+    return fit_model(take if len(names) == take.n_markers else take.select(names))
 
 
 def model_from_sources(sources, names) -> MarkerModel:

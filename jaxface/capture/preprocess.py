@@ -103,7 +103,8 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
     cheek markers left out), ``"auto:all"`` (any marker), ``"rig"`` (the rig's ``stabilize``
     list) or comma-separated marker names. ``neutral_frame``: a frame number or ``"auto"``.
     ``fill``: ``linear``, ``cubic``, ``rigid``, ``model`` or ``auto`` (see
-    :func:`jaxface.capture.gaps.fill_gaps`); ``model_from``: a
+    :func:`jaxface.capture.gaps.fill_gaps`; None or ``"none"``: the reconstruction fills gaps
+    per frame; the command line's default is ``auto``); ``model_from``: a
     :class:`~jaxface.capture.model.MarkerModel`, or takes of the same actor and marker set to
     learn it from (stabilised on the same markers), instead of this take; ``save_model``: write
     the model used to this ``.npz``."""
@@ -113,9 +114,10 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
             _positive(val, key)
     from .gaps import FILLS
 
+    fill = None if fill == "none" else fill
     if fill not in (None, *FILLS):
-        raise JaxfaceError(f"fill: expected 'linear', 'cubic', 'rigid', 'model' or 'auto', got "
-                           f"{fill!r}")
+        raise JaxfaceError(f"fill: expected 'linear', 'cubic', 'rigid', 'model', 'auto' or "
+                           f"'none', got {fill!r}")
     if (model_from or save_model) and fill not in ("model", "auto"):
         raise JaxfaceError("model_from/save_model: the marker model fills gaps; give fill "
                            "'model' or 'auto' too (--fill auto)")
@@ -231,12 +233,15 @@ def _restabilize(raw, st, model, nf, smooth_hz, rounds: int = 2):
     frame of the last fit, they go back into the capture's frame, and every frame's pose is
     fitted on the same complete set (a set that changes from frame to frame moves the pose by
     whatever its members do non-rigidly). The take itself keeps its gaps."""
-    from .model import fit_model, model_fill
+    from .model import model_fill, own_model
 
     idx = [raw.names.index(m) for m in st.markers]
     A = raw.markers.astype(np.float64)
     for _ in range(rounds):
-        filled, _, _ = model_fill(st.take, model if model is not None else fit_model(st.take))
+        mdl = model if model is not None else own_model(st.take)
+        if mdl is None:
+            return st
+        filled, _, _ = model_fill(st.take, mdl)
         S = filled.markers[:, idx].astype(np.float64)
         back = np.einsum("tij,tnj->tni", st.rotation, S) + st.translation[:, None]
         B = A.copy()

@@ -153,12 +153,12 @@ def _preprocess_args(p):
                    help="low-pass the fitted head motion at this cutoff (zero-phase)")
     g.add_argument("--keep-head-motion", action="store_true",
                    help="re-apply the removed head motion to the output mesh")
-    g.add_argument("--fill", choices=["linear", "cubic", "rigid", "model", "auto"],
-                   default=None,
-                   help="fill gaps before reconstruction: auto: a cubic spline for gaps up to "
-                        "0.25 s, the marker-space model of the actor beyond (learned from the "
-                        "take, or --model-from); model: the model for every gap (default: "
-                        "gaps are filled per frame from the markers present)")
+    g.add_argument("--fill", choices=["auto", "model", "cubic", "linear", "rigid", "none"],
+                   default="auto",
+                   help="fill gaps before reconstruction (default auto: a cubic spline for gaps "
+                        "up to 0.25 s, the marker-space model of the actor beyond, learned from "
+                        "the take or --model-from); model: the model for every gap; none: the "
+                        "reconstruction fills them per frame from the markers present")
     g.add_argument("--max-gap", type=POS_FLOAT, default=None, metavar="SECONDS",
                    help="longest gap --fill fills (default: any)")
     g.add_argument("--model-from", nargs="+", default=None, metavar="FILE",

@@ -275,6 +275,54 @@ def test_reconstruct_fill_auto_marks_the_filled_samples(demo, tmp_path):
     assert np.isnan(err[30:34, m7]).all()  # the spline's short gap: no model estimate
 
 
+def test_reconstruct_and_batch_fill_auto_by_default_and_none_opts_out(demo, tmp_path):
+    """Without --fill, reconstruct fills with auto (the model learned from the take itself);
+    --fill none leaves the gaps to the reconstruction. A manifest does the same."""
+    import h5py
+
+    from jaxface.batch import run_batch
+    from jaxface.cli import main
+
+    _gappy_demo(demo, tmp_path)
+    base = ["reconstruct", str(tmp_path / "gappy.trc"), "--mesh", str(tmp_path / "face.obj"),
+            "--rig", str(tmp_path / "rig.json"), "--no-progress", "--method", "rbf"]
+    assert main([*base, "-o", str(tmp_path / "d.h5")]) == 0
+    assert main([*base, "-o", str(tmp_path / "n.h5"), "--fill", "none"]) == 0
+    with h5py.File(tmp_path / "d.h5") as f:
+        filled, err = f["take/filled"][()], f["take/fill_error"][()]
+        assert filled.sum() == 84 and np.isfinite(err[filled]).sum() == 80  # 80 by the model
+    with h5py.File(tmp_path / "n.h5") as f:
+        assert "filled" not in f["take"]
+    for fill, want in (("", 84), ('fill = "none"\n', None)):
+        (tmp_path / "day.toml").write_text(
+            'mesh = "face.obj"\nrig = "rig.json"\nmethod = "rbf"\ntakes = ["gappy.trc"]\n'
+            f'[defaults]\n{fill}')
+        out = tmp_path / f"out{want}"
+        assert run_batch(tmp_path / "day.toml", out, workers=1, progress=False,
+                         report=False)["done"] == 1
+        with h5py.File(out / "gappy.h5") as f:
+            assert (f["take/filled"][()].sum() if "filled" in f["take"] else None) == want
+
+
+def test_a_take_s_own_model_leaves_markers_it_barely_sees():
+    """A marker seen in under 10 frames is not learned (nor filled, nor an error); with fewer
+    than 3 markers seen that often only the spline fills."""
+    full = _low_rank_take(T=300)
+    X = full.markers.copy()
+    X[5:, 3] = np.nan  # seen in 5 frames only
+    X[100:200, 6] = np.nan
+    out, rep = fill_gaps(Take(X, full.names, 60.0, "mm"), "auto")
+    assert rep["model"].names == tuple(n for n in full.names if n != "m3")
+    assert rep["filled"][100:200, 6].all() and not rep["filled"][:, 3].any()
+    assert out.missing[5:, 3].all() and not out.missing[:, 6].any()
+    few = Take(X[:, [3, 5, 6]], tuple(full.names[i] for i in (3, 5, 6)), 60.0, "mm")
+    X2 = few.markers.copy()
+    X2[50:53, 1] = np.nan
+    out, rep = fill_gaps(Take(X2, few.names, 60.0, "mm"), "auto")
+    assert rep["model"] is None and rep["filled"][50:53, 1].all()
+    assert out.missing[100:200, 2].all()  # the long gap waits for the reconstruction
+
+
 def test_batch_manifest_fills_with_a_model(demo, tmp_path):
     from jaxface.batch import run_batch
 
