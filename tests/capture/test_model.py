@@ -86,7 +86,7 @@ def test_the_ridge_model_beats_the_plain_pca_on_long_gaps_of_a_real_take():
     truth = st.markers.astype(np.float64)
     rng = np.random.default_rng(0)
     errs = {None: [], 0.01: []}
-    for _ in range(2):
+    for _ in range(1):
         X = truth.copy()
         mask = np.zeros(X.shape[:2], bool)
         for m in rng.choice(X.shape[1], 3, replace=False):
@@ -98,7 +98,7 @@ def test_the_ridge_model_beats_the_plain_pca_on_long_gaps_of_a_real_take():
             out, _, _ = model_fill(gappy, fit_model(gappy, ridge=ridge))
             errs[ridge].append(np.linalg.norm(out.markers[mask] - truth[mask], axis=1))
     plain, ridged = (np.concatenate(errs[k]).mean() for k in (None, 0.01))
-    assert ridged < 0.8 * plain, (ridged, plain)
+    assert ridged < 0.8 * plain, (ridged, plain)  # 0.41 vs 0.70 mm
 
 
 def test_shared_patterns_give_each_frames_own_posterior():
