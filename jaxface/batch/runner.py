@@ -156,7 +156,9 @@ def process_take(man: Manifest, job: Job, outdir: str) -> dict:
         steps = {k: o.get(k) for k in ("spike_speed", "fill", "max_gap", "filter_hz",
                                        "stabilize", "keep_head_motion", "frames",
                                        "stabilize_smooth_hz")}
-        steps["fill"] = o.get("fill", "auto")  # as the command line: fill = "none" opts out
+        # as the command line: a reconstruction fills with auto unless fill = "none"; a
+        # solve masks its gaps unless the manifest asks for a fill
+        steps["fill"] = o.get("fill", "auto" if sopts is None else None)
         if o.get("model_from"):
             from ..io.models import read_model_sources
 

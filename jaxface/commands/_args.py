@@ -137,7 +137,9 @@ def _take_args(p, what="take"):
                         "without a Time column); where it has one, it is replaced (with a note)")
 
 
-def _preprocess_args(p):
+def _preprocess_args(p, fill: str = "auto"):
+    """The preprocessing flags of ``reconstruct`` and ``solve``; ``fill``: --fill's default
+    (a solve masks its gaps instead)."""
     p.add_argument("--allow-rig-misfit", action="store_true",
                    help="go on when the rig does not fit the mesh (its neutral markers far from "
                         "their control points after a similarity fit; see jaxface check)")
@@ -154,11 +156,13 @@ def _preprocess_args(p):
     g.add_argument("--keep-head-motion", action="store_true",
                    help="re-apply the removed head motion to the output mesh")
     g.add_argument("--fill", choices=["auto", "model", "cubic", "linear", "rigid", "none"],
-                   default="auto",
-                   help="fill gaps before reconstruction (default auto: a cubic spline for gaps "
-                        "up to 0.25 s, the marker-space model of the actor beyond, learned from "
-                        "the take or --model-from); model: the model for every gap; none: the "
-                        "reconstruction fills them per frame from the markers present")
+                   default=fill,
+                   help="fill gaps first: auto: a cubic spline for gaps up to 0.25 s, the "
+                        "marker-space model of the actor beyond, learned from the take or "
+                        "--model-from; model: the model for every gap; none: "
+                        + ("the reconstruction fills them per frame from the markers present "
+                           if fill == "auto" else "the solve leaves a frame's missing markers "
+                           "out of its fit ") + f"(default {fill})")
     g.add_argument("--max-gap", type=POS_FLOAT, default=None, metavar="SECONDS",
                    help="longest gap --fill fills (default: any)")
     g.add_argument("--model-from", nargs="+", default=None, metavar="FILE",

@@ -55,7 +55,7 @@ def add_parser(sub) -> None:
                    help="also write the weights as Live Link Face CSV (ARKit's 52 shapes, "
                         "timecode, the head angles of --stabilize in radians)")
     _take_args(p)
-    _preprocess_args(p)
+    _preprocess_args(p, fill="none")
     g = p.add_argument_group("solve")
     g.add_argument("--residual", default="surface", metavar="METHOD|none",
                    choices=[*METHODS, "none"],

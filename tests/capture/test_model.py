@@ -304,6 +304,19 @@ def test_reconstruct_and_batch_fill_auto_by_default_and_none_opts_out(demo, tmp_
             assert (f["take/filled"][()].sum() if "filled" in f["take"] else None) == want
 
 
+def test_fill_defaults_reconstruct_auto_solve_none():
+    """reconstruct fills with auto unless told; a solve masks its gaps unless told."""
+    from jaxface.cli import build_parser
+
+    p = build_parser()
+    assert p.parse_args(["reconstruct", "t.trc", "--mesh", "m.obj", "--rig", "r.json", "-o",
+                         "o.h5"]).fill == "auto"
+    assert p.parse_args(["solve", "t.trc", "--blendshapes", "demo", "--rig", "r.json", "-o",
+                         "o.h5"]).fill == "none"
+    assert p.parse_args(["solve", "t.trc", "--blendshapes", "demo", "--rig", "r.json", "-o",
+                         "o.h5", "--fill", "auto"]).fill == "auto"
+
+
 def test_a_take_s_own_model_leaves_markers_it_barely_sees():
     """A marker seen in under 10 frames is not learned (nor filled, nor an error); with fewer
     than 3 markers seen that often only the spline fills."""
