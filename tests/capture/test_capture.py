@@ -509,8 +509,8 @@ def test_gappy_neutral_frame_end_to_end(tmp_path, demo, capsys):
     base = ["reconstruct", str(tmp_path / "g.trc"), "--mesh", str(tmp_path / "f.obj"), "--rig",
             str(tmp_path / "rig.json"), "--no-progress", "--stabilize", "auto"]
     ref = demo.truth()
-    for extra in (["--fill", "none"], ["--fill", "cubic"], ["--neutral-frame", "5"],
-                  ["--neutral-frame", "auto", "--fill", "linear"]):
+    for extra in (["--fill", "none"], ["--fill", "cubic"], ["--neutral-frame", "5", "--fill",
+                  "none"], ["--neutral-frame", "auto", "--fill", "linear"]):
         out = tmp_path / "o.h5"
         assert main(base + ["-o", str(out)] + extra) == 0, extra
         text = capsys.readouterr().out

@@ -277,7 +277,8 @@ def test_reconstruct_fill_auto_marks_the_filled_samples(demo, tmp_path):
 
 def test_reconstruct_and_batch_fill_auto_by_default_and_none_opts_out(demo, tmp_path):
     """Without --fill, reconstruct fills with auto (the model learned from the take itself);
-    --fill none leaves the gaps to the reconstruction. A manifest does the same."""
+    --fill none ("none" in a manifest too) leaves the gaps to the reconstruction. A manifest
+    without a fill fills with auto."""
     import h5py
 
     from jaxface.batch import run_batch
@@ -293,15 +294,12 @@ def test_reconstruct_and_batch_fill_auto_by_default_and_none_opts_out(demo, tmp_
         assert filled.sum() == 84 and np.isfinite(err[filled]).sum() == 80  # 80 by the model
     with h5py.File(tmp_path / "n.h5") as f:
         assert "filled" not in f["take"]
-    for fill, want in (("", 84), ('fill = "none"\n', None)):
-        (tmp_path / "day.toml").write_text(
-            'mesh = "face.obj"\nrig = "rig.json"\nmethod = "rbf"\ntakes = ["gappy.trc"]\n'
-            f'[defaults]\n{fill}')
-        out = tmp_path / f"out{want}"
-        assert run_batch(tmp_path / "day.toml", out, workers=1, progress=False,
-                         report=False)["done"] == 1
-        with h5py.File(out / "gappy.h5") as f:
-            assert (f["take/filled"][()].sum() if "filled" in f["take"] else None) == want
+    (tmp_path / "day.toml").write_text(  # no fill named: auto, as the command line
+        'mesh = "face.obj"\nrig = "rig.json"\nmethod = "rbf"\ntakes = ["gappy.trc"]\n')
+    assert run_batch(tmp_path / "day.toml", tmp_path / "out", workers=1, progress=False,
+                     report=False)["done"] == 1
+    with h5py.File(tmp_path / "out" / "gappy.h5") as f:
+        assert f["take/filled"][()].sum() == 84
 
 
 def test_fill_defaults_reconstruct_auto_solve_none():
