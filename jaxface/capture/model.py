@@ -59,8 +59,10 @@ FIT_FRAMES = 2000
 MIN_SEEN = 10
 #: EM iterations of the fit (it stops earlier when the filled values settle)
 ITERATIONS = 20
-#: iterations of the imputation the EM starts from (it stops earlier when they settle)
-START_ITERATIONS = 60
+#: iterations of the imputation the EM starts from, and of the template's model (each stops
+#: earlier when the imputed values settle)
+START_ITERATIONS = 10
+TEMPLATE_ITERATIONS = 60
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,7 +192,8 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
     (:func:`jaxface.capture.ppca.em_ppca`); None: the labelling template's model, the fewest
     components that keep ``energy`` of the variance (at most :data:`TEMPLATE_RANK`), the noise
     what they leave over. ``iterations``: of the EM and of the imputation it starts from
-    (default :data:`ITERATIONS` and :data:`START_ITERATIONS`)."""
+    (default :data:`ITERATIONS` and :data:`START_ITERATIONS`; the template's
+    :data:`TEMPLATE_ITERATIONS`)."""
     takes = [takes] if isinstance(takes, Take) else list(takes)
     if not takes:
         raise JaxfaceError("marker model: no take to learn from")
@@ -221,7 +224,8 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
     Xo = X.reshape(T, -1)
     K = rank or _rank(X.reshape(T, -1), obs, energy)
     K = int(min(K, TEMPLATE_RANK, D - 1, max(T - 1, 1)))
-    Xf = _imputed(Xo, obs, Xf, K, iterations or START_ITERATIONS, tol)
+    Xf = _imputed(Xo, obs, Xf, K,
+                  iterations or (START_ITERATIONS if ridge else TEMPLATE_ITERATIONS), tol)
     if ridge:  # the fill's model: many components, the noise held at the ridge, proper EM
         K = int(min(rank or MAX_RANK, D - 1, max(T - 1, 1)))
         n2 = max(ridge * float(np.var(Xf, axis=0).sum()) / D, 1e-12)
