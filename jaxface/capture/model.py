@@ -244,14 +244,15 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
 
 def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
                min_gap_s: float = 0.0, locality_mm: float | None = LOCALITY_MM,
-               decay_s: float | None = DECAY_S) -> tuple[Take, np.ndarray, np.ndarray]:
+               decay_s: float | None = DECAY_S, only=None) -> tuple[Take, np.ndarray, np.ndarray]:
     """Fill the gaps of ``take`` (in the head frame, as the model) that last at least
     ``min_gap_s`` and at most ``max_gap_s`` seconds: the model's conditional mean given the
     frame's other markers, corrected over the gap so that it meets the marker's own samples at
     both ends (at one end for a gap at the take's start or end), the correction fading toward
     the model alone with the time constant ``decay_s`` inside long gaps. Returns the take,
     the filled mask (T, M) and the expected error of each filled sample (T, M; take units,
-    NaN where nothing was filled). Markers the model lacks are left as they are."""
+    NaN where nothing was filled). Markers the model lacks are left as they are, and so are
+    those not in ``only`` (names; None: every marker)."""
     from ..units import scale_factor
 
     f = scale_factor(take.units, model.units)
@@ -266,7 +267,8 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
     miss = ~np.isfinite(X).all(2)
     lo = max(1, int(np.ceil(min_gap_s * take.fps - 1e-9)))
     hi = np.inf if max_gap_s is None else max_gap_s * take.fps
-    gaps = [(m, s, e) for m in range(M) for s, e in runs(miss[:, m]) if lo <= e - s <= hi]
+    want = range(M) if only is None else [m for m in range(M) if model.names[m] in set(only)]
+    gaps = [(m, s, e) for m in want for s, e in runs(miss[:, m]) if lo <= e - s <= hi]
     filled = np.zeros((T, M), bool)
     err = np.full((T, M), np.nan)
     if not gaps:

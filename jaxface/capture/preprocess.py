@@ -122,6 +122,7 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
         raise JaxfaceError("model_from/save_model: the marker model fills gaps; give fill "
                            "'model' or 'auto' too (--fill auto)")
     notes = []
+    learned = None  # the marker model a stabilisation learned from the take
     if frames is not None:
         a, b = parse_frame_range(frames, take.n_frames)
         take = take.frames(a, b)
@@ -170,7 +171,7 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
             if fill in ("model", "auto"):
                 model = _model_for(model_from, take.names, st.markers)
                 if st.take.select(list(st.markers)).missing.any():
-                    st = _restabilize(take, st, model, nf, stabilize_smooth_hz)
+                    st, learned = _restabilize(take, st, model, nf, stabilize_smooth_hz)
                     notes.append("stabilize: the stabilisers' gaps filled by the marker model "
                                  "and the head pose fitted again on complete sets")
             if auto_nf:  # the rest shape judged with the head motion removed (the stabilised
@@ -188,7 +189,7 @@ def preprocess(take, *, rig=None, spike_speed=None, fill=None, max_gap=None, fil
         if head is None and model_from:
             model = _model_for(model_from, take.names, None)
         elif head is None or not model_from:
-            model = None  # learned from this take as it is now (after the last stabilisation)
+            model = learned  # the one the stabilisation learned from this take, or a new one
         take, r = fill_gaps(take, fill, max_gap, model=model)
         if save_model and r.get("model") is not None:
             r["model"].save(save_model)
@@ -232,16 +233,18 @@ def _restabilize(raw, st, model, nf, smooth_hz, rounds: int = 2):
     """Stabilise again with the stabilisers' gaps filled: the model fills them in the head
     frame of the last fit, they go back into the capture's frame, and every frame's pose is
     fitted on the same complete set (a set that changes from frame to frame moves the pose by
-    whatever its members do non-rigidly). The take itself keeps its gaps."""
+    whatever its members do non-rigidly). The take itself keeps its gaps. Returns the
+    stabilisation and the model (``model``, or the one learned from the first head frame: the
+    later rounds move the head by a fraction of a millimetre, not the face's modes)."""
     from .model import model_fill, own_model
 
     idx = [raw.names.index(m) for m in st.markers]
     A = raw.markers.astype(np.float64)
+    mdl = model if model is not None else own_model(st.take)
+    if mdl is None:
+        return st, None
     for _ in range(rounds):
-        mdl = model if model is not None else own_model(st.take)
-        if mdl is None:
-            return st
-        filled, _, _ = model_fill(st.take, mdl)
+        filled, _, _ = model_fill(st.take, mdl, only=st.markers)
         S = filled.markers[:, idx].astype(np.float64)
         back = np.einsum("tij,tnj->tni", st.rotation, S) + st.translation[:, None]
         B = A.copy()
@@ -253,4 +256,4 @@ def _restabilize(raw, st, model, nf, smooth_hz, rounds: int = 2):
 
         st = replace(new, take=Take(out.astype(np.float32), raw.names, raw.fps, raw.units,
                                     dict(raw.meta)), interpolated=st.interpolated)
-    return st
+    return st, mdl

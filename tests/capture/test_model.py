@@ -161,6 +161,14 @@ def test_auto_uses_the_spline_for_short_gaps_and_the_model_for_long_ones():
     assert np.isfinite(rep["expected_error"][200:400, 2]).all()
 
 
+def test_model_fill_only_fills_the_markers_named():
+    full = _low_rank_take()
+    gappy = _drop(full, [(0, 100, 200), (3, 200, 300)])
+    out, filled, _ = model_fill(gappy, fit_model(gappy), only=["m3"])
+    assert filled[200:300, 3].all() and filled.sum() == 100
+    assert out.missing[100:200, 0].all() and not out.missing[:, 3].any()
+
+
 def test_max_gap_bounds_the_model_fill():
     full = _low_rank_take()
     gappy = _drop(full, [(0, 100, 110), (3, 200, 500)])
