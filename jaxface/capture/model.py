@@ -8,7 +8,7 @@ they settle); from there EM for PPCA with missing values and the posterior covar
 (:mod:`jaxface.capture.ppca`) learns 40 components with the noise variance held at 1 % of a
 coordinate's variance. That noise is the ridge of every conditional: with the small noise a
 PCA leaves over, a gap's estimate trusts every other marker's every wobble and misses by
-1.4-2x as much on gaps of 2-5 s (benchmarks/gaps.py). Every step costs a K x K solve per
+1.2-1.9x as much on gaps of 2-5 s (benchmarks/gaps.py). Every step costs a K x K solve per
 pattern of markers seen, and the fit learns from at most 2,000 frames spread over the take,
 so its cost does not grow with the take; the fill is linear in the gaps.
 
@@ -113,9 +113,6 @@ class MarkerModel:
         return pred, sd
 
 
-
-
-
 def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
     """The conditional mean (n, 3) of marker ``m`` in rows X (n, D) given ``obs``, and its
     posterior standard deviation (n,).
@@ -179,7 +176,6 @@ def _rank(X: np.ndarray, obs: np.ndarray, energy: float) -> int:
     C = (Xc.T @ Xc) / np.maximum(W.T @ W, 1.0)
     ev = np.linalg.eigvalsh((C + C.T) / 2)[::-1].clip(0)
     return int(np.searchsorted(np.cumsum(ev) / max(ev.sum(), 1e-300), energy) + 1)
-
 
 
 def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
@@ -267,7 +263,8 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
     miss = ~np.isfinite(X).all(2)
     lo = max(1, int(np.ceil(min_gap_s * take.fps - 1e-9)))
     hi = np.inf if max_gap_s is None else max_gap_s * take.fps
-    want = range(M) if only is None else [m for m in range(M) if model.names[m] in set(only)]
+    named = None if only is None else set(only)
+    want = range(M) if named is None else [m for m in range(M) if model.names[m] in named]
     gaps = [(m, s, e) for m in want for s, e in runs(miss[:, m]) if lo <= e - s <= hi]
     filled = np.zeros((T, M), bool)
     err = np.full((T, M), np.nan)

@@ -95,16 +95,15 @@ def pattern_inverses(U, s2, n2, obs, trust, chunk: int = 4096):
     """The posterior precision's inverse once per distinct pattern of ``obs`` (T, D): rows
     that see the same coordinates share it. Returns (inverses (P, K, K), row -> pattern)."""
     D, K = U.shape
-    uniq, inv = np.unique(np.packbits(obs, axis=1), axis=0, return_inverse=True)
-    obs_u = np.unpackbits(uniq, axis=1, count=D).astype(bool)
-    w_u = obs_u.astype(np.float64) if trust is None else obs_u * trust[None]
-    Ainv = np.empty((len(uniq), K, K))
+    obs_u, inv = pattern_index(obs)
+    w_u = obs_u if trust is None else obs_u * trust[None]
+    Ainv = np.empty((len(obs_u), K, K))
     UU = (U[:, :, None] * U[:, None, :]).reshape(D, K * K)
-    for a in range(0, len(uniq), chunk):
+    for a in range(0, len(obs_u), chunk):
         A = (w_u[a:a + chunk] @ UU).reshape(-1, K, K) / n2
         A[:, np.arange(K), np.arange(K)] += 1.0 / s2
         Ainv[a:a + chunk] = np.linalg.inv(A)
-    return Ainv, np.asarray(inv).reshape(-1)
+    return Ainv, inv
 
 
 def conditional(mean, U, s2, n2, X, obs, variance, trust=None):
