@@ -307,7 +307,8 @@ def speed(model, out, quick):
     Wp, _ = preset_curves(model, "performance")
     W = np.tile(Wp, (-(-3600 // len(Wp)), 1))[:3600]
     res = {}
-    tmp = tempfile.mkdtemp()
+    tmpdir = tempfile.TemporaryDirectory(prefix="jaxface-solve-")  # 0.4 GB a file
+    tmp = tmpdir.name
     for cond, dropf in (("no gaps", 0.0), ("1 % dropped", 0.01), ("2 % dropped", 0.02)):
         take = synthesize(model, rig, W, noise_mm=0.2, drop=dropf, seed=0).take
         rec = jaxface.Reconstructor(model.mesh, rig, method="rbf")
@@ -332,6 +333,7 @@ def speed(model, out, quick):
         for label, v in row.items():
             v["vs_rbf"] = v["median_s"] / (base_h if "h5" in label else base_m)
         res[cond] = row
+    tmpdir.cleanup()
     out["speed"] = res
     print("\n### Speed: 3,600 frames, 9,409 vertices, 68 markers, 57 shapes (2-core CPU)\n")
     print("| take | run | first call (s, compile included) | median of 3 (s) | vs rbf (same "
@@ -352,7 +354,8 @@ def long_take(model, out, T=10800):
     Wp, _ = preset_curves(model, "performance")
     take = synthesize(model, rig, np.tile(Wp, (-(-T // len(Wp)), 1))[:T], noise_mm=0.2,
                       seed=0).take
-    tmp = tempfile.mkdtemp()
+    tmpdir = tempfile.TemporaryDirectory(prefix="jaxface-solve-")  # 1.2 GB a file
+    tmp = tmpdir.name
     rec = jaxface.Reconstructor(model.mesh, rig, method="rbf")
     runs = {"rbf reconstruct_to_h5": lambda: rec.reconstruct_to_h5(take, os.path.join(tmp, "r.h5"))}
     for label, wf in (("solve_to_h5 (windows)", None), ("solve_to_h5 (whole take)", 0)):
@@ -362,6 +365,7 @@ def long_take(model, out, T=10800):
     for label, fn in runs.items():
         fn()  # compiles
         row[label] = {"median_s": _median(fn)}
+    tmpdir.cleanup()
     base = row["rbf reconstruct_to_h5"]["median_s"]
     for v in row.values():
         v["vs_rbf"] = v["median_s"] / base
@@ -393,7 +397,8 @@ def _rss_probe(what: str, T: int, n_missing: int = 1) -> None:
         m[t, rng.choice(m.shape[1], n_missing, replace=False)] = np.nan
     take = jaxface.Take(m, take.names, take.fps, take.units)
     before = hwm()
-    out = os.path.join(tempfile.mkdtemp(), "o.h5")
+    tmpdir = tempfile.TemporaryDirectory(prefix="jaxface-solve-")
+    out = os.path.join(tmpdir.name, "o.h5")
     t0 = time.perf_counter()
     if what == "rbf":
         jaxface.Reconstructor(model.mesh, rig, method="rbf").reconstruct_to_h5(take, out)
@@ -401,7 +406,7 @@ def _rss_probe(what: str, T: int, n_missing: int = 1) -> None:
         Solver(model, rig, window_frames=0 if what == "solve-whole" else None).solve_to_h5(
             take, out)
     wall = time.perf_counter() - t0
-    os.remove(out)
+    tmpdir.cleanup()
     print(json.dumps({"peak_mb": hwm(),
                       "before_mb": before, "wall_s": wall}))
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -128,6 +129,7 @@ def main(argv=None):
                    "bound_s": bound, "goal_met": verdict == "met", "rounds": a.rounds,
                    "old": a.old}, fh, indent=1)
     print(f"wrote {a.json}")
+    shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

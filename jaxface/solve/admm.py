@@ -1,6 +1,12 @@
-"""The weight solve of a whole take in one jitted call: consensus ADMM over the per-frame data
-terms (gaps masked), the temporal smoothness (diagonal in the DCT basis) and the bounds with the
-L1 term (a clip). The objective and its defaults are described in :mod:`jaxface.solve.solver`.
+"""The weight solve of a whole take in one jitted call: proximal (linearised) ADMM over the
+per-frame data terms (gaps masked) with the temporal smoothness, and the bounds with the L1
+term (a clip). The objective and its defaults are described in :mod:`jaxface.solve.solver`.
+
+The x-step solves each frame's data term exactly (batched K x K inverses) and takes the
+temporal term at the previous iterate, with a proximal weight ``tau = 8 smooth`` that bounds
+the path Laplacian's curvature (its eigenvalues are below 4): proximal ADMM with the
+positive semi-definite metric ``tau I - 2 smooth L``, which converges like ADMM and needs no
+transform along the frames.
 """
 
 from __future__ import annotations
@@ -20,31 +26,13 @@ TOL = 2e-4
 #: over-relaxation of the ADMM updates and the per-shape penalty (times the shape's mean
 #: data curvature)
 ALPHA = 1.6
-RHO = 0.2
+RHO = 0.3
 #: a solve whose residual (weight units) ends above this warns
 TOLERANCE = 2e-3
 
 
 def _soft(v, thr):
     return jnp.sign(v) * jnp.maximum(jnp.abs(v) - thr, 0.0)
-
-
-def _smooth_filter(x, sfac):
-    """``(2 smooth L + rho)^-1 rho x`` along frames for the path Laplacian L (free ends), in
-    the basis that diagonalises L (DCT-II): ``IDCT(sfac * DCT(x))`` with ``sfac`` (T + 1, K)
-    the filter at frequencies 0..T. Both transforms by Makhoul's permutation and one real FFT
-    of length T (T even), which is faster here than ``jax.scipy.fft.dct``."""
-    N = x.shape[0]
-    v = jnp.concatenate([x[0::2], x[1::2][::-1]], axis=0)
-    F = jnp.fft.rfft(v, axis=0)  # (N/2 + 1, K)
-    a = (jnp.pi / (2 * N)) * jnp.arange(N // 2 + 1, dtype=x.dtype)[:, None]
-    c, s = jnp.cos(a), jnp.sin(a)
-    Fr, Fi = jnp.real(F), jnp.imag(F)
-    k = jnp.arange(N // 2 + 1)
-    lo = (c * Fr + s * Fi) * sfac[: N // 2 + 1]  # DCT bins k, filtered
-    hi = ((s * Fr - c * Fi) * sfac[N - k]).at[0].set(0.0)  # DCT bins N - k (bin N is 0)
-    y = jnp.fft.irfft(jax.lax.complex(c * lo + s * hi, s * lo - c * hi), n=N, axis=0)
-    return jnp.stack([y[: N // 2], y[N // 2 :][::-1]], axis=1).reshape(x.shape)
 
 
 def gap_layout(present, n_rows: int, K: int, step: int = 64):
@@ -114,7 +102,9 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     scale = jnp.maximum(jnp.mean(diag), jnp.asarray(1e-12, dt))
     floor = diag + 1e-3 * scale  # each shape's data curvature (with a floor for unseen ones)
     rho = RHO * floor  # per-shape penalty
-    reg = jnp.diag(2.0 * ridge * floor + rho)
+    # the temporal term's proximal weight: 8 smooth >= the curvature of smooth * sum (dw)^2
+    tau = 8.0 * smooth if smooth_on else jnp.zeros((), dt)
+    reg = jnp.diag(2.0 * ridge * floor + rho + tau)
     M_full = jnp.linalg.inv(2.0 * G_full + reg)
     M_gap = jnp.linalg.inv(2.0 * H_gap + reg[None])
     low = low_rows is not None
@@ -127,14 +117,21 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
         cap = jnp.eye(3 * c, dtype=dt)[None] - jnp.einsum("gck,gdk->gcd", Ut, Pt)
         Cinv = jnp.linalg.inv(cap)
     g2 = 2.0 * g
-    n_copies = 2.0 if smooth_on else 1.0
-    thr = sparsity * valid.astype(dt)[:, None] / (n_copies * rho[None, :])
-    if smooth_on:
-        mu = 2.0 - 2.0 * jnp.cos(jnp.pi * jnp.arange(T + 1, dtype=dt) / T)
-        sfac = rho[None, :] / (rho[None, :] + 2.0 * smooth * mu[:, None])
+    thr = sparsity * valid.astype(dt)[:, None] / rho[None, :]
+    pairs = (valid[1:] & valid[:-1])[:, None]
 
-    def x1_step(z, u1):
+    def smooth_grad_step(x):
+        """``tau x - 2 smooth L x``: the temporal term linearised at x, plus its proximal
+        pull (L the path Laplacian over the valid frames)."""
+        dx = jnp.where(pairs, x[1:] - x[:-1], 0.0)
+        edge = jnp.zeros_like(x[:1])
+        Lx = jnp.concatenate([edge, dx]) - jnp.concatenate([dx, edge])
+        return tau * x - 2.0 * smooth * Lx
+
+    def x1_step(z, u1, xk):
         rhs = g2 + rho[None] * (z - u1)
+        if smooth_on:
+            rhs = rhs + smooth_grad_step(xk)
         x = rhs @ M_full  # symmetric
         xg = jnp.einsum("gkl,gl->gk", M_gap, rhs.at[gap_rows].get(mode="fill", fill_value=0))
         if low:
@@ -150,23 +147,19 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
         return jnp.max(jnp.where(ok, jnp.abs(a), 0.0))
 
     def body(state):
-        i, z, u1, u2, _r = state
-        x1 = ALPHA * x1_step(z, u1) + (1 - ALPHA) * z
-        if smooth_on:
-            x2 = ALPHA * _smooth_filter(z - u2, sfac) + (1 - ALPHA) * z
-            zn = jnp.clip(_soft((x1 + u1 + x2 + u2) / 2.0, thr), lo[None], hi[None])
-            r = jnp.maximum(jnp.maximum(vmax(x1 - zn), vmax(x2 - zn)), vmax(zn - z))
-            return i + 1, zn, u1 + x1 - zn, u2 + x2 - zn, r
-        zn = jnp.clip(_soft(x1 + u1, thr), lo[None], hi[None])
-        return i + 1, zn, u1 + x1 - zn, u2, jnp.maximum(vmax(x1 - zn), vmax(zn - z))
+        i, z, u, xk, _r = state
+        x = x1_step(z, u, xk)
+        xr = ALPHA * x + (1 - ALPHA) * z
+        zn = jnp.clip(_soft(xr + u, thr), lo[None], hi[None])
+        return i + 1, zn, u + xr - zn, x, vmax(jnp.maximum(jnp.abs(xr - zn), jnp.abs(zn - z)))
 
     def cond(state):
         return (state[0] < iterations) & (state[4] > tol)
 
     zero = jnp.zeros_like(g)
-    z0 = jnp.clip(x1_step(zero, zero), lo[None], hi[None])  # warm start: frames alone, clipped
+    z0 = jnp.clip(x1_step(zero, zero, zero), lo[None], hi[None])  # warm start: frames alone
     inf = jnp.asarray(jnp.inf, dt)
-    n, z, u1, _u2, r = jax.lax.while_loop(cond, body, (0, z0, zero, zero, inf))
+    n, z, _u, _x, r = jax.lax.while_loop(cond, body, (0, z0, zero, z0, inf))
     return z, r, n
 
 

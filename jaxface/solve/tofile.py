@@ -71,9 +71,11 @@ def solve_to_h5(solver, take, path, *, progress=None, head=None, raw=None, extra
         dset.attrs["solve_seconds"] = got.seconds
 
     try:
+        # the reconstruction's HDF5 chunks: its blocks cover them whole, so every chunk goes
+        # straight to the file (18-frame chunks split every 512-frame block's two edges)
         stream_to_h5(path, s.rec.op, pt, blocks, head=head, raw=raw, attrs=attrs, extra=extra,
-                     chunk_frames=None, started=started, linear=s.residual is not None,
-                     finish=finish if streamed else None)
+                     chunk_frames=s.rec.chunk_frames, started=started,
+                     linear=s.residual is not None, finish=finish if streamed else None)
     finally:
         if streamed and not done:
             ws.cancel()  # the writer failed: the windows still to solve are not

@@ -82,6 +82,30 @@ def test_streamed_solve_to_h5_writes_what_reconstruct_computes(model, rig, long_
         np.testing.assert_allclose(f["animation/marker_motion"][:], r, atol=1e-6)
 
 
+@pytest.mark.parametrize("window_frames", [0, 128])
+def test_solve_to_h5_sends_whole_chunks_to_the_file(model, rig, long_take, tmp_path,
+                                                    monkeypatch, window_frames):
+    """The solve's file has the reconstruction's HDF5 chunks, which its blocks cover whole:
+    no frame goes through HDF5's selection (it cost 0.05 s of a 0.5 s solve to HDF5)."""
+    s = Solver(model, rig, window_frames=window_frames)
+    if not s._engine.native(s.prepare(long_take)):
+        pytest.skip("the native blocks need the native kernel")
+    selected = []
+    real = h5py.Dataset.__setitem__
+
+    def spy(self, key, value):
+        if self.name == "/animation/vertices":
+            selected.append(key)
+        real(self, key, value)
+
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", spy)
+    s.solve_to_h5(long_take, tmp_path / "s.h5")
+    assert s.rec.dev.block_frames % s.rec.chunk_frames == 0
+    with h5py.File(tmp_path / "s.h5") as f:
+        assert f["animation/vertices"].chunks[0] == s.rec.chunk_frames
+    assert selected == []
+
+
 def test_a_failing_window_fails_the_write_cleanly(model, rig, long_take, tmp_path,
                                                  monkeypatch):
     tk = long_take
