@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..capture.take import Take, match_rig
-from ..errors import JaxfaceError, SingularSystemError
+from ..errors import JaxfaceError
 from .engines.jit import CrossMapParams
 from .operator import Operator
 from .rbf import build_rbf, n_poly
@@ -56,30 +56,84 @@ def well_spread(points: np.ndarray, min_spread: float = MIN_SPREAD) -> bool:
 
 def sparse_frames(op: Operator, present: np.ndarray) -> list[int]:
     """Frames whose present markers cannot carry the RBF: too few, coplanar, or so nearly
-    coplanar (:func:`well_spread`) that the affine term would extrapolate wildly."""
-    rbf = op.rbf
-    need = max(n_poly(rbf.degree), 1)
+    coplanar (:func:`well_spread`) that the affine term would extrapolate wildly, or whose RBF
+    system is singular (as :func:`~jaxface.deform.rbf.build_rbf` judges it). Each pattern of
+    present markers is judged once, all of them batched (:func:`solvable_patterns`)."""
     partial_rows = ~present.all(axis=1)
     if not partial_rows.any():
         return []
-    bad = []
     rows = np.nonzero(partial_rows)[0]
     masks, inverse = np.unique(present[partial_rows], axis=0, return_inverse=True)
-    for u, mask in enumerate(masks):
-        frames = rows[np.ravel(inverse) == u]
-        if int(mask.sum()) < need:
-            bad += frames.tolist()
-            continue
-        if rbf.degree >= 1 and not well_spread(op.control_points[mask]):
-            bad += frames.tolist()  # nearly coplanar: the affine part would explode
-            continue
-        try:
-            build_rbf(op.control_points[mask], op.kernel, epsilon=rbf.epsilon,
-                      smoothing=rbf.smoothing[mask], degree=rbf.degree, shift=rbf.shift,
-                      scale=rbf.scale)
-        except SingularSystemError:
-            bad += frames.tolist()
-    return sorted(int(t) for t in bad)
+    ok = solvable_patterns(op.rbf, masks)
+    return sorted(int(t) for t in rows[~ok[np.ravel(inverse)]])
+
+
+def solvable_patterns(rbf, masks: np.ndarray, chunk_bytes: int = 32 << 20) -> np.ndarray:
+    """(U,) bool: whether the RBF of ``rbf``'s centres restricted to each row of ``masks``
+    (U, M) bool (the same kernel, smoothing and normalisation) can be built: enough points,
+    well spread for an affine term, no unsmoothed duplicates, and an equilibrated system with
+    a condition number within :data:`~jaxface.deform.rbf.SINGULAR_COND`. A pattern's system
+    is the full system's principal submatrix, so all of them come from one matrix, their
+    condition numbers from batched symmetric eigenvalues (one ``build_rbf`` each took 1.2 ms:
+    0.7 s for a take with 560 patterns)."""
+    from .rbf import SINGULAR_COND, WARN_COND
+
+    masks = np.asarray(masks, bool)
+    U, M = masks.shape
+    P = n_poly(rbf.degree)
+    counts = masks.sum(axis=1)
+    ok = counts >= max(P, 1)
+    C = np.asarray(rbf.centers, np.float64)
+    if rbf.degree >= 1:
+        ok &= _well_spread_rows(C, masks)
+    cn = rbf.normalize(C)  # duplicates: singular unless one of the pair is smoothed
+    d2 = ((cn[:, None, :] - cn[None, :, :]) ** 2).sum(-1)
+    for i, j in zip(*np.nonzero(np.triu(d2 < 1e-18, 1)), strict=True):
+        if rbf.smoothing[i] == 0 and rbf.smoothing[j] == 0:
+            ok &= ~(masks[:, i] & masks[:, j])
+    A = rbf.system_matrix()
+    worst = 0.0
+    for m in np.unique(counts[ok]):
+        sel = np.nonzero(ok & (counts == m))[0]
+        n = m + P
+        step = max(1, chunk_bytes // (8 * n * n * 3))
+        for s in range(0, sel.size, step):
+            rows = sel[s : s + step]
+            idx = np.concatenate([np.nonzero(masks[rows])[1].reshape(rows.size, m),
+                                  np.broadcast_to(M + np.arange(P), (rows.size, P))], axis=1)
+            S = A[idx[:, :, None], idx[:, None, :]]  # (r, n, n) each pattern's system
+            sigma = np.abs(S[:, :m, :m]).max(axis=(1, 2))
+            sigma = np.where(sigma > 0, sigma, 1.0)
+            d = np.concatenate([np.repeat(1.0 / np.sqrt(sigma)[:, None], m, 1),
+                                np.repeat(np.sqrt(sigma)[:, None], P, 1)], axis=1)
+            S = S * d[:, :, None] * d[:, None, :]  # build_rbf's equilibration
+            finite = np.isfinite(S).all(axis=(1, 2))
+            lam = np.abs(np.linalg.eigvalsh(np.where(finite[:, None, None], S, 0.0)))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cond = lam.max(axis=1) / lam.min(axis=1)
+            good = finite & np.isfinite(cond) & (cond <= SINGULAR_COND)
+            ok[rows] = good
+            if good.any():
+                worst = max(worst, float(cond[good].max()))
+    if worst > WARN_COND:
+        warnings.warn(f"rbf: the {rbf.kernel.name} RBF system of some frames' present markers "
+                      f"is ill-conditioned (condition up to {worst:.3g}); their gap fills may "
+                      "carry rounding error", stacklevel=4)
+    return ok
+
+
+def _well_spread_rows(C: np.ndarray, masks: np.ndarray,
+                      min_spread: float = MIN_SPREAD) -> np.ndarray:
+    """:func:`well_spread` of ``C[mask]`` for every row of ``masks`` (U, M), batched: the
+    squared singular values of the centred points are the eigenvalues of their scatter."""
+    C = C - C.mean(axis=0)  # the scatter below without cancellation far from the origin
+    w = masks.astype(np.float64)
+    n = w.sum(axis=1)
+    mean = (w @ C) / np.maximum(n, 1)[:, None]
+    scatter = np.einsum("um,mi,mj->uij", w, C, C) - n[:, None, None] * (
+        mean[:, :, None] * mean[:, None, :])
+    lam = np.clip(np.linalg.eigvalsh(scatter), 0.0, None)  # ascending
+    return (n >= 4) & (lam[:, 2] > 0) & (lam[:, 0] >= min_spread ** 2 * lam[:, 2])
 
 
 def prepare_take(op: Operator, take: Take, neutral_frame: int, rest_device=None

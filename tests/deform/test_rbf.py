@@ -252,3 +252,74 @@ def test_degree_0_fills_a_frame_with_one_marker_present(demo):
     assert sparse_frames(rec.op, present) == [3]
     rec1 = jaxface.Reconstructor(demo.mesh, demo.rig, degree=1, method="rbf")
     assert sparse_frames(rec1.op, present) == [2, 3]
+
+
+@pytest.mark.parametrize("kw,cond_limit", [
+    (dict(degree=1), None), (dict(degree=0), None),
+    (dict(kernel="gaussian", epsilon=2.0, degree=0), None),
+    (dict(kernel="thin_plate", degree=1, smoothing=0.01), None),
+    (dict(degree=1), 1200.0), (dict(kernel="gaussian", epsilon=2.0, degree=0), 22.0)])
+def test_sparse_frames_judges_each_pattern_as_build_rbf_does(demo, kw, cond_limit,
+                                                             monkeypatch):
+    """The batched check of every pattern of present markers flags the frames a per-pattern
+    build_rbf (plus the spread test) rejects: too few, a plane, a line, and (with a limit on
+    the condition number that about half of them pass) numerically singular systems."""
+    import jaxface.deform.rbf as rbf_mod
+    from jaxface.deform.prepare import sparse_frames, well_spread
+    from jaxface.deform.rbf import n_poly
+
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, method="rbf", **kw)
+    if cond_limit is not None:
+        monkeypatch.setattr(rbf_mod, "SINGULAR_COND", cond_limit)
+        monkeypatch.setattr(rbf_mod, "WARN_COND", np.inf)
+    op, M = rec.op, demo.rig.n_markers
+    rng = np.random.default_rng(0)
+    present = rng.random((400, M)) > rng.choice([0.02, 0.3, 0.9, 0.97], size=(400, 1))
+    C = op.control_points
+    flat = np.nonzero(np.abs(C[:, 2] - np.median(C[:, 2])) < 0.2 * C[:, 2].std())[0]
+    present[0] = False
+    present[0, flat] = True  # markers near one plane
+    present[1] = False
+    present[1, :3] = True  # three points: an affine term cannot be fitted
+    present[2] = False
+    present[2, rng.choice(M, 1)] = True
+
+    def reference(mask):
+        rbf = op.rbf
+        if mask.sum() < max(n_poly(rbf.degree), 1):
+            return False
+        if rbf.degree >= 1 and not well_spread(C[mask]):
+            return False
+        try:
+            build_rbf(C[mask], op.kernel, epsilon=rbf.epsilon, smoothing=rbf.smoothing[mask],
+                      degree=rbf.degree, shift=rbf.shift, scale=rbf.scale)
+        except SingularSystemError:
+            return False
+        return True
+
+    want = [t for t in range(len(present)) if not present[t].all()
+            and not reference(present[t])]
+    got = sparse_frames(op, present)
+    assert got == want
+    assert (1 in got) == (kw["degree"] >= 1)  # the test covers both answers
+    assert len(got) < len(present) - 50
+    if cond_limit is not None:  # the condition number decided for many frames
+        monkeypatch.setattr(rbf_mod, "SINGULAR_COND", np.inf)
+        assert len(sparse_frames(op, present)) < len(got) - 50
+
+
+def test_sparse_frames_flags_unsmoothed_duplicates(demo):
+    from jaxface.deform.prepare import solvable_patterns
+
+    rec = jaxface.Reconstructor(demo.mesh, demo.rig, method="rbf")
+    rbf = rec.op.rbf
+    C = rbf.centers.copy()
+    C[1] = C[0]  # two markers on one vertex
+    with pytest.raises(SingularSystemError, match="coincide"):
+        build_rbf(C, rbf.kernel, degree=1, shift=rbf.shift, scale=rbf.scale)
+    sys_ = type(rbf)(C, rbf.shift, rbf.scale, rbf.kernel, rbf.epsilon, rbf.degree,
+                     rbf.smoothing, rbf.factor, rbf.sigma, rbf.cond)
+    masks = np.ones((3, len(C)), bool)
+    masks[1, 1] = False  # one of the pair gone: solvable
+    masks[2, 5] = False
+    assert solvable_patterns(sys_, masks).tolist() == [False, True, False]
