@@ -35,35 +35,64 @@ def _soft(v, thr):
     return jnp.sign(v) * jnp.maximum(jnp.abs(v) - thr, 0.0)
 
 
+def _padded(k: int, step: int) -> int:
+    return max(step, -(-k // step) * step) if k else 1
+
+
+def low_markers(miss, K: int, step: int = 64) -> int:
+    """The most missing markers of a frame whose inverse is the low-rank correction, for
+    frames missing ``miss`` (T,) markers and K shapes (:func:`gap_layout`): 0 (every gap
+    frame its own inverse) or the power of two c (6 c < K) with the fewest numbers an
+    iteration reads, ``L (6 c K + 9 c^2)`` for the L frames missing 1..c and ``K^2`` for each
+    of the others (rows padded to multiples of ``step``)."""
+    import numpy as np
+
+    miss = np.asarray(miss)
+    m = miss[miss > 0]
+    if not m.size:
+        return 0
+
+    def cost(c):
+        n_low = int(np.sum(m <= c)) if c else 0
+        return ((_padded(n_low, step) * (6 * c * K + 9 * c * c) if n_low else 0)
+                + _padded(m.size - n_low, step) * K * K)
+
+    best, c, cand = cost(0), 0, 1
+    while cand < 2 * int(m.max()) and 6 * cand < K:
+        if cost(cand) < best:
+            best, c = cost(cand), cand
+        cand *= 2
+    return c
+
+
 def gap_layout(present, n_rows: int, K: int, step: int = 64):
     """The frames that miss a marker, split by how their data term is inverted in
     :func:`solve_weights`: ``(dense_rows, low_rows, low_missing)``.
 
-    A frame missing n markers has the full data term less a rank-3n downdate. Where 6n < K
-    (``low``) its inverse is the full one corrected by Woodbury's identity: (K, 3n) numbers
-    per frame and a 3n x 3n solve instead of a K x K inverse. The others (``dense``) get their
-    own K x K inverse. ``present`` (T, M) bool; rows are padded to multiples of ``step`` with
-    ``n_rows`` (an index past the end), ``low_missing`` (rows, c) with M (no marker), c a
-    power of two."""
+    A frame missing n markers has the full data term less a rank-3n downdate. Its inverse is
+    either the full one corrected by Woodbury's identity (``low``: (K, 3c) numbers twice and
+    a 3c x 3c inverse per frame, for all such frames padded to one c, a power of two) or its
+    own K x K inverse (``dense``). The frames missing at most c markers are low, the others
+    dense, with the c that makes the fewest numbers in all (what an iteration reads): a
+    frame missing one marker is not padded to the worst frame's count. ``present`` (T, M)
+    bool; rows are padded to multiples of ``step`` with ``n_rows`` (an index past the end),
+    ``low_missing`` (rows, c) with M (no marker)."""
     import numpy as np
 
     present = np.asarray(present, bool)
     M = present.shape[1]
     miss = (~present).sum(axis=1)
     gap = np.nonzero(miss > 0)[0]
-    low = gap[6 * miss[gap] < K]
-    dense = gap[6 * miss[gap] >= K]
+    c = low_markers(miss, K, step)
+    low = gap[miss[gap] <= c]
+    dense = gap[miss[gap] > c]
 
     def rows(idx):
-        out = np.full(max(step, -(-idx.size // step) * step) if idx.size else 1, n_rows,
-                      np.int32)
+        out = np.full(_padded(idx.size, step), n_rows, np.int32)
         out[: idx.size] = idx
         return out
 
-    c = 1
-    while low.size and c < int(miss[low].max()):
-        c *= 2
-    lm = np.full((rows(low).shape[0], c), M, np.int32)
+    lm = np.full((rows(low).shape[0], max(c, 1)), M, np.int32)
     for i, t in enumerate(low):
         m = np.nonzero(~present[t])[0]
         lm[i, : m.size] = m

@@ -33,12 +33,14 @@ MIN_WINDOW = 1024
 
 def window_for(present, K: int, window: int | None = WINDOW) -> int:
     """The window length for a take with presence ``present`` (T, M) and K shapes: ``window``,
-    or shorter where most frames miss so many markers (6n >= K) that each needs its own
-    inverse (0 or None: the whole take)."""
+    or shorter where most frames miss so many markers that each gets its own inverse
+    (:func:`~jaxface.solve.admm.low_markers`; 0 or None: the whole take)."""
     if not window:
         return 0
+    from .admm import low_markers
+
     miss = (~np.asarray(present, bool)).sum(axis=1)
-    dense = float(np.mean(6 * miss >= K)) if miss.size else 0.0
+    dense = float(np.mean(miss > low_markers(miss, K))) if miss.size else 0.0
     w = int(window)
     while w > MIN_WINDOW and dense * w * K * K * 4 > DENSE_BYTES:
         w //= 2

@@ -14,7 +14,7 @@ from scipy.optimize import lsq_linear, minimize
 
 import jaxface
 from jaxface.errors import FileFormatError, JaxfaceError
-from jaxface.solve.admm import gap_layout
+from jaxface.solve.admm import gap_layout, low_markers
 from jaxface.solve.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
 from jaxface.solve.solver import Solver, parse_ranges, shape_ranges, solve_weights
 
@@ -102,17 +102,38 @@ def _run(Bm, D, present, lo, hi, smooth, sparsity, ridge, iterations=3000, low=T
     return np.asarray(w)[:T], float(res)
 
 
+def test_low_markers_pads_the_low_rank_frames_to_the_cheapest_count():
+    """Frames missing one marker are not padded to the worst frame's count: those missing
+    many take their own inverse when that reads fewer numbers than padding everyone."""
+    miss = np.zeros(4000, int)
+    miss[:1800] = 1
+    miss[1800:1820] = 7
+    assert low_markers(miss, 57) == 1  # 1820 frames x 3 columns, 20 x 57 x 57
+    miss[1800:3800] = 3  # most frames miss 3: one count of 4 for all is cheaper
+    assert low_markers(miss, 57) == 4
+    miss[1800:3800] = 7  # 8 x 3 columns (twice) and a 24 x 24 inverse: no fewer than 57 x 57
+    assert low_markers(miss, 57) == 1
+    miss[:] = 12  # 6 c >= K: every frame its own inverse
+    assert low_markers(miss, 57) == 0
+    assert low_markers(np.zeros(10, int), 57) == 0
+
+
 def test_gap_frames_low_rank_correction_is_exact():
     """Frames that miss a few markers (a low-rank downdate of the shared data term, Woodbury)
     and frames that miss many (their own inverse) give the per-frame bounded least squares,
     and the same weights as every gap frame with its own inverse."""
     Bm, D, present = _problem(T=40, M=30, K=24, drop=0.0)
     rng = np.random.default_rng(3)
-    for t in range(0, 40, 2):  # one to three markers missing in every other frame
-        present[t, rng.choice(np.arange(5, 30), rng.integers(1, 4), replace=False)] = False
+    for t in range(0, 40, 2):  # one or two markers missing in every other frame
+        present[t, rng.choice(np.arange(5, 30), 1 if t < 8 else 2, replace=False)] = False
     present[[7, 21], 5:22] = False  # two frames missing most markers
     rows, low_rows, low_missing = gap_layout(present, 48, 24, step=8)
-    assert (low_rows < 48).sum() == 20 and (rows < 48).sum() == 2 and low_missing.shape[1] == 4
+    miss = (~present).sum(axis=1)
+    c = low_missing.shape[1]
+    assert c == low_markers(miss, 24, step=8) == 2  # a 6 x 6 capacitance, one frame padded
+    assert sorted(low_rows[low_rows < 48]) == list(np.nonzero((miss > 0) & (miss <= c))[0])
+    assert sorted(rows[rows < 48]) == list(np.nonzero(miss > c)[0])  # both paths run
+    assert (rows < 48).sum() == 2 and (low_rows < 48).sum() == 20
     lo, hi = np.zeros(24), np.ones(24)
     w, res = _run(Bm, D, present, lo, hi, 0.0, 0.0, 0.0, iterations=400)
     assert res < 1e-9
