@@ -2,7 +2,7 @@
 result gated by how well the weights meet the markers, and retargeting onto other characters.
 
 Submodules: ``blendshapes`` (:class:`BlendshapeModel`), ``admm`` (:func:`solve_weights`, the
-jitted consensus ADMM), ``solver`` (:class:`Solver`, :class:`Solution`), ``retarget``.
+jitted proximal ADMM), ``solver`` (:class:`Solver`, :class:`Solution`), ``retarget``.
 The names of 0.3's ``jaxface.solve`` module are re-exported here.
 """
 

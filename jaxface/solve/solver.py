@@ -15,12 +15,12 @@ the mean over shapes, so that a shape no marker sees stays at 0). ``d_t`` is the
 motion ``g(A_t) - g(A_0)`` of the markers through the cross map, as in a reconstruction, so
 the neutral frame solves to w = 0.
 
-The whole take is one jitted call (:func:`solve_weights`): consensus ADMM with a per-shape
-penalty, over-relaxed, for a fixed number of iterations, splits the objective into the
-per-frame data terms (batched over frames: one factor shared by the frames that see every
-marker, one per frame with a gap), the temporal term (diagonal in the DCT basis of the path
-graph's Laplacian: one real FFT per iteration) and the bounds with the L1 term (a clip). The
-final residual is returned, and a solve that has not converged warns.
+The whole take is one jitted call (:func:`solve_weights`): proximal ADMM with a per-shape
+penalty, over-relaxed, until converged, splits the objective into the per-frame data terms
+with the temporal term taken at the previous iterate (batched over frames: one factor shared
+by the frames that see every marker, a low-rank correction or a factor of their own for the
+frames with a gap) and the bounds with the L1 term (a clip). The final residual is returned,
+and a solve that has not converged warns.
 
 The dense result is ``neutral + B w_t`` (``residual=None``) or, by default, the hybrid: the
 reconstruction ``W d_t`` of a method (``surface``) plus the model's correction to it,

@@ -7,7 +7,7 @@ of the frames they keep (their core). The temporal term couples frames over a fe
 (its reach is about ``sqrt(smooth / curvature)`` frames), so a window's core equals the
 whole-take solve within the solver's tolerance (``tests/solve/test_windows.py``), and the
 solver's memory is a window's whatever the take's length: the per-frame inverses of gap frames,
-the ADMM state and the DCT are a window's.
+and the ADMM state are a window's.
 
 :class:`WeightStream` solves the windows in a worker thread, in order, and publishes each
 core's dense weights and marker residual as soon as they are known, so that the dense frames
