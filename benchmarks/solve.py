@@ -17,7 +17,7 @@
    in benchmarks/real_takes.py), the solve variants against ``surface`` and ``rbf``.
 4. **Speed**: a 3,600-frame take (9,409 vertices, 68 markers, 57 shapes): the solve into memory
    and into HDF5 against the ``rbf`` reconstruction of the same take, in the same run; compile
-   apart (first call), then the median of 3.
+   apart (first call), then the median of 5 rounds that run each once (interleaved).
 5. **A long take** (with ``speed``, or ``long``): 10,800 frames without gaps to HDF5, the
    solve in windows (the default) and in one call against ``rbf``.
 6. **Memory** (with ``speed``, or ``memory``): the peak RSS of a 36,000-frame take (10 minutes
@@ -291,6 +291,10 @@ def residual_smoothing(model, out, quick):
         print(f"| {label} | " + " | ".join(cells) + f" | {avg:.3f} |")
 
 
+#: interleaved rounds of the speed runs (each run once a round; the medians are reported)
+ROUNDS = 5
+
+
 def _median(fn, n=3):
     ts = []
     for _ in range(n):
@@ -326,18 +330,29 @@ def speed(model, out, quick):
         for label, fn in runs.items():
             t0 = time.perf_counter()
             fn()
-            first = time.perf_counter() - t0
-            row[label] = {"first_s": first, "median_s": _median(fn)}
+            row[label] = {"first_s": time.perf_counter() - t0, "runs_s": []}
+        # interleaved rounds: every run once a round, so that the host's drift (page cache,
+        # other load) falls on the baselines as on the solves
+        for _ in range(ROUNDS):
+            for label, fn in runs.items():
+                t0 = time.perf_counter()
+                fn()
+                row[label]["runs_s"].append(time.perf_counter() - t0)
+        for v in row.values():
+            v["median_s"] = float(np.median(v["runs_s"]))
         base_m, base_h = row["rbf reconstruct"]["median_s"], row["rbf reconstruct_to_h5"][
             "median_s"]
         for label, v in row.items():
             v["vs_rbf"] = v["median_s"] / (base_h if "h5" in label else base_m)
+        pair = np.array(row["solve: solve_to_h5"]["runs_s"]) / np.array(
+            row["rbf reconstruct_to_h5"]["runs_s"])
+        row["solve: solve_to_h5"]["round_ratios"] = pair.round(3).tolist()
         res[cond] = row
     tmpdir.cleanup()
     out["speed"] = res
     print("\n### Speed: 3,600 frames, 9,409 vertices, 68 markers, 57 shapes (2-core CPU)\n")
-    print("| take | run | first call (s, compile included) | median of 3 (s) | vs rbf (same "
-          "output) |")
+    print(f"| take | run | first call (s, compile included) | median of {ROUNDS} interleaved "
+          "rounds (s) | vs rbf (same output) |")
     print("|---|---|---|---|---|")
     for cond, row in res.items():
         for label, v in row.items():
@@ -345,6 +360,9 @@ def speed(model, out, quick):
                   f"{v['vs_rbf']:.2f}x |")
     print("\nsolve_to_h5 / rbf reconstruct_to_h5: " + ", ".join(
         f"{cond} {row['solve: solve_to_h5']['vs_rbf']:.2f}x" for cond, row in res.items()))
+    print("each round's ratio: " + "; ".join(
+        f"{cond} " + ", ".join(f"{r:.2f}" for r in row["solve: solve_to_h5"]["round_ratios"])
+        for cond, row in res.items()))
 
 
 def long_take(model, out, T=10800):
