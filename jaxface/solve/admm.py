@@ -59,8 +59,9 @@ def low_markers(miss, K: int, step: int = 64) -> int:
 
     best, c, cand = cost(0), 0, 1
     while cand < 2 * int(m.max()) and 6 * cand < K:
-        if cost(cand) < best:
-            best, c = cost(cand), cand
+        here = cost(cand)
+        if here < best:
+            best, c = here, cand
         cand *= 2
     return c
 
@@ -92,11 +93,12 @@ def gap_layout(present, n_rows: int, K: int, step: int = 64):
         out[: idx.size] = idx
         return out
 
-    lm = np.full((rows(low).shape[0], max(c, 1)), M, np.int32)
-    for i, t in enumerate(low):
-        m = np.nonzero(~present[t])[0]
-        lm[i, : m.size] = m
-    return rows(dense), rows(low), lm
+    low_rows = rows(low)
+    lm = np.full((low_rows.shape[0], max(c, 1)), M, np.int32)
+    if low.size:  # each frame's missing markers in order, then M
+        first = np.argsort(present[low], axis=1, kind="stable")[:, :c]
+        lm[: low.size] = np.where(np.arange(c)[None] < miss[low][:, None], first, M)
+    return rows(dense), low_rows, lm
 
 
 @partial(jax.jit, static_argnames=("smooth_on",))
