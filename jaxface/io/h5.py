@@ -27,7 +27,9 @@ from .h5write import (  # noqa: E402, F401
     H5_ERRORS,
     VERSION,
     ResultWriter,
+    _known,
     _version,
+    file_version,
     frame_chunk,
     write_arrays,
     write_take,
@@ -57,25 +59,24 @@ with h5py.File(sys.argv[1], "r") as f:
     f.visititems(visit)
 np.savez(sys.argv[2], ok=np.ones(1))
 """
-_probed: dict = {}
 #: seconds the metadata walk may take (``$JAXFACE_H5_PROBE_S``; 0 turns it off)
 PROBE_SECONDS = 20.0
 
 
 def probe(path) -> None:
-    """Walk the file's metadata in a child process first (once per file version), so that a
-    corrupt file that would hang or crash HDF5 is one :class:`FileFormatError`."""
+    """Walk the file's metadata in a child process first (once per file version, and not for
+    a file this process wrote), so that a corrupt file that would hang or crash HDF5 is one
+    :class:`FileFormatError`."""
     from ..utils.files import read_in_child
 
     limit = float(os.environ.get("JAXFACE_H5_PROBE_S", PROBE_SECONDS))
     if limit <= 0:
         return
-    st = os.stat(path)
-    key = (os.path.abspath(path), st.st_ino, st.st_size, st.st_mtime_ns)
-    if key in _probed:
+    key = file_version(path)
+    if key in _known:
         return
     read_in_child(_PROBE, path, "HDF5 file", timeout=limit)
-    _probed[key] = True
+    _known.add(key)
 
 
 def _open(path) -> h5py.File:

@@ -15,6 +15,24 @@ import numpy as np
 from ..capture.take import Take
 from ..errors import JaxfaceError
 
+#: files known to be sound, by version (path, inode, size, mtime): those this process wrote
+#: and closed, and those the reader's child-process probe walked (``h5.probe``). A file
+#: changed since (another size or mtime) is a new version and is probed again.
+_known: set = set()
+
+
+def file_version(path) -> tuple:
+    st = os.stat(path)
+    return (os.path.abspath(path), st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _wrote(path) -> None:
+    """``path`` was just written and closed by this process: reading it back needs no probe."""
+    try:
+        _known.add(file_version(path))
+    except OSError:
+        pass
+
 FORMAT = "jaxface"
 VERSION = 1
 _STR = h5py.string_dtype("utf-8")
@@ -242,6 +260,7 @@ class ResultWriter:
             os.remove(self.tmp)
             raise
         os.replace(self.tmp, self.path)
+        _wrote(self.path)
 
     def __enter__(self):
         return self
@@ -287,3 +306,4 @@ def write_take(path, take: Take) -> None:
         g.create_dataset("names", data=np.array(take.names, dtype=object), dtype=_STR)
         g.attrs["units"] = take.units
         g.attrs["fps"] = take.fps
+    _wrote(path)

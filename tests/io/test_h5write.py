@@ -1,5 +1,9 @@
 """The streamed result writer: blocks of any size, aligned with HDF5's chunks or not, give the
-same file; the chunks a block covers whole are written directly."""
+same file; the chunks a block covers whole are written directly; what this process wrote is
+read back without the reader's child-process walk."""
+
+import os
+import shutil
 
 import h5py
 import numpy as np
@@ -40,3 +44,33 @@ def test_blocks_of_any_size_write_the_same_frames(tmp_path, sizes, monkeypatch):
                   and s <= f < s + n}
         s += n
     assert sorted(selected) == sorted(split)
+
+
+def test_a_file_this_process_wrote_is_read_back_without_the_child_probe(tmp_path, monkeypatch):
+    """The child-process walk guards against foreign or damaged files; what jaxface itself
+    wrote and closed is read back directly, and a file changed since is walked again."""
+    import jaxface.utils.files as files
+    from jaxface.capture.take import Take
+    from jaxface.io.h5 import read_take, write_take
+
+    walked = []
+    real = files.read_in_child
+
+    def spy(code, path, what, **kw):
+        walked.append(os.path.basename(path))
+        return real(code, path, what, **kw)
+
+    monkeypatch.setattr(files, "read_in_child", spy)
+    m = np.arange(2 * 3 * 3, dtype=np.float32).reshape(2, 3, 3)
+    take = Take(m, ("a", "b", "c"), 60.0, "mm")
+    write_take(tmp_path / "t.h5", take)
+    np.testing.assert_array_equal(read_take(tmp_path / "t.h5").markers, m)
+    assert walked == []
+    shutil.copy(tmp_path / "t.h5", tmp_path / "copy.h5")  # not written by jaxface
+    read_take(tmp_path / "copy.h5")
+    read_take(tmp_path / "copy.h5")  # walked once per version
+    assert walked == ["copy.h5"]
+    with open(tmp_path / "t.h5", "ab") as fh:  # changed after it was written: walked again
+        fh.write(b"\0" * 16)
+    read_take(tmp_path / "t.h5")
+    assert walked == ["copy.h5", "t.h5"]
