@@ -39,7 +39,7 @@ from ..units import scale_factor
 from .fitting import Fit, assign, fit_pose
 from .reentry import doubtful_starts, held, neighbour_guess, neighbours_say, unconfirmed
 from .take import Take
-from .template import Template, build_template
+from .template import Template, build_template, refit_template
 from .tracklets import vote
 
 #: gates in mm (scaled to the take's units): a marker fitted in the previous frame, and one
@@ -90,6 +90,10 @@ LOST = 0.5
 #: frame, within this (mm), and clearly nearer than the second nearest (ratio)
 LINK_MM = 3.0
 LINK_RATIO = 2.0
+#: single frames (``independent``) are labelled twice: the second time from the template
+#: refitted with this many shapes drawn from its model and the first labelling's frames
+#: (the expressions those frames show that the template lacks)
+REFIT_SAMPLES = 2000
 
 
 
@@ -302,7 +306,8 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
 
 
 def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
-               model=None, max_turn_deg: float = 40.0) -> tuple[Take, dict]:
+               model=None, max_turn_deg: float = 40.0,
+               refit: bool = True) -> tuple[Take, dict]:
     """Label the points of ``raw`` (any names, any number of slots) with the markers of
     ``template`` (a labelled :class:`Take` of the same actor and marker set, or a
     :class:`Template`). Returns the labelled take (the template's names, ``raw``'s rate and
@@ -310,11 +315,17 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     ``ghosts``, ``missing``, ``uncertain``, ``relabelled``), the point each marker took
     (``source``, (T, M) slot index or -1) and totals.
 
-    ``independent``: every frame registered on its own (frames far apart, not a take);
+    ``independent``: every frame registered on its own (frames far apart, not a take), and
+    (``refit``) labelled a second time from the template refitted with the first labelling
+    (:func:`~jaxface.capture.template.refit_template`);
     ``keep_uncertain``: keep doubtful labels instead of leaving gaps."""
     if not isinstance(raw, Take):
         raise JaxfaceError(f"raw: expected a Take, got {type(raw).__name__}")
     tpl = template if isinstance(template, Template) else build_template(template, model)
+    if independent and refit:
+        first, _ = label_take(raw, tpl, independent=True, max_turn_deg=max_turn_deg,
+                              refit=False)
+        tpl = refit_template(tpl, first, REFIT_SAMPLES)
     mm = scale_factor("mm", tpl.units)  # template units per mm
     pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
         raw.markers.astype(np.float64)

@@ -66,3 +66,22 @@ def _head_frame(take: Take) -> Take:
         spread = np.nanmedian(np.linalg.norm(Y - rest, axis=2), axis=0)  # (M,)
         w = seen * (spread <= np.percentile(spread, 30))[None]  # the stillest third
     return Take(Y.astype(np.float32), take.names, take.fps, take.units)
+
+
+def refit_template(tpl: Template, labelled: Take, samples: int = 1000, seed: int = 0,
+                   noise_mm: float = 0.3) -> Template:
+    """The template learned again from ``samples`` shapes drawn from ``tpl``'s model (its
+    mean, basis and spread, with ``noise_mm`` of noise) together with the frames of
+    ``labelled`` (a first labelling with the template's names, gaps and all, in any pose):
+    expressions the template lacks and those frames show become part of its shape space."""
+    from ..units import scale_factor
+
+    rng = np.random.default_rng(seed)
+    M, K = tpl.n_markers, tpl.basis.shape[1]
+    z = rng.normal(size=(samples, K)) * tpl.scale
+    S = tpl.mean[None] + (z @ tpl.basis.T).reshape(samples, M, 3)
+    S += rng.normal(scale=noise_mm * scale_factor("mm", tpl.units), size=S.shape)
+    own = labelled.select(tpl.names)
+    X = own.markers.astype(np.float64) * scale_factor(own.units, tpl.units)
+    both = Take(np.concatenate([S, X]).astype(np.float32), tpl.names, labelled.fps, tpl.units)
+    return build_template(both)

@@ -78,21 +78,23 @@ def _single_frames(frames, template):
 
 def test_single_frames_far_apart(take, template):
     """Frames registered on their own, each turned up to 30 deg and moved up to 50 mm, then
-    refitted on what they see (measured 0.969 accuracy and 3 wrong labels, 0.2 %; 0.952 and
-    0.07 % without the refit rounds)."""
+    refitted on what they see, and labelled again from the template refitted with the first
+    labelling (measured 0.992 accuracy and 2 wrong labels, 0.13 %; 0.969 and 3 labelled once;
+    0.952 and 0.07 % without the refit rounds)."""
     frames = take.frames(0, None, 8)
     s, rep = _single_frames(frames, template)
-    assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.005, s
+    assert s["accuracy"] > 0.985 and s["wrong_fraction"] < 0.004, s
     assert rep["totals"]["registered"] == frames.n_frames
 
 
 def test_single_frames_from_a_template_that_lacks_their_expressions(take):
     """A template of the take's first half only: the final, tight assignment looks for each
-    marker where its neighbours' points say the template's shape errs (measured 0.944
-    accuracy; 0.929 around the shape alone)."""
+    marker where its neighbours' points say the template's shape errs, and the second
+    labelling's template has learned the expressions the first one found (measured 0.959
+    accuracy, 10 wrong labels; 0.944 and 10 labelled once, 0.929 around the shape alone)."""
     tpl = build_template(take.frames(0, 120))
     s, _ = _single_frames(take.frames(0, None, 8), tpl)
-    assert s["accuracy"] > 0.937 and s["wrong_fraction"] < 0.01, s
+    assert s["accuracy"] > 0.952 and s["wrong_fraction"] < 0.01, s
 
 
 def test_template_errors(take):
@@ -192,3 +194,27 @@ def test_a_reflection_off_a_hidden_marker_takes_no_label(take, template):
     assert not (src == X.shape[1]).any()  # nor any other marker's
     back = src[150:, m]
     assert (back == m).mean() > 0.9, back  # the marker back from its gap has its own point
+
+
+def test_a_refitted_template_learns_what_the_labelled_frames_show(take):
+    """A template of the first half refitted with frames of the second half: those frames'
+    shapes are in its shape space (the fit's residual drops), the first half's stay, and
+    the names and units are the template's."""
+    from jaxface.capture.fitting import fit_pose
+    from jaxface.capture.template import refit_template
+
+    tpl = build_template(take.frames(0, 120))
+    later = take.frames(120, None, 4)
+    new = refit_template(tpl, later)
+    assert new.names == tpl.names and new.units == tpl.units
+
+    def residual(t, frames):
+        out = []
+        for Y in frames.markers.astype(np.float64):
+            f = fit_pose(t, Y, np.arange(len(Y)), 0.3)
+            out.append(np.linalg.norm((Y - f.t) @ f.R - f.S, axis=1).mean())
+        return float(np.mean(out))
+
+    assert residual(new, later) < 0.7 * residual(tpl, later)  # measured 1.20 against 2.18 mm
+    early = take.frames(0, 120, 4)
+    assert residual(new, early) < residual(tpl, early)  # 1.03 against 1.44 mm
