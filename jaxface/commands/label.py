@@ -22,7 +22,9 @@ def add_parser(sub) -> None:
                         "names; a marker not seen is a gap, a point that is no marker is left out")
     _take_args(p, "input")
     p.add_argument("--independent", action="store_true",
-                   help="register every frame on its own (frames far apart, not a take)")
+                   help="register every frame on its own (frames far apart, not a take), and "
+                        "label the frames twice: the second time from the template refitted "
+                        "with what the first labelling found")
     p.add_argument("--keep-uncertain", action="store_true",
                    help="keep doubtful labels (default: left as gaps; a wrong label is worse "
                         "than a gap)")
