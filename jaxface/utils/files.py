@@ -190,27 +190,27 @@ def read_json(path, what: str = "input"):
 def read_in_child(code: str, path: str, what: str, timeout: float = 600.0) -> dict:
     """Run reader ``code`` (Python, given ``sys.argv[1:] = [path, out.npz]``) in a child
     process and return the arrays it saved. A library reader that crashes on a corrupt file
-    (VTK, ezc3d: segmentation faults) or logs to the terminal ends here as one
-    :class:`FileFormatError` naming the file."""
-    import subprocess
-    import sys
+    (VTK, ezc3d: segmentation faults), hangs or logs to the terminal ends here as one
+    :class:`FileFormatError` naming the file. The child stays for the next file
+    (:mod:`jaxface.utils.child`)."""
     import tempfile
+
+    from .child import ChildCrash, ChildTimeout, run_reader
 
     with tempfile.TemporaryDirectory(prefix="jaxface-read-") as d:
         out = os.path.join(d, "out.npz")
         try:
-            p = subprocess.run([sys.executable, "-c", code, os.path.abspath(path), out],
-                               capture_output=True, text=True, timeout=timeout,
-                               env={**os.environ, "PYTHONWARNINGS": "ignore"})
-        except subprocess.TimeoutExpired:
+            ok, log = run_reader(code, os.path.abspath(path), out, timeout)
+        except ChildTimeout:
             raise FileFormatError(f"{path}: reading the {what} took over {timeout:g} s (a "
                                   "corrupt file?)") from None
-        if p.returncode != 0 or not os.path.exists(out):
-            lines = [ln.strip() for ln in p.stderr.splitlines() if ln.strip()]
-            why = (f"the reader crashed (signal {-p.returncode})" if p.returncode < 0 else
-                   lines[-1] if lines else f"exit status {p.returncode}")
+        except ChildCrash as exc:
+            rc = exc.args[0]
+            why = f"the reader crashed (signal {-rc})" if rc < 0 else f"exit status {rc}"
+            raise FileFormatError(f"{path}: not a readable {what} ({why})") from None
+        if not ok or not os.path.exists(out):
+            lines = [ln.strip() for ln in log.splitlines() if ln.strip()]
+            why = lines[-1] if lines else "the reader saved nothing"
             raise FileFormatError(f"{path}: not a readable {what} ({why[:300]})")
         with np.load(out, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-
-

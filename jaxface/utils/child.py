@@ -1,0 +1,152 @@
+"""Library readers run in a child process that stays (one per process and environment), so
+that a reader that crashes or hangs on a corrupt file (VTK, ezc3d, HDF5) ends as one error
+naming the file, and the second file read costs no interpreter start-up and no imports.
+
+Each request is one JSON line on the child's stdin: the reader's code (a script that reads
+``sys.argv[1]`` and saves its arrays to ``sys.argv[2]``), the file and where to save. The
+child runs the code and answers one line: ``ok`` or ``fail``. What the code prints goes to a
+log file beside it, read back only when it fails. A child that crashed (no answer) or ran past
+the time allowed (killed) is replaced at the next request.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+
+_SERVER = r"""
+import json, os, sys, traceback
+out = os.fdopen(os.dup(1), "w")  # the answers; what a reader prints, in Python or in C,
+os.dup2(2, 1)  # goes to the log
+sys.stdout = sys.stderr
+for line in sys.stdin:
+    req = json.loads(line)
+    sys.argv = ["reader", req["path"], req["out"]]
+    ok = True
+    try:
+        exec(compile(req["code"], "<reader>", "exec"), {"__name__": "__main__"})
+    except SystemExit as exc:
+        ok = exc.code in (0, None)
+        if not ok:
+            print(exc.code if isinstance(exc.code, str) else f"exit status {exc.code}",
+                  file=sys.stderr)
+    except BaseException:
+        traceback.print_exc()
+        ok = False
+    sys.stderr.flush()
+    out.write("ok\n" if ok else "fail\n")
+    out.flush()
+"""
+
+
+class ChildTimeout(Exception):
+    """The reader ran past the time allowed (the child was killed)."""
+
+
+class ChildCrash(Exception):
+    """The child ended without answering; ``args[0]`` is its exit status."""
+
+
+class _Child:
+    def __init__(self, env: dict):
+        self.env = env
+        self.pid = os.getpid()
+        # the log: a file without a name (nothing is left behind, even by a killed process),
+        # appended to by the child and read back here without moving its offset
+        fd, name = tempfile.mkstemp(prefix="jaxface-reader-", suffix=".log")
+        os.close(fd)
+        self.log = open(name, "a+b")  # noqa: SIM115 - held for the child's lifetime
+        os.unlink(name)
+        self.p = subprocess.Popen([sys.executable, "-c", _SERVER], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=self.log, env=env,
+                                  text=True, bufsize=1)
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def run(self, code: str, path: str, out: str, timeout: float) -> tuple[bool, str]:
+        """(read, the log of this request)."""
+        import selectors
+
+        self.log.truncate(0)
+        self.p.stdin.write(json.dumps({"code": code, "path": path, "out": out}) + "\n")
+        self.p.stdin.flush()
+        sel = selectors.DefaultSelector()
+        sel.register(self.p.stdout, selectors.EVENT_READ)
+        ready = sel.select(timeout)
+        sel.close()
+        if not ready:
+            self.close()
+            raise ChildTimeout()
+        answer = self.p.stdout.readline().strip()
+        if not answer:  # the child ended: a crash
+            rc = self.p.wait()
+            self.close()
+            raise ChildCrash(rc)
+        fd = self.log.fileno()
+        text = os.pread(fd, os.fstat(fd).st_size, 0).decode(errors="replace")
+        return answer == "ok", text
+
+    def close(self) -> None:
+        try:
+            if self.p.poll() is None:
+                self.p.kill()
+            self.p.wait()
+        except OSError:
+            pass
+        for fh in (self.p.stdin, self.p.stdout):
+            try:
+                fh.close()
+            except OSError:
+                pass
+        self.log.close()
+
+
+_lock = threading.Lock()
+_child: _Child | None = None
+#: variables that change while a process runs and that no reader reads (a child started
+#: with another environment is replaced)
+_IGNORED_ENV = ("PYTEST_CURRENT_TEST",)
+
+
+def run_reader(code: str, path: str, out: str, timeout: float) -> tuple[bool, str]:
+    """Run reader ``code`` on ``path`` (saving to ``out``) in the process's reader child:
+    (whether it read, what it logged). Raises :class:`ChildTimeout` or :class:`ChildCrash`."""
+    global _child
+    env = {k: v for k, v in os.environ.items() if k not in _IGNORED_ENV}
+    env["PYTHONWARNINGS"] = "ignore"
+    with _lock:
+        c = _child
+        if c is not None and (c.pid != os.getpid() or c.env != env or not c.alive()):
+            if c.pid == os.getpid():
+                c.close()
+            c = _child = None  # a forked copy's child belongs to the parent
+        if c is None:
+            c = _child = _Child(env)
+        try:
+            return c.run(code, path, out, timeout)
+        except (ChildTimeout, ChildCrash):
+            _child = None
+            raise
+        except BaseException:  # interrupted mid-request: the child's state is unknown
+            c.close()
+            _child = None
+            raise
+
+
+def close() -> None:
+    """End the reader child (at exit, or to start afresh)."""
+    global _child
+    with _lock:
+        if _child is not None and _child.pid == os.getpid():
+            _child.close()
+        _child = None
+
+
+import atexit  # noqa: E402
+
+atexit.register(close)

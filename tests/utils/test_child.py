@@ -1,0 +1,57 @@
+"""The readers' child process: a crash, a hang or an error ends as one error naming the file,
+what a reader prints never reaches the answers, and the next file reuses the child (or a new
+one after a crash or a hang)."""
+
+import numpy as np
+import pytest
+
+from jaxface.errors import FileFormatError
+from jaxface.utils import child
+from jaxface.utils.files import read_in_child
+
+SAVE = """
+import sys
+import numpy as np
+print("chatter on stdout")
+import os
+os.write(1, b"and from C\\n")
+np.savez(sys.argv[2], x=np.arange(3.0), name=np.array(sys.argv[1]))
+"""
+
+
+def _pid():
+    return child._child.p.pid
+
+
+def test_the_child_stays_and_what_a_reader_prints_stays_out(tmp_path):
+    (tmp_path / "a.bin").write_bytes(b"x")
+    z = read_in_child(SAVE, str(tmp_path / "a.bin"), "file")
+    np.testing.assert_array_equal(z["x"], np.arange(3.0))
+    assert str(z["name"]).endswith("a.bin")
+    pid = _pid()
+    z = read_in_child(SAVE, str(tmp_path / "a.bin"), "file")
+    assert _pid() == pid and z["x"].shape == (3,)
+
+
+def test_errors_crashes_and_hangs_are_one_error_and_the_next_read_works(tmp_path):
+    f = str(tmp_path / "bad.bin")
+    (tmp_path / "bad.bin").write_bytes(b"x")
+    with pytest.raises(FileFormatError, match=r"bad.bin: not a readable thing \(ValueError: "
+                                              r"no such layout\)"):
+        read_in_child("raise ValueError('no such layout')", f, "thing")
+    with pytest.raises(FileFormatError, match=r"not a readable thing \(exit status 3\)"):
+        read_in_child("import sys; sys.exit(3)", f, "thing")
+    pid = _pid()
+    with pytest.raises(FileFormatError, match=r"not a readable thing \(the reader crashed "
+                                              r"\(signal 11\)\)"):
+        read_in_child("import os, signal; os.kill(os.getpid(), signal.SIGSEGV)", f, "thing")
+    assert read_in_child(SAVE, f, "thing")["x"].shape == (3,)
+    assert _pid() != pid  # a new child
+    pid = _pid()
+    with pytest.raises(FileFormatError, match=r"reading the thing took over 0.5 s"):
+        read_in_child("import time; time.sleep(60)", f, "thing", timeout=0.5)
+    assert read_in_child(SAVE, f, "thing")["x"].shape == (3,)
+    assert _pid() != pid
+    with pytest.raises(FileFormatError, match=r"not a readable thing \(the reader saved "
+                                              r"nothing\)"):
+        read_in_child("pass", f, "thing")
