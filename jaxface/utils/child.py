@@ -19,7 +19,8 @@ import tempfile
 import threading
 
 _SERVER = r"""
-import json, os, sys, traceback
+import json, os, signal, sys, traceback
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C, and ends this child
 out = os.fdopen(os.dup(1), "w")  # the answers; what a reader prints, in Python or in C,
 os.dup2(2, 1)  # goes to the log
 sys.stdout = sys.stderr
@@ -128,7 +129,12 @@ def run_reader(code: str, path: str, out: str, timeout: float) -> tuple[bool, st
         if c is None:
             c = _child = _Child(env)
         try:
-            return c.run(code, path, out, timeout)
+            try:
+                return c.run(code, path, out, timeout)
+            except BrokenPipeError:  # it had ended since the last request: a new one
+                c.close()
+                c = _child = _Child(env)
+                return c.run(code, path, out, timeout)
         except (ChildTimeout, ChildCrash):
             _child = None
             raise

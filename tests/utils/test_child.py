@@ -55,3 +55,22 @@ def test_errors_crashes_and_hangs_are_one_error_and_the_next_read_works(tmp_path
     with pytest.raises(FileFormatError, match=r"not a readable thing \(the reader saved "
                                               r"nothing\)"):
         read_in_child("pass", f, "thing")
+
+
+def test_a_child_that_ended_between_reads_is_replaced(tmp_path):
+    import os
+    import signal
+    import time
+
+    (tmp_path / "a.bin").write_bytes(b"x")
+    read_in_child(SAVE, str(tmp_path / "a.bin"), "file")
+    c = child._child
+    os.kill(c.p.pid, signal.SIGKILL)
+    c.p.wait()
+    assert read_in_child(SAVE, str(tmp_path / "a.bin"), "file")["x"].shape == (3,)
+    assert child._child is not c
+    pid = child._child.p.pid
+    os.kill(pid, signal.SIGINT)  # Ctrl-C reaches the child too: it stays
+    time.sleep(0.2)
+    assert read_in_child(SAVE, str(tmp_path / "a.bin"), "file")["x"].shape == (3,)
+    assert child._child.p.pid == pid
