@@ -109,15 +109,32 @@ class _Child:
 
 _lock = threading.Lock()
 _child: _Child | None = None
+#: a child that stays needs pipes that can be waited on with a timeout
+_POSIX = os.name == "posix"
 #: variables that change while a process runs and that no reader reads (a child started
 #: with another environment is replaced)
 _IGNORED_ENV = ("PYTEST_CURRENT_TEST",)
+
+
+def _run_once(code: str, path: str, out: str, timeout: float, env: dict) -> tuple[bool, str]:
+    """One child for this file alone (where pipes cannot be waited on: not POSIX)."""
+    try:
+        p = subprocess.run([sys.executable, "-c", code, path, out], capture_output=True,
+                           text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        raise ChildTimeout() from None
+    if p.returncode < 0:
+        raise ChildCrash(p.returncode)
+    quiet = p.returncode and not p.stderr.strip()
+    return p.returncode == 0, f"exit status {p.returncode}" if quiet else p.stderr
 
 
 def run_reader(code: str, path: str, out: str, timeout: float) -> tuple[bool, str]:
     """Run reader ``code`` on ``path`` (saving to ``out``) in the process's reader child:
     (whether it read, what it logged). Raises :class:`ChildTimeout` or :class:`ChildCrash`."""
     global _child
+    if not _POSIX:
+        return _run_once(code, path, out, timeout, {**os.environ, "PYTHONWARNINGS": "ignore"})
     env = {k: v for k, v in os.environ.items() if k not in _IGNORED_ENV}
     env["PYTHONWARNINGS"] = "ignore"
     with _lock:

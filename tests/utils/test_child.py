@@ -74,3 +74,19 @@ def test_a_child_that_ended_between_reads_is_replaced(tmp_path):
     time.sleep(0.2)
     assert read_in_child(SAVE, str(tmp_path / "a.bin"), "file")["x"].shape == (3,)
     assert child._child.p.pid == pid
+
+
+def test_one_child_per_file_where_pipes_cannot_be_waited_on(tmp_path, monkeypatch):
+    """The fallback (not POSIX) gives the same results and errors."""
+    monkeypatch.setattr(child, "_POSIX", False)
+    f = str(tmp_path / "a.bin")
+    (tmp_path / "a.bin").write_bytes(b"x")
+    assert read_in_child(SAVE, f, "file")["x"].shape == (3,)
+    with pytest.raises(FileFormatError, match=r"\(ValueError: no such layout\)"):
+        read_in_child("raise ValueError('no such layout')", f, "thing")
+    with pytest.raises(FileFormatError, match=r"\(exit status 3\)"):
+        read_in_child("import sys; sys.exit(3)", f, "thing")
+    with pytest.raises(FileFormatError, match=r"\(the reader crashed \(signal 11\)\)"):
+        read_in_child("import os, signal; os.kill(os.getpid(), signal.SIGSEGV)", f, "thing")
+    with pytest.raises(FileFormatError, match=r"took over 0.5 s"):
+        read_in_child("import time; time.sleep(60)", f, "thing", timeout=0.5)
