@@ -90,10 +90,6 @@ LOST = 0.5
 #: frame, within this (mm), and clearly nearer than the second nearest (ratio)
 LINK_MM = 3.0
 LINK_RATIO = 2.0
-#: single frames (``independent``) are labelled twice: the second time from the template
-#: refitted with this many shapes drawn from its model and the first labelling's frames
-#: (the expressions those frames show that the template lacks)
-REFIT_SAMPLES = 2000
 
 
 
@@ -325,7 +321,7 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     if independent and refit:
         first, _ = label_take(raw, tpl, independent=True, max_turn_deg=max_turn_deg,
                               refit=False)
-        tpl = refit_template(tpl, first, REFIT_SAMPLES)
+        tpl = refit_template(tpl, first)  # what those frames show that the template lacks
     mm = scale_factor("mm", tpl.units)  # template units per mm
     pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
         raw.markers.astype(np.float64)

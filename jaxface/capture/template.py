@@ -68,7 +68,11 @@ def _head_frame(take: Take) -> Take:
     return Take(Y.astype(np.float32), take.names, take.fps, take.units)
 
 
-def refit_template(tpl: Template, labelled: Take, samples: int = 1000, seed: int = 0,
+#: shapes drawn from a template's model when it is refitted (:func:`refit_template`)
+REFIT_SAMPLES = 2000
+
+
+def refit_template(tpl: Template, labelled: Take, samples: int = REFIT_SAMPLES, seed: int = 0,
                    noise_mm: float = 0.3) -> Template:
     """The template learned again from ``samples`` shapes drawn from ``tpl``'s model (its
     mean, basis and spread, with ``noise_mm`` of noise) together with the frames of

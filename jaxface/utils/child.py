@@ -133,10 +133,10 @@ def run_reader(code: str, path: str, out: str, timeout: float) -> tuple[bool, st
     """Run reader ``code`` on ``path`` (saving to ``out``) in the process's reader child:
     (whether it read, what it logged). Raises :class:`ChildTimeout` or :class:`ChildCrash`."""
     global _child
-    if not _POSIX:
-        return _run_once(code, path, out, timeout, {**os.environ, "PYTHONWARNINGS": "ignore"})
     env = {k: v for k, v in os.environ.items() if k not in _IGNORED_ENV}
     env["PYTHONWARNINGS"] = "ignore"
+    if not _POSIX:
+        return _run_once(code, path, out, timeout, env)
     with _lock:
         c = _child
         if c is not None and (c.pid != os.getpid() or c.env != env or not c.alive()):

@@ -215,6 +215,6 @@ def test_a_refitted_template_learns_what_the_labelled_frames_show(take):
             out.append(np.linalg.norm((Y - f.t) @ f.R - f.S, axis=1).mean())
         return float(np.mean(out))
 
-    assert residual(new, later) < 0.7 * residual(tpl, later)  # measured 1.20 against 2.18 mm
+    assert residual(new, later) < 0.7 * residual(tpl, later)  # measured 1.19 against 2.18 mm
     early = take.frames(0, 120, 4)
-    assert residual(new, early) < residual(tpl, early)  # 1.03 against 1.44 mm
+    assert residual(new, early) < residual(tpl, early)  # 0.99 against 1.44 mm
