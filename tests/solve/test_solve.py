@@ -219,8 +219,9 @@ def test_second_solve_does_not_recompile(model, rig, take):
 
 
 def test_native_blend_equals_the_xla_blend(model, rig, take):
-    """The dense frames through the native kernel (base + W r written in place, B w added by
-    BLAS) equal the XLA blocks, with gaps and without; a kept head motion uses XLA."""
+    """The dense frames through the native kernel (base + W r + B w in one pass, the deltas in
+    the kernel's panels) equal the XLA blocks, with gaps and without, for even and odd frame
+    counts (the kernel's tiles hold two frames); a kept head motion uses XLA."""
     from jaxface.deform import native
 
     if not native.available():
@@ -230,7 +231,7 @@ def test_native_blend_equals_the_xla_blend(model, rig, take):
     m[5::7, 3] = np.nan  # gaps: the residual's fill runs too
     gappy = jaxface.Take(m, tk.names, tk.fps, tk.units)
     a, b = Solver(model, rig), Solver(model, rig, native=False)
-    for t in (tk.frames(0, 60), gappy.frames(0, 60)):
+    for t in (tk.frames(0, 60), gappy.frames(0, 60), gappy.frames(3, 36)):
         assert a._engine.native(a.prepare(t)) and not b._engine.native(b.prepare(t))
         sol = a.solve(t)
         np.testing.assert_allclose(a.reconstruct(t, sol), b.reconstruct(t, sol), atol=2e-5)

@@ -9,9 +9,9 @@ the current one is handed over, so XLA computes it while the caller writes.
 
 With the native kernel (:mod:`jaxface.deform.native`) and no head motion to re-apply, the
 residual of the whole take is computed first (small: T x M x 3); then each block is the native
-kernel's ``base + W r`` written straight into a host array, and ``B w`` added to it in place by
-one BLAS GEMM (no temporary, no interleave pass), the next block computed in a worker thread
-while the caller writes the current one.
+kernel's ``base + W r + B w`` written once, interleaved, straight into a host array (the
+deltas in the kernel's 16-vertex panels beside the operator's: no second pass over the
+vertices), the next block computed in a worker thread while the caller writes the current one.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .blocks import block_inputs, progress_bar, rotate_blocks
-from .jit import blend_block, blend_residual, motion_into_host
+from .jit import blend_block, blend_into_host, blend_residual
 
 
 class BlendEngine:
@@ -37,6 +37,7 @@ class BlendEngine:
         # with the residual; 0.62 s with 148, 1.0 s with 594)
         self.block_frames = int(max(16, min(1024, block_bytes // (V * 12))))
         self.K = K
+        self._Bp = None  # the deltas packed for the native kernel (its first block)
 
     def _dispatch(self, pt, D, weights, s, B):
         dev = self.dev
@@ -67,9 +68,8 @@ class BlendEngine:
         return w, np.asarray(r)
 
     def _run_host(self, dst, r, weights, s, base):
-        """Frames [s, s + len(dst)) into the host array ``dst``: base + W r, then + B w."""
-        from scipy.linalg.blas import sgemm
-
+        """Frames [s, s + len(dst)) into the host array ``dst``: base + W r + B w, one pass
+        of the native kernel."""
         from .. import native as _native
 
         dev = self.dev
@@ -77,14 +77,15 @@ class BlendEngine:
         Tb = dev.block_frames if n <= dev.block_frames else dev.host_block_frames
         rb = np.zeros((Tb,) + r.shape[1:], np.float32)
         rb[:n] = r[s : s + n]
-        done = motion_into_host(_native.host_address(dst), dev.Wp, base, jnp.asarray(rb),
-                                np.int32(n), n_vertices=dev.n_vertices)
+        wb = np.zeros((Tb, self.K), np.float32)
+        wb[:n] = weights[s : s + n]
+        if self._Bp is None:  # the deltas in the kernel's panels, once
+            self._Bp = jnp.asarray(_native.pack_deltas(
+                self._B_host.reshape(self.K, -1, 3)))
+        done = blend_into_host(_native.host_address(dst), dev.Wp, base, jnp.asarray(rb),
+                               self._Bp, jnp.asarray(wb), np.int32(n),
+                               n_vertices=dev.n_vertices)
         done.block_until_ready()  # dst must outlive the write
-        w = np.ascontiguousarray(weights[s : s + n], np.float32)
-        flat = dst.reshape(n, -1).T  # (3V, n), Fortran order: C = B^T w^T + C in place
-        out = sgemm(1.0, self._B_host.T, w.T, beta=1.0, c=flat, overwrite_c=1)
-        if not np.shares_memory(out, dst):  # pragma: no cover - a BLAS that copied
-            dst.reshape(n, -1)[:] = out.T
 
     def window_residual(self, pt, D, weights, c0: int, c1: int) -> np.ndarray:
         """The residual (n, M, 3) of frames [c0, c1) for their ``weights`` (n, K) (padded to

@@ -275,13 +275,12 @@ def blend_residual(Bm, fp, D, present, w, *, fill: bool):
 
 
 @partial(jax.jit, static_argnames=("n_vertices",))
-def motion_into_host(address, Wp, base, D, n, *, n_vertices: int):
-    """``base + W D_t`` for rows [0, n) of ``D`` straight into the host array ``address``
-    describes (the native kernel; no cross map, no head motion). Returns n once written."""
+def blend_into_host(address, Wp, base, D, Bp, w, n, *, n_vertices: int):
+    """``base + W D_t + B w_t`` for rows [0, n) straight into the host array ``address``
+    describes (the native kernel, one pass). Returns n once written."""
     from .. import native as _native
 
-    return _native.deform_into_host(address, Wp, base, D, n, None, None,
-                                    n_vertices=n_vertices, head=False)
+    return _native.blend_into_host(address, Wp, base, D, Bp, w, n, n_vertices=n_vertices)
 
 
 @partial(jax.jit, static_argnames=("kernel", "cross", "masked", "native"))

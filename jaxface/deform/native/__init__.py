@@ -133,6 +133,7 @@ def _load() -> dict:
             lib = ctypes.CDLL(str(path))
             for name, sym in (("jaxface_deform_buffer", "JaxfaceDeformBuffer"),
                               ("jaxface_deform_host", "JaxfaceDeformHost"),
+                              ("jaxface_blend_host", "JaxfaceBlendHost"),
                               ("jaxface_cross_linear", "JaxfaceCrossLinear")):
                 jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, sym)),
                                             platform="cpu")
@@ -179,6 +180,17 @@ def pack_operator(WT) -> np.ndarray:
     return np.ascontiguousarray(Wp.reshape(M, P, PANEL).transpose(1, 0, 2))
 
 
+def pack_deltas(deltas) -> np.ndarray:
+    """(K, V, 3) blendshape deltas -> (P, K, 3, 16) panels of 16 vertices, zero padded
+    (float32): a panel's x, y and z rows of every shape, for :func:`blend_into_host`."""
+    B = np.asarray(deltas, np.float32)
+    K, V, _ = B.shape
+    P = -(-V // PANEL)
+    Bp = np.zeros((K, P * PANEL, 3), np.float32)
+    Bp[:, :V] = B
+    return np.ascontiguousarray(Bp.reshape(K, P, PANEL, 3).transpose(1, 0, 3, 2))
+
+
 def pack_base(base):
     """(V, 3) base positions -> (P, 3, 16) panels (inside jit)."""
     import jax.numpy as jnp
@@ -216,6 +228,21 @@ def deform_into_host(address, Wp, base, D, n, R, tr, *, n_vertices: int, head: b
     R, tr = _head_operands(R, tr, head)
     return call(Wp, pack_base(base), D, jnp.asarray(n, jnp.int32).reshape(()), R, tr, address,
                 head=np.int32(head), nthreads=np.int32(threads()),
+                n_vertices=np.int64(n_vertices))
+
+
+def blend_into_host(address, Wp, base, D, Bp, w, n, *, n_vertices: int):
+    """Inside jit: rows [0, n) of the host array ``address`` describes <- base + W D_t
+    + B w_t (a solve's dense frames in one pass): ``Bp`` the deltas from :func:`pack_deltas`,
+    ``w`` (rows, K) the weights. Returns n (int32) once written."""
+    import jax
+    import jax.numpy as jnp
+
+    call = jax.ffi.ffi_call("jaxface_blend_host", jax.ShapeDtypeStruct((), jnp.int32),
+                            vmap_method="sequential")
+    R, tr = _head_operands(None, None, False)
+    return call(Wp, pack_base(base), D, jnp.asarray(n, jnp.int32).reshape(()), R, tr, Bp,
+                jnp.asarray(w, jnp.float32), address, nthreads=np.int32(threads()),
                 n_vertices=np.int64(n_vertices))
 
 

@@ -71,11 +71,24 @@ struct Job {
   const float* tr;  // (n, 3) head translation or null
   float* out;       // (n, V, 3)
   int64_t M, V, P;
+  const float* Bp = nullptr;  // (P, K, 3, 16): blendshape deltas in the same panels, or null
+  const float* w = nullptr;   // (n, K): blendshape weights per frame
+  int64_t K = 0;
 };
 
 struct Acc {
   v8 x0, x1, y0, y1, z0, z1;
 };
+
+// a += s * (x, y, z) of one blendshape's panel b (3 x 16 floats) for one frame's weight s
+__attribute__((always_inline)) inline void blend(Acc& a, const float* b, float s) {
+  a.x0 += load(b) * s;
+  a.x1 += load(b + 8) * s;
+  a.y0 += load(b + 16) * s;
+  a.y1 += load(b + 24) * s;
+  a.z0 += load(b + 32) * s;
+  a.z1 += load(b + 40) * s;
+}
 
 // a += (w0, w1) * e for the x, y, z of one marker motion e (one frame, 16 vertices)
 __attribute__((always_inline)) inline void accumulate(Acc& a, v8 w0, v8 w1, const float* e) {
@@ -107,10 +120,11 @@ inline void finish(const Job& j, int64_t t, int64_t p, Acc a) {
   if (nv > 8) store3(o + 24, a.x1, a.y1, a.z1, nv - 8);
 }
 
-// frames [t0, t1): tiles of 64 frames x 32 panels (the tile's operator panels stay in L2),
-// two frames per register tile (12 accumulators)
+// frames [t0, t1): tiles of 64 frames x 32 panels (the tile's operator panels stay in L2;
+// 16 panels with blendshapes, whose panels are K x 48 floats), two frames per register tile
+// (12 accumulators)
 void run_range(const Job& j, int64_t t0, int64_t t1) {
-  const int64_t M = j.M, P = j.P, PB = 32, TB = 64;
+  const int64_t M = j.M, P = j.P, K = j.K, PB = K ? 16 : 32, TB = 64;
   for (int64_t pb = 0; pb < P; pb += PB) {
     const int64_t pe = std::min(pb + PB, P);
     for (int64_t tb = t0; tb < t1; tb += TB) {
@@ -128,6 +142,15 @@ void run_range(const Job& j, int64_t t0, int64_t t1) {
             const v8 w0 = load(w + 16 * m), w1 = load(w + 16 * m + 8);
             accumulate(a, w0, w1, d0 + 3 * m);
             accumulate(c, w0, w1, d1 + 3 * m);
+          }
+          if (K) {  // + B w: the panel's deltas of every shape, shared by the two frames
+            const float* bk = j.Bp + p * K * 48;
+            const float* s0 = j.w + t * K;
+            const float* s1 = two ? s0 + K : s0;
+            for (int64_t k = 0; k < K; ++k, bk += 48) {
+              blend(a, bk, s0[k]);
+              blend(c, bk, s1[k]);
+            }
           }
           finish(j, t, p, a);
           if (two) finish(j, t + 1, p, c);
@@ -196,6 +219,35 @@ ffi::Error DeformHost(ffi::Buffer<ffi::F32> wp, ffi::Buffer<ffi::F32> bp,
         n_vertices, wp.dimensions()[0]};
   if (addr == 0) return ffi::Error::InvalidArgument("jaxface_deform_host: null destination");
   if (auto e = check(j, wp, bp, d, R, tr, nn, static_cast<int64_t>(a[2])); e.failure()) return e;
+  run(j, nn, nthreads);
+  done->typed_data()[0] = static_cast<int32_t>(nn);
+  return ffi::Error::Success();
+}
+
+// DeformHost plus the blendshapes of a solve: rows [0, n) of the host array <- base + W D_t
+// + B w_t, in one pass (no second pass of a GEMM over the written vertices).
+ffi::Error BlendHost(ffi::Buffer<ffi::F32> wp, ffi::Buffer<ffi::F32> bp,
+                     ffi::Buffer<ffi::F32> d, ffi::Buffer<ffi::S32> n,
+                     ffi::Buffer<ffi::F32> R, ffi::Buffer<ffi::F32> tr,
+                     ffi::Buffer<ffi::F32> bsp, ffi::Buffer<ffi::F32> w,
+                     ffi::Buffer<ffi::U32> dst, ffi::ResultBuffer<ffi::S32> done,
+                     int32_t nthreads, int64_t n_vertices) {
+  const int64_t nn = n.typed_data()[0];
+  if (dst.element_count() != 3)
+    return ffi::Error::InvalidArgument("jaxface_blend_host: destination must be (3,) uint32");
+  const uint32_t* a = dst.typed_data();
+  const uintptr_t addr = (static_cast<uintptr_t>(a[1]) << 32) | a[0];
+  Job j{wp.typed_data(), bp.typed_data(), d.typed_data(), nullptr, nullptr,
+        reinterpret_cast<float*>(addr), wp.dimensions()[1], n_vertices, wp.dimensions()[0]};
+  if (addr == 0) return ffi::Error::InvalidArgument("jaxface_blend_host: null destination");
+  if (auto e = check(j, wp, bp, d, R, tr, nn, static_cast<int64_t>(a[2])); e.failure()) return e;
+  auto sd = bsp.dimensions(), wd = w.dimensions();
+  if (sd.size() != 4 || sd[0] != j.P || sd[2] != 3 || sd[3] != 16 || wd.size() != 2 ||
+      wd[1] != sd[1] || wd[0] < nn)
+    return ffi::Error::InvalidArgument("jaxface_blend_host: blendshape operands do not agree");
+  j.Bp = bsp.typed_data();
+  j.w = w.typed_data();
+  j.K = sd[1];
   run(j, nn, nthreads);
   done->typed_data()[0] = static_cast<int32_t>(nn);
   return ffi::Error::Success();
@@ -332,5 +384,14 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceDeformHost, DeformHost,
                                   .Arg<ffi::Buffer<ffi::U32>>()  // dst: address and rows
                                   .Ret<ffi::Buffer<ffi::S32>>()
                                   .Attr<int32_t>("head")
+                                  .Attr<int32_t>("nthreads")
+                                  .Attr<int64_t>("n_vertices"));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxfaceBlendHost, BlendHost,
+                              deform_operands(ffi::Ffi::Bind())
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // blendshape panels
+                                  .Arg<ffi::Buffer<ffi::F32>>()  // weights
+                                  .Arg<ffi::Buffer<ffi::U32>>()  // dst: address and rows
+                                  .Ret<ffi::Buffer<ffi::S32>>()
                                   .Attr<int32_t>("nthreads")
                                   .Attr<int64_t>("n_vertices"));
