@@ -231,7 +231,7 @@ def test_native_blend_equals_the_xla_blend(model, rig, take):
     m[5::7, 3] = np.nan  # gaps: the residual's fill runs too
     gappy = jaxface.Take(m, tk.names, tk.fps, tk.units)
     a, b = Solver(model, rig), Solver(model, rig, native=False)
-    for t in (tk.frames(0, 60), gappy.frames(0, 60), gappy.frames(3, 36)):
+    for t in (tk.frames(0, 60), gappy.frames(0, 60), gappy.frames(1, 60)):
         assert a._engine.native(a.prepare(t)) and not b._engine.native(b.prepare(t))
         sol = a.solve(t)
         np.testing.assert_allclose(a.reconstruct(t, sol), b.reconstruct(t, sol), atol=2e-5)
