@@ -1,6 +1,7 @@
 """Blendshape solves (jaxface.solve): the solver against references, bounds, gaps, the dense
 result, the HDF5 layout, exports, curves, glTF models and retargeting."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -231,10 +232,15 @@ def test_native_blend_equals_the_xla_blend(model, rig, take):
     m[5::7, 3] = np.nan  # gaps: the residual's fill runs too
     gappy = jaxface.Take(m, tk.names, tk.fps, tk.units)
     a, b = Solver(model, rig), Solver(model, rig, native=False)
-    for t in (tk.frames(0, 60), gappy.frames(0, 60), gappy.frames(1, 60)):
+    for t in (tk.frames(0, 60), gappy.frames(0, 60)):
         assert a._engine.native(a.prepare(t)) and not b._engine.native(b.prepare(t))
         sol = a.solve(t)
-        np.testing.assert_allclose(a.reconstruct(t, sol), b.reconstruct(t, sol), atol=2e-5)
+        want = b.reconstruct(t, sol)
+        np.testing.assert_allclose(a.reconstruct(t, sol), want, atol=2e-5)
+    # an odd frame count: the same frames less the last (a frame's vertices are its own)
+    odd = dataclasses.replace(sol, weights=sol.weights[:59], marker_rms=sol.marker_rms[:59],
+                              confidence=sol.confidence[:59])
+    np.testing.assert_allclose(a.reconstruct(gappy.frames(0, 59), odd), want[:59], atol=2e-5)
 
 
 def test_bounds_from_model_rig_and_caller(model, rig, take):
