@@ -382,13 +382,21 @@ def long_take(model, out, T=10800):
     row = {}
     for label, fn in runs.items():
         fn()  # compiles
-        row[label] = {"median_s": _median(fn)}
+        row[label] = {"runs_s": []}
+    for _ in range(3):  # interleaved rounds, as the speed runs
+        for label, fn in runs.items():
+            t0 = time.perf_counter()
+            fn()
+            row[label]["runs_s"].append(time.perf_counter() - t0)
+    for v in row.values():
+        v["median_s"] = float(np.median(v["runs_s"]))
     tmpdir.cleanup()
     base = row["rbf reconstruct_to_h5"]["median_s"]
     for v in row.values():
         v["vs_rbf"] = v["median_s"] / base
     out["long"] = {"frames": T, **row}
-    print(f"\n### A long take: {T:,} frames without gaps, to HDF5 (median of 3)\n")
+    print(f"\n### A long take: {T:,} frames without gaps, to HDF5 (median of 3 interleaved "
+          "rounds)\n")
     print("| run | median (s) | vs rbf |")
     print("|---|---|---|")
     for label, v in row.items():
