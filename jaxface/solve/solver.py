@@ -310,13 +310,13 @@ class Solver:
         rms = np.asarray(marker_rms(self._Bm_mm, Dw, present, w))[:n]
         return np.asarray(w)[:n], rms, float(res), int(n_it)
 
-    def _cores(self, pt, D, split: int = 0):
+    def _cores(self, pt, D):
         """Each window's core in frame order: (c0, c1, weights, marker RMS, residual,
-        iterations) of frames [c0, c1) (:func:`jaxface.solve.windows.windows`, ``split``)."""
+        iterations) of frames [c0, c1) (:mod:`jaxface.solve.windows`)."""
         from .windows import window_for, windows
 
         window = window_for(pt.present, len(self.names), self.window_frames)
-        for c0, c1, x0, x1 in windows(pt.n_frames, window, split=split):
+        for c0, c1, x0, x1 in windows(pt.n_frames, window):
             w, rms, res, n_it = self._solve_window(pt, D, x0, x1)
             yield c0, c1, w[c0 - x0 : c1 - x0], rms[c0 - x0 : c1 - x0], res, n_it
 

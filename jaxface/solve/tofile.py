@@ -1,8 +1,7 @@
 """A solve streamed into a jaxface HDF5 file (:meth:`jaxface.solve.solver.Solver.solve_to_h5`).
 
 A take of one window is solved first, then its dense frames are computed and written block by
-block. A longer take (or one of more than ``SPLIT`` frames: two windows), on the native kernel,
-is streamed: its windows are solved in a worker
+block. A longer take, on the native kernel, is streamed: its windows are solved in a worker
 thread (:class:`~jaxface.solve.windows.WeightStream`) while the frames of the windows already
 solved are computed and written, and ``/solve`` is filled in once the last window is known.
 """
@@ -17,7 +16,7 @@ import numpy as np
 
 def solve_to_h5(solver, take, path, *, progress=None, head=None, raw=None, extra_attrs=None):
     from ..io.stream import stream_to_h5
-    from .windows import SPLIT, WeightStream, window_for, windows
+    from .windows import WeightStream, window_for, windows
 
     s = solver
     started = time.perf_counter()
@@ -25,7 +24,7 @@ def solve_to_h5(solver, take, path, *, progress=None, head=None, raw=None, extra
     D = s._motion(pt)
     T, K = pt.n_frames, len(s.names)
     streamed = (s.residual_smooth_hz is None and s._engine.native(pt)
-                and len(windows(T, window_for(pt.present, K, s.window_frames), split=SPLIT)) > 1)
+                and len(windows(T, window_for(pt.present, K, s.window_frames))) > 1)
     done = []  # the Solution, once known
     if streamed:
         ws = WeightStream(s, pt, D)

@@ -2,13 +2,12 @@
 
 A take longer than ``WINDOW`` frames is solved in windows of exactly ``WINDOW`` frames (one
 compiled shape for every long take; shorter where most frames miss many markers) that
-overlap by at least ``OVERLAP`` frames on each side of the frames they keep (their core). A
-streamed solve of more than ``SPLIT`` frames and at most a window is solved in two windows of
-about half the take. The temporal term couples frames over a few frames only (its reach is
-about ``sqrt(smooth / curvature)`` frames), so a window's core equals the whole-take solve
-within the solver's tolerance (``tests/solve/test_windows.py``), and the solver's memory is a
-window's whatever the take's length: the per-frame inverses of gap frames, and the ADMM state
-are a window's.
+overlap by at least ``OVERLAP`` frames on each side
+of the frames they keep (their core). The temporal term couples frames over a few frames only
+(its reach is about ``sqrt(smooth / curvature)`` frames), so a window's core equals the
+whole-take solve within the solver's tolerance (``tests/solve/test_windows.py``), and the
+solver's memory is a window's whatever the take's length: the per-frame inverses of gap frames,
+and the ADMM state are a window's.
 
 :class:`WeightStream` solves the windows in a worker thread, in order, and publishes each
 core's dense weights and marker residual as soon as they are known, so that the dense frames
@@ -26,10 +25,6 @@ import numpy as np
 WINDOW = 4096
 #: frames of context on each side of a window's core
 OVERLAP = 32
-#: a streamed solve (``solve_to_h5``) of more frames than this, up to a window, is solved in
-#: two windows: its first half's frames are computed and written while the second half is
-#: solved (3,600 frames on 2 cores: 7-11 % less time than one window, docs/solve.md)
-SPLIT = 2048
 #: a window's frames that miss many markers each get their own K x K inverse: the window is
 #: halved (down to MIN_WINDOW) until those inverses take at most this many bytes
 DENSE_BYTES = 32 << 20
@@ -52,18 +47,12 @@ def window_for(present, K: int, window: int | None = WINDOW) -> int:
     return w
 
 
-def windows(T: int, window: int | None = WINDOW, overlap: int = OVERLAP, split: int = 0):
+def windows(T: int, window: int | None = WINDOW, overlap: int = OVERLAP):
     """``[(c0, c1, x0, x1)]``: the cores ``[c0, c1)`` tile ``[0, T)``; each is solved with
     its context ``[x0, x1)`` (``window`` frames, at least ``overlap`` frames each side where
-    the take has them). A take of at most ``window`` frames is one window, or (with ``split``,
-    e.g. ``SPLIT``) two where it is longer than ``split``: each half the take and the overlap
-    (a streamed solve writes the first one's frames while the second is solved)."""
-    if not window or T <= min(window, split or window):
+    the take has them). A take of at most ``window`` frames is one window."""
+    if not window or T <= window:
         return [(0, T, 0, T)]
-    if T <= window:  # two windows (padded to the compiled lengths, as every window is)
-        window = -(-T // 2) + 2 * overlap
-        if window >= T:
-            return [(0, T, 0, T)]
     core = window - 2 * overlap
     if core < 1:
         raise ValueError(f"window: {window} frames leave no core with {overlap} of overlap")
@@ -101,7 +90,7 @@ class WeightStream:
     def _work(self):
         s, pt = self._solver, self._pt
         try:
-            for c0, c1, w, rms, res, n_it in s._cores(pt, self._D, SPLIT):
+            for c0, c1, w, rms, res, n_it in s._cores(pt, self._D):
                 if self._cancel:
                     return
                 dense = w * s._confidence(rms)[:, None]

@@ -38,42 +38,6 @@ def test_windows_tile_the_take_with_their_context(T):
     assert win.windows(T, 0) == [(0, T, 0, T)]
 
 
-@pytest.mark.parametrize("T", [2048, 2049, 3600, 4096])
-def test_a_streamed_take_over_split_frames_is_two_windows(T):
-    got = win.windows(T, win.WINDOW, win.OVERLAP, split=win.SPLIT)
-    assert win.windows(T, win.WINDOW, win.OVERLAP) == [(0, T, 0, T)]  # unstreamed: one
-    if T <= win.SPLIT:
-        assert got == [(0, T, 0, T)]
-        return
-    (a0, a1, ax0, ax1), (b0, b1, bx0, bx1) = got
-    assert (a0, ax0, b1, bx1) == (0, 0, T, T) and a1 == b0 == -(-T // 2)
-    assert ax1 - a1 == win.OVERLAP * 2 and b0 - bx0 >= win.OVERLAP
-    assert ax1 - ax0 == bx1 - bx0 < T
-
-
-def test_streamed_solve_of_a_take_over_split_frames(model, rig, long_take, tmp_path,
-                                                    monkeypatch):
-    """A take longer than SPLIT frames (and shorter than a window) is streamed in two windows:
-    its weights equal the one-window solve's within the solver's tolerance, and the file has
-    the frames of the weights it holds."""
-    from jaxface.deform import native
-
-    if not native.available():
-        pytest.skip(f"the native kernel is not available here: {native.status()}")
-    monkeypatch.setattr(win, "SPLIT", 256)  # the 450-frame take: windows of 289 frames
-    s = Solver(model, rig)
-    cores = []
-    real = s._cores
-    monkeypatch.setattr(s, "_cores", lambda *a: (cores.append(a[2:]), real(*a))[1])
-    sol = s.solve_to_h5(long_take, tmp_path / "s.h5")
-    assert cores == [(256,)]  # the streamed path, split
-    one = s.solve(long_take)  # one window
-    assert cores[1:] == [()]
-    np.testing.assert_allclose(sol.weights, one.weights, atol=1e-3)
-    with jaxface.open_result(tmp_path / "s.h5") as r:
-        np.testing.assert_allclose(r.vertices[:], s.reconstruct(long_take, sol), atol=2e-6)
-
-
 def test_windowed_weights_equal_the_whole_take(model, rig, long_take):
     tk = long_take
     kw = dict(residual=None, tol=1e-6, iterations=5000)
