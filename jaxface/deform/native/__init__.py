@@ -9,13 +9,15 @@ time and interleaves in registers before the store, on every core.
 It is compiled at first use with the system C++ compiler (``c++ -O3 -march=native``, about 3 s)
 against XLA's FFI headers shipped in jaxlib, cached under ``~/.cache/jaxface/native`` (or
 ``$JAXFACE_NATIVE_CACHE``) keyed by the source, the jaxlib version, the compiler and the CPU,
-and registered as two XLA FFI targets called from inside the jitted whole-take functions of
+and registered as XLA FFI targets called from inside the jitted whole-take functions of
 :mod:`jaxface.deform.reconstructor`:
 
 * ``jaxface_deform_buffer`` writes into a donated device buffer (aliased in place);
 * ``jaxface_deform_host`` writes straight into the caller's C-contiguous float32 numpy array,
   whose address travels as an operand (CPU only; the Python side checks shape, dtype, layout
   and size, keeps the array alive and waits for the call);
+* ``jaxface_blend_host`` does the same with a blendshape solve's ``B w_t`` added in the same
+  accumulators (the deltas packed by :func:`pack_deltas`): a solve's dense frames in one pass;
 * ``jaxface_cross_linear`` computes the per-frame cross map for the linear kernel (the default
   cross kernel), vectorised over the centres, on every core.
 

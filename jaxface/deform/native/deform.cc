@@ -9,6 +9,8 @@
 //   jaxface_deform_buffer: writes the result into a donated (Tb, V, 3) buffer (aliased)
 //   jaxface_deform_host:   writes rows [0, n) to a host address given as an operand (the
 //                          caller's numpy array; used on the CPU only)
+//   jaxface_blend_host:    the same, plus a blendshape solve's B w_t (the deltas in the same
+//                          16-vertex panels) summed in the same accumulators
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
