@@ -17,7 +17,7 @@
    in benchmarks/real_takes.py), the solve variants against ``surface`` and ``rbf``.
 4. **Speed**: a 3,600-frame take (9,409 vertices, 68 markers, 57 shapes): the solve into memory
    and into HDF5 against the ``rbf`` reconstruction of the same take, in the same run; compile
-   apart (first call), then the median of 5 rounds that run each once (interleaved).
+   apart (first call), then the median of 9 rounds that run each once (interleaved).
 5. **A long take** (with ``speed``, or ``long``): 10,800 frames without gaps to HDF5, the
    solve in windows (the default) and in one call against ``rbf``.
 6. **Memory** (with ``speed``, or ``memory``): the peak RSS of a 36,000-frame take (10 minutes
@@ -292,7 +292,7 @@ def residual_smoothing(model, out, quick):
 
 
 #: interleaved rounds of the speed runs (each run once a round; the medians are reported)
-ROUNDS = 5
+ROUNDS = 9
 
 
 def _median(fn, n=3):
@@ -347,6 +347,7 @@ def speed(model, out, quick):
         pair = np.array(row["solve: solve_to_h5"]["runs_s"]) / np.array(
             row["rbf reconstruct_to_h5"]["runs_s"])
         row["solve: solve_to_h5"]["round_ratios"] = pair.round(3).tolist()
+        row["solve: solve_to_h5"]["median_round_ratio"] = float(np.median(pair))
         res[cond] = row
     tmpdir.cleanup()
     out["speed"] = res
@@ -360,6 +361,9 @@ def speed(model, out, quick):
                   f"{v['vs_rbf']:.2f}x |")
     print("\nsolve_to_h5 / rbf reconstruct_to_h5: " + ", ".join(
         f"{cond} {row['solve: solve_to_h5']['vs_rbf']:.2f}x" for cond, row in res.items()))
+    print("the median of each round's solve_to_h5 / rbf: " + ", ".join(
+        f"{cond} {row['solve: solve_to_h5']['median_round_ratio']:.2f}x"
+        for cond, row in res.items()))
     print("each round's ratio: " + "; ".join(
         f"{cond} " + ", ".join(f"{r:.2f}" for r in row["solve: solve_to_h5"]["round_ratios"])
         for cond, row in res.items()))
