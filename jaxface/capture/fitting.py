@@ -51,10 +51,10 @@ def fit_pose(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> Fit 
     return Fit(R, t, S, np.sqrt(var))
 
 
-def assign(pred, Y, gate):
+def assign(pred, Y, gate, forbid=None):
     """Optimal one-to-one assignment of points Y (n, 3) to markers at ``pred`` (M, 3) with a
-    null choice per marker at its ``gate`` (M,): (idx (M,), d (M,) distances, second (M,) the
-    distance of the second nearest point)."""
+    null choice per marker at its ``gate`` (M,) (``forbid`` (M, n) bool: pairs never made):
+    (idx (M,), d (M,) distances, second (M,) the distance of the second nearest point)."""
     M, n = len(pred), len(Y)
     diff = pred[:, None] - Y[None]
     D2 = np.einsum("mnk,mnk->mn", diff, diff)
@@ -62,6 +62,8 @@ def assign(pred, Y, gate):
     g2 = (gate * gate)[:, None]
     C = np.full((M, n + M), 1e9)
     C[:, :n] = np.where(D2 < g2, D2 / g2, 1e9)
+    if forbid is not None:
+        C[:, :n][forbid] = 1e9
     C[:, n:][np.diag_indices(M)] = 1.0
     _, col = linear_sum_assignment(C)  # rows come back in order: col[m] is marker m's
     idx = np.where(col < n, col, -1)

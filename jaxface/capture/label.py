@@ -37,7 +37,7 @@ import numpy as np
 from ..errors import JaxfaceError
 from ..units import scale_factor
 from .fitting import Fit, assign, fit_pose
-from .reentry import doubtful_starts, held, neighbour_guess, neighbours_say, unconfirmed
+from .reentry import beside, doubtful_starts, held, neighbour_guess, neighbours_say, unconfirmed
 from .take import Take
 from .template import Template, build_template, refit_template
 from .tracklets import vote
@@ -51,6 +51,10 @@ GATE_PREDICTED_MM = 2.5
 #: reflection
 GATE_REID_MM = 15.0
 REID_FRAMES = 10
+#: a point followed back (each frame's step within this, mm, and unambiguous) to a frame where
+#: it was there beside the marker's own is not that marker (a ghost that sat near a marker
+#: does not take its label when the marker is hidden)
+BESIDE_LINK_MM = 2.0
 REFLECTION_MM = 6.5
 #: a marker taken back that way, or one that moved to a new point with an uncertain label,
 #: stays labelled only if its point then lasts this long (s): a reflection off a hidden marker
@@ -93,13 +97,18 @@ LINK_RATIO = 2.0
 
 
 
-def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back):
+def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, banned):
     """Markers still without a point, matched to the points nobody took (within
     ``GATE_REID_MM`` of their guess, not a reflection of a labelled point): a match that
     continues the marker's candidate of the previous frames (within ``LINK_MM``) for
     ``REID_FRAMES`` frames is accepted, in this frame (``idx``) and the candidate's earlier
-    frames (``src``); ``taken_back`` gets (marker, first frame) of each."""
+    frames (``src``); ``taken_back`` gets (marker, first frame) of each. A point that was
+    there beside the marker's own while it was seen (:func:`~jaxface.capture.reentry.beside`)
+    is never its match, nor are that point's continuations (``banned``: marker -> where the
+    point is now)."""
     lost = np.flatnonzero(idx < 0)
+    for m in [m for m in banned if idx[m] >= 0]:
+        del banned[m]  # seen again
     taken = np.zeros(len(Y), bool)
     taken[idx[idx >= 0]] = True
     free = np.flatnonzero(~taken)
@@ -109,8 +118,26 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back):
     if not len(free):
         for m in lost:
             cand.pop(int(m), None)
+            banned.pop(int(m), None)
         return
-    j, d, _ = assign(guess[lost], Y[free], np.full(len(lost), GATE_REID_MM * mm))
+    gate, link = GATE_REID_MM * mm, BESIDE_LINK_MM * mm
+    forbid = np.zeros((len(lost), len(free)), bool)
+    for a, m in enumerate(lost):
+        if int(m) in banned:  # the banned point, followed
+            dd = np.linalg.norm(Y[free] - banned[int(m)], axis=1)
+            b = int(np.argmin(dd))
+            if dd[b] <= link:
+                forbid[a, b] = True
+                banned[int(m)] = Y[free[b]]
+            else:
+                del banned[int(m)]
+    near_ = np.linalg.norm(guess[lost][:, None] - Y[free][None], axis=2) < gate
+    for a, b in zip(*np.nonzero(near_ & ~forbid), strict=True):
+        m = int(lost[a])
+        if m not in cand and beside(pts, src, f, Y[free[b]], m, link, LINK_RATIO, REID_FRAMES):
+            forbid[a, b] = True
+            banned[m] = Y[free[b]]
+    j, d, _ = assign(guess[lost], Y[free], np.full(len(lost), gate), forbid)
     for m, jj in zip(lost, j, strict=True):
         m = int(m)
         if jj < 0:
@@ -212,6 +239,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     final_gate = np.clip(0.4 * np.sort(dist, axis=1)[:, 1], GATE_SINGLE_FINAL_MM[0] * mm,
                          GATE_SINGLE_FINAL_MM[1] * mm)
     cand = {}  # marker -> [(frame, slot, point)]: a lost marker's candidate, frame by frame
+    banned = {}  # marker -> a point seen beside it, followed (never its match)
     taken_back = []  # (marker, first frame) of each marker taken back by _reidentify
     vel = np.zeros((M, 3))
     for f in range(T):
@@ -282,7 +310,8 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
                 fit = nf
         seen = idx >= 0
         if not independent and not seen.all() and len(Y) > seen.sum():
-            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back)
+            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts,
+                        banned)
             seen = idx >= 0
         where[f] = guess
         loc[f, seen] = (Y[idx[seen]] - fit.t) @ fit.R

@@ -78,3 +78,30 @@ def neighbour_guess(loc, last_seen, nbr, cur, cur_seen, want):
     good = n >= 2
     out[ms[good]] = loc[last_seen[ms[good]], ms[good]] + mean[good]
     return out
+
+
+def beside(pts, src, f, p, m, link, ratio: float = 2.0, frames: int = 30):
+    """Whether the point ``p`` of frame ``f`` continues a point that was there beside marker
+    ``m``'s own labelled one, followed back over up to ``frames`` frames while each step is
+    unambiguous (within ``link``, and each of the two points the other's nearest by
+    ``ratio``): a point seen at the same time as the marker is not the marker (a ghost that
+    sat near it while it was seen does not take its label when it is hidden)."""
+
+    def nearest(P, q):
+        d = np.linalg.norm(P - q, axis=1)
+        d[~np.isfinite(d)] = np.inf
+        if len(d) < 2:
+            return -1
+        j, k = np.argsort(d)[:2]
+        return int(j) if d[j] <= link and d[k] > ratio * d[j] else -1
+
+    q = p
+    for g in range(f - 1, max(f - 1 - frames, -1), -1):
+        j = nearest(pts[g], q)
+        back = nearest(pts[g + 1], pts[g, j]) if j >= 0 else -1
+        if back < 0 or not np.array_equal(pts[g + 1, back], q):
+            return False  # the point's chain starts here, or is ambiguous: nothing to say
+        if src[g, m] >= 0:
+            return src[g, m] != j  # the marker's own point, or another beside it
+        q = pts[g, j]
+    return False

@@ -196,6 +196,28 @@ def test_a_reflection_off_a_hidden_marker_takes_no_label(take, template):
     assert (back == m).mean() > 0.9, back  # the marker back from its gap has its own point
 
 
+def test_a_ghost_seen_beside_a_marker_does_not_take_its_label(take, template, monkeypatch):
+    """A ghost that moves with a marker 10 mm off it, seen all along: when the marker is
+    hidden for 2.3 s the ghost is the nearest point to its guess, but it was there beside the
+    marker's own point, so it is never the marker; the marker back from its gap is labelled.
+    Without the rule the ghost takes the label and keeps it after the marker is back."""
+    from jaxface.capture import label as lab_mod
+
+    X = take.markers.astype(np.float64).copy()
+    m = 20
+    ghost = X[:, m:m + 1] + np.array([0.0, 0.0, 10.0])
+    X[60:200, m] = np.nan
+    pts = np.concatenate([X, ghost], axis=1)
+    slots = tuple(f"Unlabeled {i}" for i in range(pts.shape[1]))
+    raw = jaxface.Take(pts.astype(np.float32), slots, take.fps, take.units)
+    src = label_take(raw, template)[1]["source"]
+    assert not (src == X.shape[1]).any()  # the ghost is no marker
+    assert (src[200:, m] == m).all() and (src[:60, m] == m).all()
+    monkeypatch.setattr(lab_mod, "beside", lambda *a, **k: False)
+    src = label_take(raw, template)[1]["source"]
+    assert (src[60:200, m] == X.shape[1]).mean() > 0.9 and (src[200:, m] != m).all()
+
+
 def test_a_refitted_template_learns_what_the_labelled_frames_show(take):
     """A template of the first half refitted with frames of the second half: those frames'
     shapes are in its shape space (the fit's residual drops), the first half's stay, and
