@@ -131,13 +131,22 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, bann
                 banned[int(m)] = Y[free[b]]
             else:
                 del banned[int(m)]
-    near_ = np.linalg.norm(guess[lost][:, None] - Y[free][None], axis=2) < gate
-    for a, b in zip(*np.nonzero(near_ & ~forbid), strict=True):
-        m = int(lost[a])
-        if m not in cand and beside(pts, src, f, Y[free[b]], m, link, LINK_RATIO, REID_FRAMES):
-            forbid[a, b] = True
-            banned[m] = Y[free[b]]
-    j, d, _ = assign(guess[lost], Y[free], np.full(len(lost), gate), forbid)
+    checked = forbid.copy()
+    for _ in range(4):  # the matches checked, until none is a point seen beside its marker
+        j, d, _ = assign(guess[lost], Y[free], np.full(len(lost), gate), forbid)
+        found = False
+        for a, b in enumerate(j):
+            m = int(lost[a])
+            if b < 0 or checked[a, b] or m in cand:  # a candidate continues its own chain
+                continue
+            checked[a, b] = True
+            if beside(pts, src, f, Y[free[b]], m, link, LINK_RATIO, REID_FRAMES):
+                forbid[a, b] = found = True
+                banned[m] = Y[free[b]]
+        if not found:
+            break
+    else:
+        j, d, _ = assign(guess[lost], Y[free], np.full(len(lost), gate), forbid)
     for m, jj in zip(lost, j, strict=True):
         m = int(m)
         if jj < 0:
