@@ -18,9 +18,11 @@ is labelled in three steps:
    between where its neighbours have carried it since it was last seen and where their points
    say the model's shape errs now).
 
-A lost marker is looked for again among the points nobody took; one taken back that way keeps
-its label only if its point lasts (:data:`REID_CONFIRM_S`): a reflection off a hidden marker is
-brief. Each marker's remembered offset from the model is held within :data:`OFFSET_MAX_MM`.
+A lost marker is looked for again among the points nobody took, but never on a point that was
+there beside its own while it was seen (one marker is one point: a ghost that sat near it);
+one taken back that way keeps its label only if its point lasts (:data:`REID_CONFIRM_S`): a
+reflection off a hidden marker is brief. Each marker's remembered offset from the model is
+held within :data:`OFFSET_MAX_MM`.
 
 Then **tracklets**: points that continue from frame to frame without ambiguity are chained,
 and a chain whose labels disagree takes its majority label (a frame where two neighbours
