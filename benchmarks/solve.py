@@ -295,13 +295,23 @@ def residual_smoothing(model, out, quick):
 ROUNDS = 9
 
 
-def _median(fn, n=3):
-    ts = []
-    for _ in range(n):
+def _rounds(runs: dict, rounds: int) -> dict:
+    """Each run once (the first call: compile included), then ``rounds`` interleaved rounds
+    that run every one once, so that the host's drift (page cache, other load) falls on the
+    baselines as on the solves: {label: first_s, runs_s, median_s}."""
+    row = {}
+    for label, fn in runs.items():
         t0 = time.perf_counter()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+        row[label] = {"first_s": time.perf_counter() - t0, "runs_s": []}
+    for _ in range(rounds):
+        for label, fn in runs.items():
+            t0 = time.perf_counter()
+            fn()
+            row[label]["runs_s"].append(time.perf_counter() - t0)
+    for v in row.values():
+        v["median_s"] = float(np.median(v["runs_s"]))
+    return row
 
 
 def speed(model, out, quick):
@@ -326,20 +336,7 @@ def speed(model, out, quick):
             runs[f"{label}: weights + dense"] = lambda s=s, take=take: s.reconstruct(take)
             runs[f"{label}: solve_to_h5"] = lambda s=s, take=take: s.solve_to_h5(
                 take, os.path.join(tmp, "s.h5"))
-        row = {}
-        for label, fn in runs.items():
-            t0 = time.perf_counter()
-            fn()
-            row[label] = {"first_s": time.perf_counter() - t0, "runs_s": []}
-        # interleaved rounds: every run once a round, so that the host's drift (page cache,
-        # other load) falls on the baselines as on the solves
-        for _ in range(ROUNDS):
-            for label, fn in runs.items():
-                t0 = time.perf_counter()
-                fn()
-                row[label]["runs_s"].append(time.perf_counter() - t0)
-        for v in row.values():
-            v["median_s"] = float(np.median(v["runs_s"]))
+        row = _rounds(runs, ROUNDS)
         base_m, base_h = row["rbf reconstruct"]["median_s"], row["rbf reconstruct_to_h5"][
             "median_s"]
         for label, v in row.items():
@@ -383,17 +380,7 @@ def long_take(model, out, T=10800):
     for label, wf in (("solve_to_h5 (windows)", None), ("solve_to_h5 (whole take)", 0)):
         s = Solver(model, rig, window_frames=wf)
         runs[label] = lambda s=s: s.solve_to_h5(take, os.path.join(tmp, "s.h5"))
-    row = {}
-    for label, fn in runs.items():
-        fn()  # compiles
-        row[label] = {"runs_s": []}
-    for _ in range(3):  # interleaved rounds, as the speed runs
-        for label, fn in runs.items():
-            t0 = time.perf_counter()
-            fn()
-            row[label]["runs_s"].append(time.perf_counter() - t0)
-    for v in row.values():
-        v["median_s"] = float(np.median(v["runs_s"]))
+    row = _rounds(runs, 3)
     tmpdir.cleanup()
     base = row["rbf reconstruct_to_h5"]["median_s"]
     for v in row.values():
