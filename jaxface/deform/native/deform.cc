@@ -15,6 +15,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <string>
 #include <thread>
 #include <utility>
 #include <vector>
@@ -206,21 +207,33 @@ ffi::Error DeformBuffer(ffi::Buffer<ffi::F32> buf, ffi::Buffer<ffi::F32> wp,
   return ffi::Error::Success();
 }
 
+// What the host targets share: the destination's address (low word, high word, rows) decoded
+// into the Job, and the Job checked; `name` starts the messages.
+ffi::Error host_job(const char* name, ffi::Buffer<ffi::F32>& wp, ffi::Buffer<ffi::F32>& bp,
+                    ffi::Buffer<ffi::F32>& d, ffi::Buffer<ffi::F32>& R, ffi::Buffer<ffi::F32>& tr,
+                    ffi::Buffer<ffi::U32>& dst, bool head, int64_t n_vertices, int64_t nn,
+                    Job& j) {
+  if (dst.element_count() != 3)
+    return ffi::Error::InvalidArgument(std::string(name) + ": destination must be (3,) uint32");
+  const uint32_t* a = dst.typed_data();
+  const uintptr_t addr = (static_cast<uintptr_t>(a[1]) << 32) | a[0];
+  if (addr == 0) return ffi::Error::InvalidArgument(std::string(name) + ": null destination");
+  j = Job{wp.typed_data(), bp.typed_data(), d.typed_data(), head ? R.typed_data() : nullptr,
+          head ? tr.typed_data() : nullptr, reinterpret_cast<float*>(addr), wp.dimensions()[1],
+          n_vertices, wp.dimensions()[0]};
+  return check(j, wp, bp, d, R, tr, nn, static_cast<int64_t>(a[2]));
+}
+
 ffi::Error DeformHost(ffi::Buffer<ffi::F32> wp, ffi::Buffer<ffi::F32> bp,
                       ffi::Buffer<ffi::F32> d, ffi::Buffer<ffi::S32> n,
                       ffi::Buffer<ffi::F32> R, ffi::Buffer<ffi::F32> tr,
                       ffi::Buffer<ffi::U32> dst, ffi::ResultBuffer<ffi::S32> done, int32_t head,
                       int32_t nthreads, int64_t n_vertices) {
   const int64_t nn = n.typed_data()[0];
-  if (dst.element_count() != 3)
-    return ffi::Error::InvalidArgument("jaxface_deform_host: destination must be (3,) uint32");
-  const uint32_t* a = dst.typed_data();  // address low, high word; rows
-  const uintptr_t addr = (static_cast<uintptr_t>(a[1]) << 32) | a[0];
-  Job j{wp.typed_data(), bp.typed_data(), d.typed_data(), head ? R.typed_data() : nullptr,
-        head ? tr.typed_data() : nullptr, reinterpret_cast<float*>(addr), wp.dimensions()[1],
-        n_vertices, wp.dimensions()[0]};
-  if (addr == 0) return ffi::Error::InvalidArgument("jaxface_deform_host: null destination");
-  if (auto e = check(j, wp, bp, d, R, tr, nn, static_cast<int64_t>(a[2])); e.failure()) return e;
+  Job j{};
+  if (auto e = host_job("jaxface_deform_host", wp, bp, d, R, tr, dst, head, n_vertices, nn, j);
+      e.failure())
+    return e;
   run(j, nn, nthreads);
   done->typed_data()[0] = static_cast<int32_t>(nn);
   return ffi::Error::Success();
@@ -235,14 +248,10 @@ ffi::Error BlendHost(ffi::Buffer<ffi::F32> wp, ffi::Buffer<ffi::F32> bp,
                      ffi::Buffer<ffi::U32> dst, ffi::ResultBuffer<ffi::S32> done,
                      int32_t nthreads, int64_t n_vertices) {
   const int64_t nn = n.typed_data()[0];
-  if (dst.element_count() != 3)
-    return ffi::Error::InvalidArgument("jaxface_blend_host: destination must be (3,) uint32");
-  const uint32_t* a = dst.typed_data();
-  const uintptr_t addr = (static_cast<uintptr_t>(a[1]) << 32) | a[0];
-  Job j{wp.typed_data(), bp.typed_data(), d.typed_data(), nullptr, nullptr,
-        reinterpret_cast<float*>(addr), wp.dimensions()[1], n_vertices, wp.dimensions()[0]};
-  if (addr == 0) return ffi::Error::InvalidArgument("jaxface_blend_host: null destination");
-  if (auto e = check(j, wp, bp, d, R, tr, nn, static_cast<int64_t>(a[2])); e.failure()) return e;
+  Job j{};
+  if (auto e = host_job("jaxface_blend_host", wp, bp, d, R, tr, dst, false, n_vertices, nn, j);
+      e.failure())
+    return e;
   auto sd = bsp.dimensions(), wd = w.dimensions();
   if (sd.size() != 4 || sd[0] != j.P || sd[2] != 3 || sd[3] != 16 || wd.size() != 2 ||
       wd[1] != sd[1] || wd[0] < nn)
