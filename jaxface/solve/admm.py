@@ -29,6 +29,8 @@ ALPHA = 1.6
 RHO = 0.3
 #: a solve whose residual (weight units) ends above this warns
 TOLERANCE = 2e-3
+#: the native iterations (``jaxface_admm`` in admm.cc) take models of at most this many shapes
+NATIVE_MAX_SHAPES = 64
 
 
 def _soft(v, thr):
@@ -101,9 +103,18 @@ def gap_layout(present, n_rows: int, K: int, step: int = 64):
     return rows(dense), low_rows, lm
 
 
-@partial(jax.jit, static_argnames=("smooth_on",))
+def native_admm(K: int, dtype) -> bool:
+    """Whether :func:`solve_weights` can iterate in the native kernel: float32, at most
+    :data:`NATIVE_MAX_SHAPES` shapes, and the kernel built (:mod:`jaxface.deform.native`)."""
+    from ..deform import native
+
+    return jnp.dtype(dtype) == jnp.float32 and K <= NATIVE_MAX_SHAPES and native.available()
+
+
+@partial(jax.jit, static_argnames=("smooth_on", "native"))
 def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_rows, tol,
-                  low_rows=None, low_missing=None, *, iterations: int, smooth_on: bool):
+                  low_rows=None, low_missing=None, *, iterations: int, smooth_on: bool,
+                  native: bool | None = False):
     """Weights (T, K) for marker motion ``D`` (T, M, 3) with presence ``present`` (T, M).
 
     ``Bm`` (M, 3, K) the marker basis (same units as D); ``valid`` (T,) frames that count
@@ -115,9 +126,12 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     the shared one with a low-rank correction (:func:`gap_layout` makes all three). Iterates
     until the residual (the largest primal residual |x - z| and step of z, in weight units) is
     at most ``tol``, or ``iterations`` times (traced: another count does not recompile).
-    Returns (weights, residual, iterations run)."""
+    ``native``: the iterations run in the native kernel (None: where :func:`native_admm` says
+    they can; ``valid`` must then be a prefix of the frames), the same iterations on the same
+    operands, a frame's whole step in one pass. Returns (weights, residual, iterations run)."""
     dt = D.dtype
     T = present.shape[0]
+    native = native_admm(Bm.shape[2], dt) if native is None else native
     p = (present & valid[:, None]).astype(dt)
     g = jnp.einsum("tm,mak,tma->tk", p, Bm, D)
     G_full = jnp.einsum("mak,mal->kl", Bm, Bm)
@@ -136,14 +150,19 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     # the temporal term's proximal weight: 8 smooth >= the curvature of smooth * sum (dw)^2
     tau = 8.0 * smooth if smooth_on else jnp.zeros((), dt)
     reg = jnp.diag(2.0 * ridge * floor + rho + tau)
-    M_full = jnp.linalg.inv(2.0 * G_full + reg)
-    M_gap = jnp.linalg.inv(2.0 * H_gap + reg[None])
     low = low_rows is not None
     if low:  # (A - U U^T)^-1 = A^-1 + A^-1 U (I - U^T A^-1 U)^-1 U^T A^-1, U = sqrt2 S_miss B
         Bz = jnp.concatenate([Bm, jnp.zeros((1,) + Bm.shape[1:], dt)])  # row M: no marker
         Lr, c = low_missing.shape
         Ut = jnp.sqrt(2.0).astype(dt) * Bz[low_missing].reshape(Lr, 3 * c, -1)  # (L, 3c, K)
         Ut = jnp.where((low_rows < T)[:, None, None], Ut, 0.0)
+    if native:  # the kernel inverts the data terms itself (XLA's inverse calls LAPACK)
+        return _native(2.0 * g, 2.0 * G_full + reg, 2.0 * H_gap + reg[None], gap_rows,
+                       Ut if low else None, low_rows if low else None, rho,
+                       sparsity / rho, lo, hi, tau, smooth, tol, valid, iterations, smooth_on)
+    M_full = jnp.linalg.inv(2.0 * G_full + reg)
+    M_gap = jnp.linalg.inv(2.0 * H_gap + reg[None])
+    if low:
         Pt = Ut @ M_full  # (L, 3c, K): (A^-1 U)^T
         cap = jnp.eye(3 * c, dtype=dt)[None] - jnp.einsum("gck,gdk->gcd", Ut, Pt)
         Cinv = jnp.linalg.inv(cap)
@@ -192,6 +211,34 @@ def solve_weights(Bm, D, present, valid, lo, hi, smooth, sparsity, ridge, gap_ro
     inf = jnp.asarray(jnp.inf, dt)
     n, z, _u, _x, r = jax.lax.while_loop(cond, body, (0, z0, zero, z0, inf))
     return z, r, n
+
+
+def _native(g2, A_full, A_gap, gap_rows, Ut, low_rows, rho, thr, lo, hi, tau, smooth, tol,
+            valid, iterations, smooth_on):
+    """The iterations of :func:`solve_weights` in the native kernel (inside its jit)."""
+    import numpy as np
+
+    from ..deform import native
+
+    f32, i32 = jnp.float32, jnp.int32
+    K = g2.shape[1]
+    if Ut is None:  # no low-rank frames: one padded row that names no frame
+        Ut = jnp.zeros((1, 3, K), f32)
+        low_rows = jnp.full((1,), g2.shape[0], i32)
+    T = g2.shape[0]
+    call = jax.ffi.ffi_call("jaxface_admm", (jax.ShapeDtypeStruct((T, K), f32),
+                                             jax.ShapeDtypeStruct((), f32),
+                                             jax.ShapeDtypeStruct((), i32)),
+                            vmap_method="sequential")
+    scalars = jnp.stack([jnp.asarray(tau, f32), 2.0 * jnp.asarray(smooth, f32),
+                         jnp.asarray(ALPHA, f32), jnp.asarray(tol, f32),
+                         jnp.asarray(smooth, f32)])
+    counts = jnp.stack([jnp.sum(valid, dtype=i32), jnp.asarray(iterations, i32),
+                        jnp.asarray(int(smooth_on), i32), jnp.asarray(gap_rows.shape[0], i32)])
+    rows = jnp.concatenate([gap_rows.astype(i32), low_rows.astype(i32)])
+    vecs = jnp.stack([rho, thr, lo, hi]).astype(f32)
+    return call(g2.astype(f32), A_full.astype(f32), A_gap.astype(f32), Ut.astype(f32), rows,
+                vecs, scalars, counts, nthreads=np.int32(native.threads()))
 
 
 @jax.jit

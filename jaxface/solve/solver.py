@@ -300,13 +300,13 @@ class Solver:
             present = jnp.concatenate([present, jnp.zeros((Tp - n, present.shape[1]), bool)])
         valid = jnp.arange(Tp) < n
         gap_rows, low_rows, low_missing = gap_layout(pres, Tp, len(self.names))
-        smooth = self.smooth * (pt.fps / 60.0) ** 2
+        smooth, auto = self.smooth * (pt.fps / 60.0) ** 2, None if self.rec.native else False
         w, res, n_it = solve_weights(self._Bm_mm, Dw, present, valid, self._lo, self._hi,
                                      jnp.float32(smooth), jnp.float32(self.sparsity),
                                      jnp.float32(self.ridge), jnp.asarray(gap_rows),
                                      jnp.float32(self.tol), jnp.asarray(low_rows),
                                      jnp.asarray(low_missing), iterations=self.iterations,
-                                     smooth_on=smooth > 0)
+                                     smooth_on=smooth > 0, native=auto)
         rms = np.asarray(marker_rms(self._Bm_mm, Dw, present, w))[:n]
         return np.asarray(w)[:n], rms, float(res), int(n_it)
 

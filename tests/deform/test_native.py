@@ -126,13 +126,61 @@ def test_native_can_be_switched_off():
 
 
 def test_build_is_cached_and_keyed(tmp_path, monkeypatch):
-    """A fresh cache directory gets one library; a second build reuses it."""
+    """A fresh cache directory gets one library, linked from every source; a second build
+    reuses it, and another source is another library. (Small sources: the real ones build in
+    every test that uses the kernel.)"""
+    import ctypes
+
+    srcs = [tmp_path / "a.cc", tmp_path / "b.cc"]
+    for i, src in enumerate(srcs):
+        src.write_text(f'extern "C" int jaxface_test_{i}() {{ return {i + 40}; }}\n')
+    monkeypatch.setattr(native, "SOURCES", tuple(srcs))
+    tmp_path = tmp_path / "cache"
     monkeypatch.setenv("JAXFACE_NATIVE_CACHE", str(tmp_path))
     lib = native._build()
+    so = ctypes.CDLL(str(lib))
+    assert so.jaxface_test_0() == 40 and so.jaxface_test_1() == 41
     assert lib.parent == tmp_path and lib.suffix == ".so"
     mtime = lib.stat().st_mtime_ns
     assert native._build() == lib and lib.stat().st_mtime_ns == mtime
-    assert [p.name for p in tmp_path.iterdir()] == [lib.name]  # no temporary left behind
+    # no temporary left behind: the library and the lock its builders share
+    assert sorted(p.name for p in tmp_path.iterdir()) == [lib.stem + ".lock", lib.name]
+    srcs[1].write_text('extern "C" int jaxface_test_1() { return 7; }\n')
+    assert native._build() != lib
+
+
+def test_concurrent_builds_compile_once(tmp_path, monkeypatch):
+    """Builders that need the same library at once (a test run's workers) compile it once:
+    the others wait on the lock and take the library the first one wrote."""
+    import threading
+    import time
+
+    monkeypatch.setenv("JAXFACE_NATIVE_CACHE", str(tmp_path))
+    calls = []
+
+    def compile_(cxx, lib):
+        calls.append(lib)
+        time.sleep(0.3)
+        lib.write_bytes(b"built")
+
+    monkeypatch.setattr(native, "_compile", compile_)
+    out = []
+    threads = [threading.Thread(target=lambda: out.append(native._build())) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 1 and len(set(out)) == 1 and out[0].read_bytes() == b"built"
+
+
+def test_a_source_that_does_not_compile_is_named(tmp_path, monkeypatch):
+    bad = tmp_path / "broken.cc"
+    bad.write_text("this is not C++;\n")
+    monkeypatch.setenv("JAXFACE_NATIVE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(native, "SOURCES", (bad,))
+    with pytest.raises(RuntimeError, match="compiling broken.cc failed"):
+        native._build()
+    assert [p.suffix for p in (tmp_path / "cache").iterdir()] == [".lock"]  # nothing half-built
 
 
 def test_streamed_blocks_survive_an_early_stop(demo):

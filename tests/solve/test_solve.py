@@ -15,7 +15,7 @@ from scipy.optimize import lsq_linear, minimize
 
 import jaxface
 from jaxface.errors import FileFormatError, JaxfaceError
-from jaxface.solve.admm import gap_layout, low_markers
+from jaxface.solve.admm import NATIVE_MAX_SHAPES, gap_layout, low_markers, native_admm
 from jaxface.solve.blendshapes import BlendshapeModel, demo_blendshapes, synthesize
 from jaxface.solve.solver import Solver, parse_ranges, shape_ranges, solve_weights
 
@@ -148,6 +148,57 @@ def test_gap_frames_low_rank_correction_is_exact():
     ws, _ = _run(Bm, D, present, lo, hi, 0.0, 0.5, 1e-4, iterations=40)
     ws_dense, _ = _run(Bm, D, present, lo, hi, 0.0, 0.5, 1e-4, iterations=40, low=False)
     np.testing.assert_allclose(ws, ws_dense, atol=1e-6)
+
+
+def _f32_solve(Bm, D, present, lo, hi, smooth, sparsity, ridge, *, native, iterations, tol):
+    """The float32 solve of a take padded to 16 frames, every gap frame through gap_layout
+    (both inversions), through XLA or the native iterations."""
+    T, K = D.shape[0], Bm.shape[2]
+    Tp = -(-T // 16) * 16
+    rows, low_rows, low_missing = gap_layout(present, Tp, K, step=8)
+    f = jnp.float32
+    w, res, n = solve_weights(
+        jnp.asarray(Bm, f), jnp.asarray(np.concatenate([D, np.zeros((Tp - T,) + D.shape[1:])]), f),
+        jnp.asarray(np.concatenate([present, np.zeros((Tp - T, present.shape[1]), bool)])),
+        jnp.arange(Tp) < T, jnp.asarray(lo, f), jnp.asarray(hi, f), f(smooth), f(sparsity),
+        f(ridge), jnp.asarray(rows), f(tol), jnp.asarray(low_rows), jnp.asarray(low_missing),
+        iterations=iterations, smooth_on=smooth > 0, native=native)
+    return np.asarray(w)[:T], float(res), int(n)
+
+
+@pytest.mark.parametrize("K", [13, 16])
+def test_native_iterations_equal_the_xla_iterations(K):
+    """The native kernel runs the same iterations as XLA on the same problem: frames missing a
+    few markers (the low-rank correction), frames missing many (their own inverse), both
+    threads' halves, a negative lower bound (the shrinkage's sign), with and without the
+    temporal term, a shape count that is not (13) and is (16) a multiple of the kernel's 8
+    lanes; and it converges to the float64 optimum of the whole take."""
+    from jaxface.deform import native
+
+    if not native.available():
+        pytest.skip(f"the native kernel is not available here: {native.status()}")
+    assert native_admm(K, jnp.float32) and not native_admm(K, jnp.float64)
+    assert not native_admm(NATIVE_MAX_SHAPES + 1, jnp.float32)  # more shapes: XLA
+    Bm, D, present = _problem(T=150, M=20, K=K, drop=0.0)
+    rng = np.random.default_rng(5)
+    for t in range(0, 150, 3):
+        present[t, rng.choice(np.arange(5, 20), 1 + t % 2, replace=False)] = False
+    present[[10, 77, 149], 5:18] = False
+    rows, low_rows, _ = gap_layout(present, 160, K, step=8)
+    assert (rows < 160).sum() >= 3 and (low_rows < 160).sum() >= 20  # both inversions
+    lo, hi = np.zeros(K), np.ones(K)
+    lo[2], hi[1] = -0.5, 0.6
+    for smooth, sparsity in ((20.0, 5.0), (0.0, 5.0)):
+        args = (Bm, D, present, lo, hi, smooth, sparsity, 1e-4)
+        xla, nat = (_f32_solve(*args, native=n, iterations=60, tol=1e-12) for n in (False, True))
+        assert xla[2] == nat[2] == 60
+        np.testing.assert_allclose(nat[0], xla[0], atol=3e-5)
+        np.testing.assert_allclose(nat[1], xla[1], rtol=0.05)  # the same residual
+        xla, nat = (_f32_solve(*args, native=n, iterations=3000, tol=1e-5) for n in (False, True))
+        assert abs(nat[2] - xla[2]) <= 3 and nat[1] <= 1e-5
+        ref = _dense_ref(*args)
+        np.testing.assert_allclose(nat[0], ref, atol=1e-3)
+        assert (nat[0] >= lo.astype(np.float32)).all() and (nat[0] <= hi.astype(np.float32)).all()
 
 
 def test_solver_matches_bounded_least_squares_per_frame():

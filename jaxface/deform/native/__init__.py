@@ -30,6 +30,7 @@ why.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
@@ -44,6 +45,9 @@ import threading
 import numpy as np
 
 SOURCE = pathlib.Path(__file__).with_name("deform.cc")
+#: the library's sources: the apply kernels, and the solve's weight iterations
+#: (``jaxface_admm``, :mod:`jaxface.solve.admm`), whose stage sits above this one
+SOURCES = (SOURCE, pathlib.Path(__file__).parents[2] / "solve" / "admm.cc")
 PANEL = 16  # vertices per operator panel (deform.cc)
 
 _lock = threading.Lock()
@@ -82,8 +86,9 @@ def _compiler() -> str | None:
 
 
 def _build() -> pathlib.Path:
-    """Compile deform.cc (once per source, jaxlib, compiler and CPU); returns the library."""
-    import jax.ffi
+    """Compile :data:`SOURCES` into one library (once per source, jaxlib, compiler and CPU);
+    returns the library. Processes that need the same library at once build it once: the
+    others wait for it (a test run's workers, a batch's)."""
     import jaxlib
 
     if platform.machine().lower() not in ("x86_64", "amd64"):
@@ -92,29 +97,61 @@ def _build() -> pathlib.Path:
     cxx = _compiler()
     if cxx is None:
         raise RuntimeError("no C++ compiler found (set CXX, or install g++ or clang++)")
-    src = SOURCE.read_bytes()
     key = hashlib.sha256(b"\0".join([
-        src, jaxlib.__version__.encode(), cxx.encode(), _cpu_signature().encode(),
-        sys.platform.encode()])).hexdigest()[:20]
+        *(p.read_bytes() for p in SOURCES), jaxlib.__version__.encode(), cxx.encode(),
+        _cpu_signature().encode(), sys.platform.encode()])).hexdigest()[:20]
     d = _cache_dir()
     lib = d / f"deform-{key}.so"
     if lib.exists():
         return lib
     d.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=lib.name + ".", suffix=".tmp", dir=d)
-    os.close(fd)
-    cmd = [cxx, "-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-fPIC", "-shared", "-w",
-           "-I", jax.ffi.include_dir(), "-o", tmp, str(SOURCE), "-pthread"]
+    with _exclusive(d / f"deform-{key}.lock"):
+        if not lib.exists():  # built by another process meanwhile otherwise
+            _compile(cxx, lib)
+    return lib
+
+
+@contextlib.contextmanager
+def _exclusive(path: pathlib.Path):
+    """An advisory lock on ``path`` held for the block (none where fcntl is missing)."""
     try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        import fcntl
+    except ImportError:
+        yield
+        return
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _compile(cxx: str, lib: pathlib.Path) -> None:
+    """Each source compiled in its own process, at once, then linked into ``lib``."""
+    import jax.ffi
+
+    tmp = tempfile.mkdtemp(prefix=lib.name + ".", dir=lib.parent)
+    flags = ["-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-fPIC", "-w",
+             "-I", jax.ffi.include_dir()]
+    try:
+        objs = [os.path.join(tmp, f"{i}.o") for i in range(len(SOURCES))]
+        jobs = [(src, subprocess.Popen([cxx, *flags, "-c", "-o", obj, str(src)], text=True,
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+                for src, obj in zip(SOURCES, objs, strict=True)]
+        errors = [(src, job.communicate(timeout=300)[1], job.returncode) for src, job in jobs]
+        for src, err, rc in errors:
+            if rc != 0:
+                raise RuntimeError(f"compiling {src.name} failed ({cxx} {' '.join(flags)} -c "
+                                   f"{src}):\n{err.strip()[-2000:]}")
+        out = os.path.join(tmp, "lib.so")
+        r = subprocess.run([cxx, "-shared", "-o", out, *objs, "-pthread"], capture_output=True,
+                           text=True, timeout=300)
         if r.returncode != 0:
-            raise RuntimeError(f"compiling {SOURCE.name} failed ({' '.join(cmd)}):\n"
-                               f"{r.stderr.strip()[-2000:]}")
-        os.replace(tmp, lib)  # atomic: concurrent builders race harmlessly
-        return lib
+            raise RuntimeError(f"linking {lib.name} failed:\n{r.stderr.strip()[-2000:]}")
+        os.replace(out, lib)  # atomic
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _load() -> dict:
@@ -136,6 +173,7 @@ def _load() -> dict:
             for name, sym in (("jaxface_deform_buffer", "JaxfaceDeformBuffer"),
                               ("jaxface_deform_host", "JaxfaceDeformHost"),
                               ("jaxface_blend_host", "JaxfaceBlendHost"),
+                              ("jaxface_admm", "JaxfaceAdmm"),
                               ("jaxface_cross_linear", "JaxfaceCrossLinear")):
                 jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, sym)),
                                             platform="cpu")
