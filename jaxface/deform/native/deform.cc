@@ -5,7 +5,8 @@
 // for two frames at a time and interleaves in registers before the store, so the output is
 // written once, in its final layout, by every thread.
 //
-// Built at first use by jaxface.deform.native (c++ -O3 -march=native), registered as XLA FFI targets:
+// Built at first use by jaxface.deform.native (c++ -O3 -march=native, linked with
+// jaxface/solve/admm.cc), registered as XLA FFI targets:
 //   jaxface_deform_buffer: writes the result into a donated (Tb, V, 3) buffer (aliased)
 //   jaxface_deform_host:   writes rows [0, n) to a host address given as an operand (the
 //                          caller's numpy array; used on the CPU only)
@@ -125,9 +126,11 @@ inline void finish(const Job& j, int64_t t, int64_t p, Acc a) {
 
 // frames [t0, t1): tiles of 64 frames x 32 panels (the tile's operator panels stay in L2;
 // 16 panels with blendshapes, whose panels are K x 48 floats), two frames per register tile
-// (12 accumulators)
+// (12 accumulators); a shape whose weight is zero in both frames adds nothing and is skipped
+// (a solve's sparsity leaves about half the weights at zero)
 void run_range(const Job& j, int64_t t0, int64_t t1) {
   const int64_t M = j.M, P = j.P, K = j.K, PB = K ? 16 : 32, TB = 64;
+  std::vector<int32_t> used(K);
   for (int64_t pb = 0; pb < P; pb += PB) {
     const int64_t pe = std::min(pb + PB, P);
     for (int64_t tb = t0; tb < t1; tb += TB) {
@@ -136,6 +139,11 @@ void run_range(const Job& j, int64_t t0, int64_t t1) {
         const bool two = t + 1 < te;
         const float* d0 = j.D + t * M * 3;
         const float* d1 = two ? d0 + M * 3 : d0;
+        const float* s0 = j.w + t * K;
+        const float* s1 = two ? s0 + K : s0;
+        int64_t nk = 0;
+        for (int64_t k = 0; k < K; ++k)
+          if (s0[k] != 0.0f || s1[k] != 0.0f) used[nk++] = static_cast<int32_t>(k);
         for (int64_t p = pb; p < pe; ++p) {
           const float* w = j.Wp + p * M * 16;
           const float* b = j.bp + p * 48;
@@ -146,14 +154,12 @@ void run_range(const Job& j, int64_t t0, int64_t t1) {
             accumulate(a, w0, w1, d0 + 3 * m);
             accumulate(c, w0, w1, d1 + 3 * m);
           }
-          if (K) {  // + B w: the panel's deltas of every shape, shared by the two frames
-            const float* bk = j.Bp + p * K * 48;
-            const float* s0 = j.w + t * K;
-            const float* s1 = two ? s0 + K : s0;
-            for (int64_t k = 0; k < K; ++k, bk += 48) {
-              blend(a, bk, s0[k]);
-              blend(c, bk, s1[k]);
-            }
+          // + B w: the panel's deltas of the shapes in use, shared by the two frames
+          const float* bp = j.Bp + p * K * 48;
+          for (int64_t i = 0; i < nk; ++i) {
+            const int64_t k = used[i];
+            blend(a, bp + k * 48, s0[k]);
+            blend(c, bp + k * 48, s1[k]);
           }
           finish(j, t, p, a);
           if (two) finish(j, t + 1, p, c);
