@@ -26,29 +26,48 @@ class Fit:
         return (self.S if off is None else self.S + off) @ self.R.T + self.t
 
 
-def fit_pose(tpl: Template, Y, idx, noise, shape: bool = True, off=None) -> Fit | None:
+def _posterior(tpl: Template, obs, noise, cache):
+    """The shape's posterior for the markers ``obs`` (M,) bool: their basis rows (3n, K), the
+    posterior covariance (K, K) and every marker's spread (M,);
+    kept in ``cache`` (a dict the caller owns, for one template and noise) by pattern, since
+    a take's frames mostly see the same markers as the frame before."""
+    key = obs.tobytes()
+    hit = None if cache is None else cache.get(key)
+    if hit is None:
+        K, n2 = tpl.basis.shape[1], noise**2
+        U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
+        # K x K, symmetric positive definite: the shape's and the spread's
+        Ai = np.linalg.inv(U.T @ U / n2 + np.diag(1.0 / tpl.scale**2))
+        # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
+        var = np.sum((tpl.basis @ Ai) * tpl.basis, axis=1).reshape(-1, 3).sum(1) + 3 * n2
+        hit = (U, Ai, np.sqrt(var))
+        if cache is not None:
+            if len(cache) >= 4096:
+                cache.clear()
+            cache[key] = hit
+    return hit
+
+
+def fit_pose(tpl: Template, Y, idx, noise, shape: bool = True, off=None,
+             cache: dict | None = None) -> Fit | None:
     """Head pose and shape from the assigned points: ``idx`` (M,) point index or -1; ``off``
-    (M, 3): what each marker is known to differ from the model by, in the head frame."""
+    (M, 3): what each marker is known to differ from the model by, in the head frame;
+    ``cache``: a dict kept across calls with the same ``tpl`` and ``noise``."""
     obs = idx >= 0
     if obs.sum() < 3:
         return None
-    off = np.zeros_like(tpl.mean) if off is None else off
-    S = tpl.mean
+    off_o = 0.0 if off is None else off[obs]
+    mean_o = tpl.mean[obs]
     P = Y[idx[obs]]
-    K = tpl.basis.shape[1]
-    R, t = kabsch((S + off)[obs], P)
-    n2 = noise**2
-    U = tpl.basis.reshape(-1, 3, K)[obs].reshape(-1, K)
-    A = U.T @ U / n2 + np.diag(1.0 / tpl.scale**2)
-    Ai = np.linalg.inv(A)  # K x K, symmetric positive definite: the shape's and the spread's
-    for _ in range(1 if shape else 0):
-        local = (P - t) @ R - off[obs]  # R^T (p - t), less the known offsets
-        c = Ai @ (U.T @ (local - tpl.mean[obs]).ravel() / n2)
-        S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
-        R, t = kabsch((S + off)[obs], P)
-    # posterior variance of every marker's position: U_m A^-1 U_m^T (+ the noise)
-    var = np.sum((tpl.basis @ Ai) * tpl.basis, axis=1).reshape(-1, 3).sum(1) + 3 * n2
-    return Fit(R, t, S, np.sqrt(var))
+    R, t = kabsch(mean_o + off_o, P)
+    U, Ai, sd = _posterior(tpl, obs, noise, cache)
+    if not shape:
+        return Fit(R, t, tpl.mean, sd)
+    local = (P - t) @ R - off_o  # R^T (p - t), less the known offsets
+    c = Ai @ (U.T @ (local - mean_o).ravel() / noise**2)
+    S = tpl.mean + (tpl.basis @ c).reshape(-1, 3)
+    R, t = kabsch(S[obs] + off_o, P)
+    return Fit(R, t, S, sd)
 
 
 def assign(pred, Y, gate, forbid=None):

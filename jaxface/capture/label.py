@@ -169,7 +169,7 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, bann
             cand.pop(m, None)
 
 
-def _register(tpl: Template, Y, noise, mm, turns):
+def _register(tpl: Template, Y, noise, mm, turns, cache=None):
     """Global registration without a prior: the mean shape turned by each of ``turns`` about
     the points' centroid, refined by assignment and fits with shrinking gates; the best fit.
     Every turn gets the coarse gates; only the ``REGISTER_KEEP`` best go on to the fine ones
@@ -181,7 +181,7 @@ def _register(tpl: Template, Y, noise, mm, turns):
     def refine(f, gates):
         for g in gates:
             idx, d, _ = assign(f.place(), Y, np.full(M, g * mm))
-            nf = fit_pose(tpl, Y, idx, noise, shape=g <= 6.0)
+            nf = fit_pose(tpl, Y, idx, noise, shape=g <= 6.0, cache=cache)
             if nf is None:
                 return None
             f = nf
@@ -253,6 +253,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     banned = {}  # marker -> a point seen beside it, followed (never its match)
     taken_back = []  # (marker, first frame) of each marker taken back by _reidentify
     vel = np.zeros((M, 3))
+    cache = {}  # the shape's posterior per pattern of markers seen (fit_pose)
     for f in range(T):
         ok = np.flatnonzero(np.isfinite(pts[f]).all(1))
         Y = pts[f, ok]
@@ -268,7 +269,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
                 idx = None
         last = fit
         if idx is None:
-            fit = _register(tpl, Y, noise, mm, turns)
+            fit = _register(tpl, Y, noise, mm, turns, cache)
             registered[f] = True
             if fit is None:
                 continue
@@ -276,7 +277,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
             last_seen[:] = -1
             prev_seen = np.ones(M, bool)
         else:
-            fit = fit_pose(tpl, Y, idx, noise, off=off) or fit
+            fit = fit_pose(tpl, Y, idx, noise, off=off, cache=cache) or fit
         # the second assignment, around this frame's own fit; a marker back from a gap where
         # its neighbours moved it since it was last seen
         guess = fit.place(off)
@@ -299,7 +300,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
         first = idx
         idx, d, second = assign(guess, Y, gate)
         if first is None or not np.array_equal(first, idx):  # else the fit stands
-            nf = fit_pose(tpl, Y, idx, noise, off=off)
+            nf = fit_pose(tpl, Y, idx, noise, off=off, cache=cache)
             if nf is not None:
                 fit = nf
         for r in range(SINGLE_ROUNDS + 1 if independent else 0):  # refit on what it sees
@@ -316,7 +317,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
                 break
             if np.array_equal(prev, idx):
                 continue
-            nf = fit_pose(tpl, Y, idx, noise, off=off)
+            nf = fit_pose(tpl, Y, idx, noise, off=off, cache=cache)
             if nf is not None:
                 fit = nf
         seen = idx >= 0

@@ -240,3 +240,26 @@ def test_a_refitted_template_learns_what_the_labelled_frames_show(take):
     assert residual(new, later) < 0.7 * residual(tpl, later)  # measured 1.19 against 2.18 mm
     early = take.frames(0, 120, 4)
     assert residual(new, early) < residual(tpl, early)  # 0.99 against 1.44 mm
+
+
+def test_a_fit_from_the_pattern_cache_is_the_fit_without_it(take, template):
+    """fit_pose keeps the shape's posterior per pattern of markers seen: a fit that finds its
+    pattern there, with or without offsets, equals one computed afresh; another pattern
+    gets its own entry."""
+    from jaxface.capture.fitting import fit_pose
+
+    rng = np.random.default_rng(2)
+    cache = {}
+    M = template.n_markers
+    for f in (10, 60, 61, 150):
+        Y = take.markers[f].astype(np.float64)
+        idx = np.arange(M)
+        idx[rng.choice(M, 4, replace=False) if f != 61 else [3, 8]] = -1
+        off = rng.normal(0.0, 0.2, (M, 3)) if f % 2 else None
+        for shape in (True, False):
+            want = fit_pose(template, Y, idx, 0.3, shape=shape, off=off)
+            for _ in range(2):  # the second call finds its pattern in the cache
+                got = fit_pose(template, Y, idx, 0.3, shape=shape, off=off, cache=cache)
+                for a in ("R", "t", "S", "sd"):
+                    np.testing.assert_array_equal(getattr(got, a), getattr(want, a))
+    assert len(cache) == 4
