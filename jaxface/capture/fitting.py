@@ -77,21 +77,22 @@ def assign(pred, Y, gate, forbid=None):
     M, n = len(pred), len(Y)
     diff = pred[:, None] - Y[None]
     D2 = np.einsum("mnk,mnk->mn", diff, diff)
-    D = np.sqrt(D2)
     g2 = (gate * gate)[:, None]
-    C = np.full((M, n + M), 1e9)
-    C[:, :n] = np.where(D2 < g2, D2 / g2, 1e9)
+    C = np.empty((M, n + M))
+    np.divide(D2, g2, out=C[:, :n])
+    C[:, :n][~(D2 < g2)] = 1e9  # outside the gate
     if forbid is not None:
         C[:, :n][forbid] = 1e9
-    C[:, n:][np.diag_indices(M)] = 1.0
+    C[:, n:] = 1e9
+    C[:, n:].flat[:: M + 1] = 1.0  # each marker's own null choice
     _, col = linear_sum_assignment(C)  # rows come back in order: col[m] is marker m's
     idx = np.where(col < n, col, -1)
     hit = np.flatnonzero(idx >= 0)
     d = np.full(M, np.inf)
-    d[hit] = D[hit, idx[hit]]
+    d[hit] = np.sqrt(D2[hit, idx[hit]])  # distances only where needed (sqrt is monotone)
     if n >= 2:
-        D[hit, idx[hit]] = np.inf
-        second = D.min(1)
+        D2[hit, idx[hit]] = np.inf
+        second = np.sqrt(D2.min(1))
     else:
         second = np.full(M, np.inf)
     return idx, d, second

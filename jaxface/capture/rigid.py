@@ -40,11 +40,15 @@ def kabsch(P: np.ndarray, Q: np.ndarray, w: np.ndarray | None = None):
 def kabsch_small(P: np.ndarray, Q: np.ndarray):
     """Rigid (R, t) with R p + t ~= q for one small point set, without weights or batching:
     a lean Kabsch for loops that fit a few times per frame (the labeller)."""
-    cp, cq = P.mean(0), Q.mean(0)
+    n = len(P)
+    cp, cq = P.sum(0) / n, Q.sum(0) / n  # the means (np.mean's own arithmetic, less its cost)
     H = (P - cp).T @ (Q - cq)
     U, _, Vt = np.linalg.svd(H)
     R = Vt.T @ U.T
-    if np.linalg.det(R) < 0:  # a reflection: turn the least axis over
+    det = (R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
+           - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+           + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]))  # +-1
+    if det < 0:  # a reflection: turn the least axis over
         Vt[2] = -Vt[2]
         R = Vt.T @ U.T
     return R, cq - R @ cp
