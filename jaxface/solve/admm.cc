@@ -28,6 +28,8 @@ namespace jaxface_admm {
 // a frame's numbers padded to 64 (8 vectors, one compiled variant: each more costs a second of
 // compile at first use); more shapes go through XLA (jaxface.solve.admm.NATIVE_MAX_SHAPES)
 constexpr int64_t MAX_SHAPES = 64;
+constexpr int NV = MAX_SHAPES / 8;  // the vectors of a frame
+constexpr int64_t Kp = MAX_SHAPES;
 
 typedef float v8 __attribute__((vector_size(32)));
 typedef float v8u __attribute__((vector_size(32), aligned(4)));
@@ -60,7 +62,7 @@ class Barrier {
 };
 
 struct Problem {
-  int64_t T, K, Kp, n;     // frames, shapes, shapes padded to 8, valid frames (a prefix)
+  int64_t T, K, n;  // frames, shapes (each frame's padded to Kp), valid frames (a prefix)
   const float* g2;         // (T, K) twice the data term's linear part
   const float *Af, *Ag;    // (K, K) the shared data term, (G, K, K) those of gap_rows
   const int32_t *grow, *lrow;  // gap_rows (G,), low_rows (L,)
@@ -116,7 +118,7 @@ void setup(Problem& p, int tid) {
   std::vector<double> w;
   for (int64_t g = p.G * tid / p.nth; g < p.G * (tid + 1) / p.nth; ++g)
     if (p.grow[g] >= 0 && p.grow[g] < p.n)
-      spd_inverse(p.Ag + g * K * K, K, &p.Mg[g * K * p.Kp], p.Kp, w);
+      spd_inverse(p.Ag + g * K * K, K, &p.Mg[g * K * Kp], Kp, w);
   std::vector<float> cap(C * C);
   for (int64_t l = p.L * tid / p.nth; l < p.L * (tid + 1) / p.nth; ++l) {
     if (p.lrow[l] < 0 || p.lrow[l] >= p.n) continue;
@@ -126,7 +128,7 @@ void setup(Problem& p, int tid) {
       std::fill(P + c * K, P + (c + 1) * K, 0.0f);
       for (int64_t j = 0; j < K; ++j) {
         const float u = U[c * K + j];
-        const float* row = &p.Mf[j * p.Kp];
+        const float* row = &p.Mf[j * Kp];
         for (int64_t k = 0; k < K; ++k) P[c * K + k] += u * row[k];
       }
     }
@@ -141,14 +143,14 @@ void setup(Problem& p, int tid) {
 }
 
 // x_f = rhs_f M for F frames at once (each row of M read once for all F), M (K, Kp) with
-// zero padded rows; NV = Kp / 8 vectors, in registers
-template <int NV, int F>
+// zero padded rows; NV vectors, in registers
+template <int F>
 inline void gemv(const float* M, int64_t K, const float* const* rhs, float* const* x) {
   v8 acc[F][NV];
   for (int f = 0; f < F; ++f)
     for (int j = 0; j < NV; ++j) acc[f][j] = v8{};
   for (int64_t l = 0; l < K; ++l) {
-    const float* row = M + l * 8 * NV;
+    const float* row = M + l * Kp;
     for (int f = 0; f < F; ++f) {
       const v8 b = v8{} + rhs[f][l];
       for (int j = 0; j < NV; ++j) acc[f][j] += b * loadu(row + 8 * j);
@@ -160,10 +162,8 @@ inline void gemv(const float* M, int64_t K, const float* const* rhs, float* cons
 
 // the right-hand side of frame t's x-step from the previous iterate X (its neighbours for
 // the temporal term)
-template <int NV>
 inline void rhs_of(const Problem& p, int64_t t, const float* X, const float* z, const float* u,
                    float* rhs, bool smooth) {
-  constexpr int64_t Kp = 8 * NV;
   const float* g = p.G2.data() + t * Kp;
   const v8 tau = v8{} + p.tau, s2 = v8{} + p.s2;
   const bool prev = t > 0, next = t + 1 < p.n;
@@ -200,20 +200,19 @@ inline void low_rank(const Problem& p, int32_t kd, float* x) {
 }
 
 // x-steps of frames [t, t + F) (F = 1 or 2) into x[f]
-template <int NV, int F>
+template <int F>
 inline void xs(const Problem& p, int64_t t, const float* X, float* const* rhs, float* const* x,
                bool smooth) {
-  constexpr int64_t Kp = 8 * NV;
   for (int f = 0; f < F; ++f)
-    rhs_of<NV>(p, t + f, X, &p.Z[(t + f) * Kp], &p.U[(t + f) * Kp], rhs[f], smooth);
+    rhs_of(p, t + f, X, &p.Z[(t + f) * Kp], &p.U[(t + f) * Kp], rhs[f], smooth);
   bool shared = true;
   for (int f = 0; f < F; ++f) shared = shared && p.kind[t + f] < 0;
   if (shared) {
-    gemv<NV, F>(p.Mf.data(), p.K, rhs, x);
+    gemv<F>(p.Mf.data(), p.K, rhs, x);
   } else {
     for (int f = 0; f < F; ++f) {
       const int32_t kd = p.kind[t + f];
-      gemv<NV, 1>(kd >= 0 ? &p.Mg[kd * p.K * Kp] : p.Mf.data(), p.K, rhs + f, x + f);
+      gemv<1>(kd >= 0 ? &p.Mg[kd * p.K * Kp] : p.Mf.data(), p.K, rhs + f, x + f);
     }
   }
   for (int f = 0; f < F; ++f)
@@ -221,22 +220,18 @@ inline void xs(const Problem& p, int64_t t, const float* X, float* const* rhs, f
 }
 
 // the warm start: each frame alone (z = u = 0, no temporal term), clipped to the bounds
-template <int NV>
 void warm_start(Problem& p, int64_t t0, int64_t t1) {
-  constexpr int64_t Kp = 8 * NV;
   alignas(32) float rbuf[Kp], xbuf[Kp];
   float* rhs[1] = {rbuf};
   float* x[1] = {xbuf};
   for (int64_t t = t0; t < t1; ++t) {
-    xs<NV, 1>(p, t, nullptr, rhs, x, false);
+    xs<1>(p, t, nullptr, rhs, x, false);
     for (int64_t k = 0; k < Kp; ++k)
       p.XA[t * Kp + k] = p.Z[t * Kp + k] = std::min(std::max(x[0][k], p.lo[k]), p.hi[k]);
   }
 }
 
-template <int NV>
 void worker(Problem& p, int tid, int64_t t0, int64_t t1) {
-  constexpr int64_t Kp = 8 * NV;
   alignas(32) float rbuf[2][Kp], xbuf[2][Kp];
   float* rhs[2] = {rbuf[0], rbuf[1]};
   float* x[2] = {xbuf[0], xbuf[1]};
@@ -246,16 +241,16 @@ void worker(Problem& p, int tid, int64_t t0, int64_t t1) {
   const v8 sign = (v8)_mm256_set1_ps(-0.0f);
   setup(p, tid);
   p.barrier->wait();
-  warm_start<NV>(p, t0, t1);
+  warm_start(p, t0, t1);
   p.barrier->wait();
   for (int64_t it = 0; it < p.iterations; ++it) {
     v8 rmax = v8{};
     for (int64_t t = t0; t < t1; t += 2) {
       const int F = t + 1 < t1 ? 2 : 1;
       if (F == 2)
-        xs<NV, 2>(p, t, Xc, rhs, x, p.smooth_on);
+        xs<2>(p, t, Xc, rhs, x, p.smooth_on);
       else
-        xs<NV, 1>(p, t, Xc, rhs, x, p.smooth_on);
+        xs<1>(p, t, Xc, rhs, x, p.smooth_on);
       for (int f = 0; f < F; ++f) {
         float *z = &p.Z[(t + f) * Kp], *u = &p.U[(t + f) * Kp], *xn = Xn + (t + f) * Kp;
         for (int64_t k = 0; k < Kp; k += 8) {
@@ -290,15 +285,14 @@ void worker(Problem& p, int tid, int64_t t0, int64_t t1) {
   }
 }
 
-template <int NV>
 void solve(Problem& p, int nthreads) {
   std::vector<double> w;
   const int64_t K = p.K, C = p.C;
-  p.Mf.assign(K * p.Kp, 0.0f);
-  spd_inverse(p.Af, K, p.Mf.data(), p.Kp, w);
-  p.Mg.assign(p.G * K * p.Kp, 0.0f), p.Pt.assign(p.L * C * K, 0.0f);
+  p.Mf.assign(K * Kp, 0.0f);
+  spd_inverse(p.Af, K, p.Mf.data(), Kp, w);
+  p.Mg.assign(p.G * K * Kp, 0.0f), p.Pt.assign(p.L * C * K, 0.0f);
   p.Ci.assign(p.L * C * C, 0.0f);
-  p.XA.assign(p.T * p.Kp, 0.0f);  // the previous iterate starts at the warm start
+  p.XA.assign(p.T * Kp, 0.0f);  // the previous iterate starts at the warm start
   const int nth = static_cast<int>(std::max<int64_t>(1, std::min<int64_t>(nthreads, p.n / 64)));
   p.nth = nth;
   Barrier barrier(nth);
@@ -306,11 +300,10 @@ void solve(Problem& p, int nthreads) {
   p.slots.assign(2 * nth, 0.0f);
   std::vector<std::thread> pool;
   for (int i = 1; i < nth; ++i)
-    pool.emplace_back(worker<NV>, std::ref(p), i, p.n * i / nth, p.n * (i + 1) / nth);
-  worker<NV>(p, 0, 0, p.n / nth);
+    pool.emplace_back(worker, std::ref(p), i, p.n * i / nth, p.n * (i + 1) / nth);
+  worker(p, 0, 0, p.n / nth);
   for (auto& th : pool) th.join();
 }
-
 
 ffi::Error Admm(ffi::Buffer<ffi::F32> g2, ffi::Buffer<ffi::F32> Af, ffi::Buffer<ffi::F32> Ag,
                 ffi::Buffer<ffi::F32> Ut, ffi::Buffer<ffi::S32> rows, ffi::Buffer<ffi::F32> vecs,
@@ -332,7 +325,7 @@ ffi::Error Admm(ffi::Buffer<ffi::F32> g2, ffi::Buffer<ffi::F32> Af, ffi::Buffer<
   const int32_t *gap_rows = rows.typed_data(), *low_rows = gap_rows + G;
   const float* vk = vecs.typed_data();  // rho, thr (valid frames), lo, hi
   Problem p;
-  p.T = T, p.K = K, p.Kp = MAX_SHAPES;
+  p.T = T, p.K = K;
   const float* sc = scalars.typed_data();
   p.tau = sc[0], p.s2 = sc[1], p.alpha = sc[2], p.tol = sc[3];
   p.n = std::max<int64_t>(0, std::min<int64_t>(cn[0], T));
@@ -342,7 +335,6 @@ ffi::Error Admm(ffi::Buffer<ffi::F32> g2, ffi::Buffer<ffi::F32> Af, ffi::Buffer<
   p.Af = Af.typed_data(), p.Ag = Ag.typed_data(), p.Ut = Ut.typed_data();
   p.grow = gap_rows, p.lrow = low_rows;
   p.G = G, p.L = L, p.C = C;
-  const int64_t Kp = p.Kp;
   auto padded = [&](const float* a) {  // (Kp,) zero padded
     std::vector<float> v(Kp, 0.0f);
     return std::copy(a, a + K, v.begin()), v;
@@ -360,7 +352,7 @@ ffi::Error Admm(ffi::Buffer<ffi::F32> g2, ffi::Buffer<ffi::F32> Af, ffi::Buffer<
   }
   for (auto* v : {&p.G2, &p.Z, &p.U, &p.XB}) v->assign(T * Kp, 0.0f);
   for (int64_t t = 0; t < p.n; ++t) std::copy(p.g2 + t * K, p.g2 + (t + 1) * K, &p.G2[t * Kp]);
-  if (p.n > 0) solve<MAX_SHAPES / 8>(p, nthreads);
+  if (p.n > 0) solve(p, nthreads);
   float* zo = zout->typed_data();
   for (int64_t t = 0; t < T; ++t) std::copy(&p.Z[t * Kp], &p.Z[t * Kp] + K, zo + t * K);
   rout->typed_data()[0] = p.n > 0 ? p.res : 0.0f;
