@@ -29,7 +29,7 @@ and a chain whose labels disagree takes its majority label (a frame where two ne
 swapped is mended; a chain that is mostly no marker is left out as a whole). A label that is
 still doubtful (its point is near the gate, or a second point is almost as close) is
 **uncertain** and left out by default: a wrong label is worse than a gap, which the gap fill
-handles.
+handles. A chain whose remaining labels all name one marker carries it to its other frames.
 """
 
 from __future__ import annotations
@@ -40,9 +40,10 @@ from ..errors import JaxfaceError
 from ..units import scale_factor
 from .fitting import Fit, assign, fit_pose
 from .reentry import beside, doubtful_starts, held, neighbour_guess, neighbours_say, unconfirmed
+from .rigid import turn_starts
 from .take import Take
 from .template import Template, build_template, refit_template
-from .tracklets import vote
+from .tracklets import chains, extend, vote
 
 #: gates in mm (scaled to the take's units): a marker fitted in the previous frame, and one
 #: predicted from the others only (back from a gap)
@@ -96,7 +97,7 @@ LOST = 0.5
 #: frame, within this (mm), and clearly nearer than the second nearest (ratio)
 LINK_MM = 3.0
 LINK_RATIO = 2.0
-
+EXTEND_LABELS = 10  # a tracklet labelled this often, all one marker, labels all its frames
 
 
 def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, banned):
@@ -206,33 +207,13 @@ def _register(tpl: Template, Y, noise, mm, turns, cache=None):
     return best
 
 
-def _turn(axis, angle):
-    """The rotation matrix of ``angle`` (rad) about the unit ``axis`` (Rodrigues' formula)."""
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
-
-
-def _turns(max_deg: float = 40.0):
-    """Rotations to start a global registration from: none, and turns of 20 and ``max_deg``
-    degrees about 14 axes (faces, edges of a cube)."""
-    axes = [np.array(a, float) for a in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0),
-                                         (0, 0, 1), (0, 0, -1))]
-    axes += [np.array([x, y, 0.0]) for x in (1, -1) for y in (1, -1)]
-    axes += [np.array([x, 0.0, z]) for x in (1, -1) for z in (1, -1)]
-    out = [np.eye(3)]
-    for deg in (20.0, max_deg):
-        for a in axes:
-            out.append(_turn(a / np.linalg.norm(a), np.radians(deg)))
-    return out
-
-
 def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     """One labelling pass over the points ``pts`` (T, P, 3): (src, uncertain, registered,
     where) before the tracklet vote."""
     T, P, _ = pts.shape
     M = tpl.n_markers
     noise = NOISE_MM * mm
-    turns = _turns(max_turn_deg)
+    turns = turn_starts(max_turn_deg)
     src = np.full((T, M), -1)
     uncertain = np.zeros((T, M), bool)
     registered = np.zeros(T, bool)
@@ -368,20 +349,28 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
         raw.markers.astype(np.float64)
     src, uncertain, registered, where = _track(pts, tpl, mm, raw.fps, independent, max_turn_deg)
     T, M = src.shape
-    src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO)
+    tracklets = chains(pts, LINK_MM * mm, LINK_RATIO)
+    src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO, tracklets)
     uncertain &= src >= 0
+    keep = (src >= 0) & ~uncertain if not keep_uncertain else src >= 0
+    final = np.where(keep, src, -1)
+    if not independent:  # a marker lost while its point went on, unambiguously, takes it
+        final, extended = extend(final, tracklets, EXTEND_LABELS)
+        relabelled = relabelled + extended
+    tt, mm_ = np.nonzero(final >= 0)
+    taken = np.zeros(pts.shape[:2], bool)
+    taken[tt, final[tt, mm_]] = True
+    # uncertain labels left out: neither their marker nor their point labelled after all
+    left = (src >= 0) & ~keep & (final < 0) & ~np.take_along_axis(taken, np.maximum(src, 0), 1)
     out = np.full((T, M, 3), np.nan)
-    keep = src >= 0
-    if not keep_uncertain:
-        keep &= ~uncertain
-    tt, mm_ = np.nonzero(keep)
-    out[tt, mm_] = pts[tt, src[tt, mm_]]
+    out[tt, mm_] = pts[tt, final[tt, mm_]]
     present = np.isfinite(pts).all(2).sum(1)
-    labelled = keep.sum(1)
+    labelled = (final >= 0).sum(1)
     report = {
-        "labelled": labelled, "ghosts": present - (src >= 0).sum(1),
-        "missing": M - labelled, "uncertain": uncertain.sum(1), "relabelled": relabelled,
-        "registered": registered, "source": np.where(keep, src, -1),
+        "labelled": labelled, "ghosts": present - labelled - left.sum(1), "missing": M - labelled,
+        "uncertain": uncertain.sum(1) if keep_uncertain else left.sum(1),
+        "relabelled": relabelled,
+        "registered": registered, "source": final,
         "uncertain_kept": bool(keep_uncertain), "predicted": where,
     }
     report["totals"] = {k: int(np.sum(report[k])) for k in

@@ -1,5 +1,6 @@
 """Rigid and similarity fits of point sets (Kabsch, Umeyama), shared by the head stabiliser,
-the rigid gap fill, the rig fit and the prepared take's head motion.
+the rigid gap fill, the rig fit and the prepared take's head motion; the head turns a
+labeller's global registration starts from.
 
 ``kabsch(P, Q)`` gives the rotation and translation with ``R @ p + t ~= q`` (least squares).
 """
@@ -68,3 +69,23 @@ def umeyama(P: np.ndarray, Q: np.ndarray):
     var = (Pc**2).sum() / len(P)
     s = float(np.trace(np.diag(S) @ D) / var) if var > 0 else 1.0
     return s, R, cq - s * R @ cp
+
+
+def turn(axis, angle):
+    """The rotation matrix of ``angle`` (rad) about the unit ``axis`` (Rodrigues' formula)."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * K @ K
+
+
+def turn_starts(max_deg: float = 40.0):
+    """Rotations to start a global registration from: none, and turns of 20 and ``max_deg``
+    degrees about 14 axes (faces, edges of a cube)."""
+    axes = [np.array(a, float) for a in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0),
+                                         (0, 0, 1), (0, 0, -1))]
+    axes += [np.array([x, y, 0.0]) for x in (1, -1) for y in (1, -1)]
+    axes += [np.array([x, 0.0, z]) for x in (1, -1) for z in (1, -1)]
+    out = [np.eye(3)]
+    for deg in (20.0, max_deg):
+        for a in axes:
+            out.append(turn(a / np.linalg.norm(a), np.radians(deg)))
+    return out

@@ -42,29 +42,43 @@ def _links(pts, fin, link, ratio, chunk: int = 256):
     return out
 
 
-def vote(pts, src, link, ratio: float = 2.0):
+def chains(pts, link, ratio: float = 2.0):
+    """(chain (T, P), n): the tracklet each slot's point belongs to (-1: no point), points
+    linked to their unambiguous nearest neighbour in the next frame (:func:`_links`)."""
+    T, P, _ = pts.shape
+    fin = np.isfinite(pts).all(2)
+    nxt_slot = _links(pts, fin, link, ratio)
+    chain = np.full((T, P), -1)
+    n = 0
+    for f in range(T):
+        new = fin[f] & (chain[f] < 0)
+        chain[f, new] = np.arange(n, n + new.sum())
+        n += int(new.sum())
+        if f + 1 < T:
+            ok = nxt_slot[f] >= 0
+            chain[f + 1, nxt_slot[f, ok]] = chain[f, ok]
+    return chain, n
+
+
+def _labels(src, P):
+    """(T, P): the marker each slot's point took (-1: none), from ``src`` (T, M)."""
+    label = np.full((len(src), P), -1)
+    tt, mm_ = np.nonzero(src >= 0)
+    label[tt, src[tt, mm_]] = mm_
+    return label
+
+
+def vote(pts, src, link, ratio: float = 2.0, tracklets=None):
     """Tracklet voting: chain each point to its unambiguous nearest neighbour in the next frame
     (within ``link``, mutual, the second nearest ``ratio`` times farther) and give every
     chain of 3 frames or more its majority label (no marker counts as a label) where that
     majority holds 60 % of its frames. Returns the mended ``src`` and the per-frame count of
     labels it changed; a frame where the vote would give one marker two points keeps its own
-    labels."""
+    labels. ``tracklets``: :func:`chains` of ``pts``, if already made."""
     T, P, _ = pts.shape
     M = src.shape[1]
-    label = np.full((T, P), -1)  # the marker each slot's point took (-1: none)
-    tt, mm_ = np.nonzero(src >= 0)
-    label[tt, src[tt, mm_]] = mm_
-    fin = np.isfinite(pts).all(2)
-    link = _links(pts, fin, link, ratio)
-    chain = np.full((T, P), -1)
-    nxt = 0
-    for f in range(T):
-        new = fin[f] & (chain[f] < 0)
-        chain[f, new] = np.arange(nxt, nxt + new.sum())
-        nxt += int(new.sum())
-        if f + 1 < T:
-            ok = link[f] >= 0
-            chain[f + 1, link[f, ok]] = chain[f, ok]
+    label = _labels(src, P)
+    chain, nxt = chains(pts, link, ratio) if tracklets is None else tracklets
     sel = chain >= 0
     ids, labs = chain[sel], label[sel]
     votes = np.zeros((nxt, M + 1), np.int64)
@@ -87,3 +101,31 @@ def vote(pts, src, link, ratio: float = 2.0):
         out[f, row[taken]] = taken
         changed[f] = int((out[f] != src[f]).sum())
     return out, changed
+
+
+def extend(src, tracklets, min_labels: int = 10):
+    """Labels carried along their tracklets: a chain whose labelled frames (at least
+    ``min_labels``) all name one marker gives that marker its point in the chain's frames
+    where the marker has none (a marker the assignment lost while its point went on, unmoved
+    and unambiguous from frame to frame). Returns the extended ``src`` and the per-frame count
+    of labels added; a frame where two chains would give a marker a point gets neither."""
+    chain, n = tracklets
+    T, M = src.shape
+    label = _labels(src, chain.shape[1])
+    sel = chain >= 0
+    votes = np.zeros((n, M + 1), np.int64)
+    np.add.at(votes, (chain[sel], np.where(label[sel] >= 0, label[sel], M)), 1)
+    named = votes[:, :M].sum(1)
+    major = votes[:, :M].argmax(1)
+    pure = (named >= min_labels) & (votes[np.arange(n), major] == named)
+    f, p = np.nonzero(sel & (label < 0))
+    c = chain[f, p]
+    f, p, m = f[pure[c]], p[pure[c]], major[c[pure[c]]]
+    free = src[f, m] < 0
+    f, p, m = f[free], p[free], m[free]
+    key = f * M + m
+    u, k = np.unique(key, return_counts=True)
+    once = np.isin(key, u[k == 1])
+    out = src.copy()
+    out[f[once], m[once]] = p[once]
+    return out, np.bincount(f[once], minlength=T)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from jaxface.capture.label import _turn
+from jaxface.capture.rigid import turn as _turn
 from jaxface.utils.assignment import linear_sum_assignment
 
 

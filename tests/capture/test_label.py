@@ -162,15 +162,15 @@ SHARED = __import__("pathlib").Path(__file__).resolve().parents[3] / "shared" / 
 @pytest.mark.skipif(not (SHARED / "CheeksMoCap.trc").is_file(), reason="../shared/data not found")
 def test_real_take_labelled_by_another_take():
     """JawMoCap (600 frames, the benchmark's corruption) labelled with CheeksMoCap as the
-    template: measured 0.969 accuracy and 0.73 % wrong labels (1.6 % before short re-identified
-    chains were withdrawn and the offsets held; the naive tracker given the true first frame:
-    0.957)."""
+    template: measured 0.971 accuracy and 0.74 % wrong labels (0.969 before labels were carried
+    along their tracklets; 1.6 % wrong before short re-identified chains were withdrawn and
+    the offsets held; the naive tracker given the true first frame: 0.957)."""
     jaw = jaxface.load_take(SHARED / "JawMoCap.trc").frames(0, 600)
     cheeks = jaxface.load_take(SHARED / "CheeksMoCap.trc").select(jaw.names)
     raw, truth = corrupt(jaw, seed=0)
     _, rep = label_take(raw, build_template(cheeks))
     s = label_scores(rep["source"], truth, raw.fps)
-    assert s["accuracy"] > 0.96 and s["wrong_fraction"] < 0.011, s
+    assert s["accuracy"] > 0.965 and s["wrong_fraction"] < 0.011, s
 
 
 
@@ -263,3 +263,24 @@ def test_a_fit_from_the_pattern_cache_is_the_fit_without_it(take, template):
                 for a in ("R", "t", "S", "sd"):
                     np.testing.assert_array_equal(getattr(got, a), getattr(want, a))
     assert len(cache) == 4
+
+
+def test_a_marker_that_drifts_from_the_template_keeps_its_label(take, template, monkeypatch):
+    """A marker whose point drifts 18 mm from where the template puts it, smoothly over 2 s
+    (an expression the template lacks): the assignment loses it now and then (10 % of the
+    last second), but its point goes on unambiguously from frame to frame, so its tracklet
+    carries the label to every frame."""
+    from jaxface.capture import label as lab_mod
+
+    X = take.markers.astype(np.float64).copy()
+    m = 20
+    X[:, m] += np.clip((np.arange(len(X)) - 60) / 120, 0, 1)[:, None] * np.array([0, 16, 8.0])
+    raw, truth = corrupt(jaxface.Take(X.astype(np.float32), take.names, take.fps, take.units),
+                         seed=1, occlusion=0.0, ghost_tracks=0, reflections=0, noise_mm=0.1)
+    own = np.argmax(truth == m, axis=1)  # the marker's slot in each frame
+    rep = label_take(raw, template)[1]
+    assert (rep["source"][:, m] == own).all()
+    assert rep["totals"]["relabelled"] > 0
+    monkeypatch.setattr(lab_mod, "extend", lambda src, tracklets, n: (src, np.zeros(len(src))))
+    src = label_take(raw, template)[1]["source"]
+    assert (src[:, m] == own).mean() < 0.99 and (src[:, m] != own)[:60].sum() == 0
