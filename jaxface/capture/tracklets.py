@@ -60,12 +60,18 @@ def chains(pts, link, ratio: float = 2.0):
     return chain, n
 
 
-def _labels(src, P):
-    """(T, P): the marker each slot's point took (-1: none), from ``src`` (T, M)."""
-    label = np.full((len(src), P), -1)
+def _labels(src, tracklets):
+    """The marker each slot's point took ((T, P), -1: none), from ``src`` (T, M), and each
+    chain's votes ((n, M + 1): frames it took each marker, and none in the last column)."""
+    chain, n = tracklets
+    M = src.shape[1]
+    label = np.full(chain.shape, -1)
     tt, mm_ = np.nonzero(src >= 0)
     label[tt, src[tt, mm_]] = mm_
-    return label
+    sel = chain >= 0
+    votes = np.zeros((n, M + 1), np.int64)
+    np.add.at(votes, (chain[sel], np.where(label[sel] >= 0, label[sel], M)), 1)
+    return label, votes
 
 
 def vote(pts, src, link, ratio: float = 2.0, tracklets=None):
@@ -75,14 +81,12 @@ def vote(pts, src, link, ratio: float = 2.0, tracklets=None):
     majority holds 60 % of its frames. Returns the mended ``src`` and the per-frame count of
     labels it changed; a frame where the vote would give one marker two points keeps its own
     labels. ``tracklets``: :func:`chains` of ``pts``, if already made."""
-    T, P, _ = pts.shape
+    T = pts.shape[0]
     M = src.shape[1]
-    label = _labels(src, P)
-    chain, nxt = chains(pts, link, ratio) if tracklets is None else tracklets
+    tracklets = chains(pts, link, ratio) if tracklets is None else tracklets
+    chain, nxt = tracklets
+    label, votes = _labels(src, tracklets)
     sel = chain >= 0
-    ids, labs = chain[sel], label[sel]
-    votes = np.zeros((nxt, M + 1), np.int64)
-    np.add.at(votes, (ids, np.where(labs >= 0, labs, M)), 1)
     n = votes.sum(1)
     major = votes.argmax(1)
     firm = (n >= 3) & (votes[np.arange(nxt), major] >= 0.6 * n)
@@ -111,10 +115,8 @@ def extend(src, tracklets, min_labels: int = 10):
     of labels added; a frame where two chains would give a marker a point gets neither."""
     chain, n = tracklets
     T, M = src.shape
-    label = _labels(src, chain.shape[1])
+    label, votes = _labels(src, tracklets)
     sel = chain >= 0
-    votes = np.zeros((n, M + 1), np.int64)
-    np.add.at(votes, (chain[sel], np.where(label[sel] >= 0, label[sel], M)), 1)
     named = votes[:, :M].sum(1)
     major = votes[:, :M].argmax(1)
     pure = (named >= min_labels) & (votes[np.arange(n), major] == named)
