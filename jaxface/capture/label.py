@@ -44,6 +44,7 @@ from .rigid import turn_starts
 from .take import Take
 from .template import Template, build_template, refit_template
 from .tracklets import chains, extend, vote
+from .verify import check
 
 #: gates in mm (scaled to the take's units): a marker fitted in the previous frame, and one
 #: predicted from the others only (back from a gap)
@@ -219,6 +220,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     registered = np.zeros(T, bool)
     fit, prev_seen = None, np.ones(M, bool)
     where = np.full((T, M, 3), np.nan)  # every marker where the frame's fit puts it
+    rot, shift = np.full((T, 3, 3), np.nan), np.full((T, 3), np.nan)  # each frame's head pose
     off = np.zeros((M, 3))  # what each marker differs from the model by (head frame)
     loc = np.full((T, M, 3), np.nan)  # each marker's point in the head frame, where seen
     last_seen = np.full(M, -1)
@@ -306,7 +308,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
             _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts,
                         banned)
             seen = idx >= 0
-        where[f] = guess
+        where[f], rot[f], shift[f] = guess, fit.R, fit.t
         loc[f, seen] = (Y[idx[seen]] - fit.t) @ fit.R
         new = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
         w = np.where(prev_seen[seen] & (last_seen[seen] == f - 1), SMOOTH, 1.0)[:, None]
@@ -320,7 +322,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
         prev_seen = seen
     taken_back += doubtful_starts(pts, src, uncertain, LINK_MM * mm)
     unconfirmed(pts, src, taken_back, int(round(REID_CONFIRM_S * fps)), LINK_MM * mm)
-    return src, uncertain, registered, where
+    return src, uncertain, registered, where, (rot, shift)
 
 
 def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
@@ -347,16 +349,20 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     mm = scale_factor("mm", tpl.units)  # template units per mm
     pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
         raw.markers.astype(np.float64)
-    src, uncertain, registered, where = _track(pts, tpl, mm, raw.fps, independent, max_turn_deg)
+    src, uncertain, registered, where, pose = _track(pts, tpl, mm, raw.fps, independent,
+                                                     max_turn_deg)
     T, M = src.shape
     tracklets = chains(pts, LINK_MM * mm, LINK_RATIO)
     src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO, tracklets)
     uncertain &= src >= 0
     keep = (src >= 0) & ~uncertain if not keep_uncertain else src >= 0
     final = np.where(keep, src, -1)
+    withdrawn = np.zeros(T, np.int64)
     if not independent:  # a marker lost while its point went on, unambiguously, takes it
         final, extended = extend(final, tracklets, EXTEND_LABELS)
-        relabelled = relabelled + extended
+        final, withdrawn, added = check(pts, final, tracklets, pose, mm, raw.fps, tpl.units,
+                                        EXTEND_LABELS)  # short segments, by the take's own face
+        relabelled = relabelled + extended + added
     tt, mm_ = np.nonzero(final >= 0)
     taken = np.zeros(pts.shape[:2], bool)
     taken[tt, final[tt, mm_]] = True
@@ -369,13 +375,13 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     report = {
         "labelled": labelled, "ghosts": present - labelled - left.sum(1), "missing": M - labelled,
         "uncertain": uncertain.sum(1) if keep_uncertain else left.sum(1),
-        "relabelled": relabelled,
+        "relabelled": relabelled, "withdrawn": withdrawn,
         "registered": registered, "source": final,
         "uncertain_kept": bool(keep_uncertain), "predicted": where,
     }
     report["totals"] = {k: int(np.sum(report[k])) for k in
                         ("labelled", "ghosts", "missing", "uncertain", "relabelled",
-                         "registered")}
+                         "withdrawn", "registered")}
     report["totals"]["points"] = int(present.sum())
     labelled_take = Take(out.astype(np.float32), tpl.names, raw.fps, tpl.units,
                          {**raw.meta, "labelled_from": "template"})

@@ -113,7 +113,7 @@ class MarkerModel:
         return pred, sd
 
 
-def _marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
+def marker_conditional(model, X, obs, m, trust, chunk: int = 4096):
     """The conditional mean (n, 3) of marker ``m`` in rows X (n, D) given ``obs``, and its
     posterior standard deviation (n,).
 
@@ -294,7 +294,7 @@ def model_fill(take: Take, model: MarkerModel, max_gap_s: float | None = None,
         rows = np.concatenate(pieces)
         pres = ~miss[rows]
         pres[:, m] = False
-        P, V = _marker_conditional(model, X[rows].reshape(len(rows), -1),
+        P, V = marker_conditional(model, X[rows].reshape(len(rows), -1),
                                    np.repeat(pres, 3, axis=1), m, trust)
         at = 0
         for (s, e), r in zip(spans, pieces, strict=True):

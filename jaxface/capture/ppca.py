@@ -148,3 +148,33 @@ def imputed(Xo, obs, Xf, K, iterations, tol):
         if change < tol:
             break
     return Xf
+
+
+def leave_one_out(mean, U, s2, n2, X, present, chunk: int = 2048):
+    """Every marker's conditional mean given the other markers present in its frame: ``X``
+    (T, M, 3), ``present`` (T, M) bool (values where absent are ignored); (T, M, 3).
+
+    One K x K inverse per distinct pattern of markers present; a present marker is taken out
+    of its frame's posterior by a rank-3 downdate (Woodbury): with ``Q = U_m A^-1 U_m^T`` and
+    ``z = U_m A^-1 b`` from all present markers, its prediction without itself is
+    ``mean_m + (n2 I - Q)^-1 (n2 z - Q (x_m - mean_m))``; an absent one's is ``mean_m + z``."""
+    T, M, _ = X.shape
+    K = U.shape[1]
+    n2 = max(float(n2), 1e-12)
+    obs = np.repeat(np.asarray(present, bool), 3, axis=1)
+    Ainv, inv = pattern_inverses(U, s2, n2, obs, None, chunk)
+    Um = U.reshape(M, 3, K)
+    Qp = np.einsum("mak,pkl,mbl->pmab", Um, Ainv, Um, optimize=True)  # per pattern
+    Xc = np.where(obs, X.reshape(T, -1) - mean, 0.0)
+    b = (Xc @ U) / n2
+    out = np.empty((T, M, 3))
+    eye = n2 * np.eye(3)
+    for a in range(0, T, chunk):
+        sl = slice(a, a + chunk)
+        c = np.einsum("nkl,nl->nk", Ainv[inv[sl]], b[sl])
+        z = np.einsum("mak,nk->nma", Um, c)
+        Q = Qp[inv[sl]]
+        rhs = n2 * z - np.einsum("nmab,nmb->nma", Q, Xc[sl].reshape(-1, M, 3))
+        loo = np.linalg.solve(eye - Q, rhs[..., None])[..., 0]
+        out[sl] = np.where(present[sl][..., None], loo, z)
+    return out + mean.reshape(M, 3)

@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
                         "than a gap)")
     p.add_argument("--json", default=None, metavar="PATH",
                    help="write the per-frame summary (labelled, ghosts, missing, uncertain, "
-                        "relabelled) as JSON")
+                        "relabelled, withdrawn) as JSON")
     p.set_defaults(func="label")
 
 
@@ -54,12 +54,14 @@ def run(a) -> int:
           f"points: {tot['labelled']:,} labelled, {tot['ghosts']:,} left out as no marker, "
           f"{tot['missing']:,} marker samples missing, {tot['uncertain']:,} uncertain "
           f"({'kept' if a.keep_uncertain else 'left as gaps'}), {tot['relabelled']:,} mended "
-          f"by tracklets, {tot['registered']} frame(s) registered afresh")
+          f"by tracklets or the take's own model, {tot['withdrawn']:,} withdrawn by that model, "
+          f"{tot['registered']} frame(s) registered afresh")
     worst = np.argsort(-rep["missing"])[:3]
     print("  most markers missing: " + ", ".join(
         f"frame {int(f)} ({int(rep['missing'][f])})" for f in worst))
     if a.json:
-        keys = ("labelled", "ghosts", "missing", "uncertain", "relabelled", "registered")
+        keys = ("labelled", "ghosts", "missing", "uncertain", "relabelled", "withdrawn",
+                "registered")
         doc = {"input": a.input, "template": a.template, "output": a.output,
                "markers": list(take.names), "totals": tot,
                "frames": {k: np.asarray(rep[k]).astype(int).tolist() for k in keys}}

@@ -282,5 +282,6 @@ def test_a_marker_that_drifts_from_the_template_keeps_its_label(take, template, 
     assert (rep["source"][:, m] == own).all()
     assert rep["totals"]["relabelled"] > 0
     monkeypatch.setattr(lab_mod, "extend", lambda src, tracklets, n: (src, np.zeros(len(src))))
+    monkeypatch.setattr(lab_mod, "check", lambda pts, src, *a: (src, 0, 0))  # nor the model's
     src = label_take(raw, template)[1]["source"]
     assert (src[:, m] == own).mean() < 0.99 and (src[:, m] != own)[:60].sum() == 0

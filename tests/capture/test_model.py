@@ -105,7 +105,7 @@ def test_shared_patterns_give_each_frames_own_posterior():
     """Frames that see the same coordinates share one inverted precision: the conditional
     mean and the marker's posterior spread equal each frame's own PPCA posterior, solved
     directly, with and without the locality trust."""
-    from jaxface.capture.model import MarkerModel, _conditional, _marker_conditional
+    from jaxface.capture.model import MarkerModel, _conditional, marker_conditional
 
     rng = np.random.default_rng(0)
     D, K, n, m = 30, 6, 300, 4
@@ -125,7 +125,7 @@ def test_shared_patterns_give_each_frames_own_posterior():
             ref_mean.append(c @ U.T + model.mean)
             Um = U[3 * m:3 * m + 3]
             ref_sd.append(np.sqrt(np.trace(Um @ np.linalg.solve(A, Um.T)) + 3 * 0.09))
-        P, S = _marker_conditional(model, X, obs, m, trust, chunk=64)
+        P, S = marker_conditional(model, X, obs, m, trust, chunk=64)
         np.testing.assert_allclose(P, np.array(ref_mean)[:, 3 * m:3 * m + 3], atol=1e-10)
         np.testing.assert_allclose(S, ref_sd, atol=1e-10)
         got, _ = _conditional(model.mean, U, model.scale**2, 0.09, X, obs, False, trust)
