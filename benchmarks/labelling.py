@@ -12,7 +12,8 @@ left out is right), macro F1 over the markers, wrong labels, swaps per minute an
 against a naive tracker in the same run (given the true labels of frame 0, then a Hungarian
 assignment to each marker's last position with a 5 mm gate). Then single frames 0.5 s apart,
 each turned up to 30 deg and moved up to 50 mm (``--independent``). And the wall time of
-``jaxface label`` against ``jaxface convert`` of the same file, start-up included (median of 3).
+``jaxface label`` against ``jaxface convert`` of the same file, start-up included (median of
+5, the two commands alternating).
 """
 
 from __future__ import annotations
@@ -117,16 +118,17 @@ def main(argv=None):
                 rp, tp = os.path.join(tmp, "raw.c3d"), os.path.join(tmp, "template.trc")
                 save_take(rp, raw)
                 save_take(tp, others[0])
-                def wall(cmd, exe=(sys.executable, "-m", "jaxface.cli")):
-                    ts = []
-                    for _ in range(3):
-                        t0 = time.perf_counter()
-                        subprocess.run([*exe, *cmd], check=True, capture_output=True)
-                        ts.append(time.perf_counter() - t0)
-                    return float(np.median(ts))
+                def once(cmd, exe=(sys.executable, "-m", "jaxface.cli")):
+                    t0 = time.perf_counter()
+                    subprocess.run([*exe, *cmd], check=True, capture_output=True)
+                    return time.perf_counter() - t0
 
-                lab = wall(["label", rp, "--template", tp, "-o", os.path.join(tmp, "l.trc")])
-                conv = wall(["convert", rp, os.path.join(tmp, "c.trc")])
+                # the two commands alternate, so that the machine's load changes both alike
+                pairs = [(once(["label", rp, "--template", tp, "-o",
+                                os.path.join(tmp, "l.trc")]),
+                          once(["convert", rp, os.path.join(tmp, "c.trc")]))
+                         for _ in range(5)]
+                lab, conv = (float(np.median(x)) for x in zip(*pairs, strict=True))
                 timing.append({"take": name, "frames": take.n_frames, "label_s": lab,
                                "convert_s": conv, "ratio": lab / conv})
     print("### The take setting (15 % occlusion in runs, ~6 ghosts a frame, 0.5 mm noise)\n")
@@ -145,7 +147,7 @@ def main(argv=None):
         print(f"| {r['take']} | {r['frames']} | {r['accuracy']:.4f} | {r['macro_f1']:.4f} | "
               f"{r['wrong_labels']} |")
     if timing:
-        print("\n### Wall time, start-up included (median of 3)\n")
+        print("\n### Wall time, start-up included (median of 5, alternating)\n")
         print("| take | frames | jaxface label (s) | jaxface convert (s) | ratio |")
         print("|---|---|---|---|---|")
         for r in timing:

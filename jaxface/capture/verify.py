@@ -26,9 +26,8 @@ where the model puts it. Then a marker still without a label in a frame takes th
 within :data:`SNAP_MM` of the model's prediction (its long-segment residual added), if no
 other free point is nearly as close.
 
-The model learns from at most a few thousand frames (:data:`~jaxface.capture.model.FIT_FRAMES`)
-and the conditionals cost one K x K inverse per pattern of markers seen, so the cost is
-linear in T.
+The model learns from at most :data:`FIT_FRAMES` frames spread over the take, and the
+conditionals cost one K x K inverse per pattern of markers seen, so the cost is linear in T.
 """
 
 from __future__ import annotations
@@ -62,11 +61,13 @@ LOCAL_S = 2.0
 #: if the second nearest free point is SNAP_RATIO times as far
 SNAP_MM = 2.0
 SNAP_RATIO = 1.5
-#: the model: this many components, EM iterations; markers with fewer long-segment frames
-#: than MIN_FRAMES are not checked
+#: the model: this many components, EM iterations, learnt from at most FIT_FRAMES frames
+#: spread over the take; markers with fewer long-segment frames than MIN_FRAMES are not
+#: checked
 RANK = 20
 ITERATIONS = 8
 MIN_FRAMES = 20
+FIT_FRAMES = 1000
 
 
 def segments(src, chain) -> list[tuple[int, int, int]]:
@@ -125,7 +126,8 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
     if len(use) < 4:
         return src, none, none
     X = np.where(trust[:, use, None], H[:, use], np.nan)
-    model = fit_model(Take(X.astype(np.float32), tuple(str(m) for m in use), fps, units),
+    rows = np.unique(np.linspace(0, T - 1, min(T, FIT_FRAMES)).round().astype(int))
+    model = fit_model(Take(X[rows].astype(np.float32), tuple(str(m) for m in use), fps, units),
                       rank=min(RANK, 3 * len(use) - 1), iterations=ITERATIONS)
     usable = set(use.tolist())
     checked = [(m, s, e) for m, s, e in segs if e - s < short and m in usable]

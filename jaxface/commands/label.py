@@ -31,11 +31,15 @@ def add_parser(sub) -> None:
     p.add_argument("--json", default=None, metavar="PATH",
                    help="write the per-frame summary (labelled, ghosts, missing, uncertain, "
                         "relabelled, withdrawn) as JSON")
+    p.add_argument("--report", default=None, metavar="PAGE.html",
+                   help="write a page about the labelling: counts frame by frame, each "
+                        "marker's labels and gaps, the frames to look at")
     p.set_defaults(func="label")
 
 
 def run(a) -> int:
     import json
+    import os
 
     import numpy as np
 
@@ -59,6 +63,12 @@ def run(a) -> int:
     worst = np.argsort(-rep["missing"])[:3]
     print("  most markers missing: " + ", ".join(
         f"frame {int(f)} ({int(rep['missing'][f])})" for f in worst))
+    if a.report:
+        from ..viz.labelreport import label_report
+
+        label_report(a.report, take, rep, title=os.path.basename(os.fspath(a.input)),
+                     template=os.fspath(a.template))
+        print(f"  report: {a.report}")
     if a.json:
         keys = ("labelled", "ghosts", "missing", "uncertain", "relabelled", "withdrawn",
                 "registered")
