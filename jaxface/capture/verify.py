@@ -61,9 +61,10 @@ LOCAL_S = 2.0
 #: if the second nearest free point is SNAP_RATIO times as far
 SNAP_MM = 2.0
 SNAP_RATIO = 1.5
-#: the model: this many components, EM iterations, learnt from at most FIT_FRAMES frames
-#: spread over the take; markers with fewer long-segment frames than MIN_FRAMES are not
-#: checked
+#: the model: this many components, EM iterations (the gap fill's kind of model, its noise
+#: held at 1 % of a coordinate's variance: the conditionals' ridge), learnt from at most
+#: FIT_FRAMES frames spread over the take; markers with fewer long-segment frames than
+#: MIN_FRAMES are not checked
 RANK = 20
 ITERATIONS = 8
 MIN_FRAMES = 20
