@@ -112,9 +112,12 @@ def test_label_command(take, tmp_path, capsys):
     save_take(tmp_path / "rom.trc", take.frames(120, 240))
     out = tmp_path / "labelled.trc"
     assert main(["label", str(tmp_path / "raw.c3d"), "--template", str(tmp_path / "rom.trc"),
-                 "-o", str(out), "--json", str(tmp_path / "l.json")]) == 0
+                 "-o", str(out), "--json", str(tmp_path / "l.json"),
+                 "--report", str(tmp_path / "l.html")]) == 0
     text = capsys.readouterr().out
     assert "120 frames, " in text and "left out as no marker" in text
+    assert f"report: {tmp_path / 'l.html'}" in text  # the page: tests/viz/test_labelreport.py
+    assert "Frames to look at" in (tmp_path / "l.html").read_text()
     lab = jaxface.load_take(out)
     assert lab.names == take.names and lab.n_frames == 120
     doc = json.loads((tmp_path / "l.json").read_text())

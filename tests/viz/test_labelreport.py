@@ -11,16 +11,14 @@ import pytest
 
 import jaxface
 from jaxface.capture.label import build_template, label_take
-from jaxface.cli import main
 from jaxface.datasets.corrupt import corrupt
-from jaxface.io import save_take
 from jaxface.viz.labelreport import label_report
 
 
 @pytest.fixture(scope="module")
 def labelled():
     take = jaxface.synth.demo_scene(n_frames=240, noise_mm=0.0).take
-    raw, _ = corrupt(take.frames(0, 120), seed=2)
+    raw, _ = corrupt(take.frames(0, 90), seed=2)
     lab, rep = label_take(raw, build_template(take.frames(120, 240)))
     return take, raw, lab, rep
 
@@ -53,17 +51,6 @@ def test_the_page_shows_the_labelling(labelled, tmp_path):
     # the counts: the four coloured lines are there (labelled green, missing red)
     green = (counts[..., 1] > 150) & (counts[..., 0] < 100) & (counts[..., 2] < 150)
     assert green.sum() > 200
-
-
-def test_label_command_writes_the_page(labelled, tmp_path, capsys):
-    take, raw, _, _ = labelled
-    save_take(tmp_path / "raw.c3d", raw)
-    save_take(tmp_path / "rom.trc", take.frames(120, 240))
-    page = tmp_path / "p.html"
-    assert main(["label", str(tmp_path / "raw.c3d"), "--template", str(tmp_path / "rom.trc"),
-                 "-o", str(tmp_path / "l.trc"), "--report", str(page)]) == 0
-    assert f"report: {page}" in capsys.readouterr().out
-    assert "Frames to look at" in page.read_text()
 
 
 def _browser():
