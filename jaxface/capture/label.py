@@ -117,8 +117,9 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, bann
     taken[idx[idx >= 0]] = True
     free = np.flatnonzero(~taken)
     if len(free) and (idx >= 0).any():
-        dmin = np.linalg.norm(Y[free][:, None] - Y[idx[idx >= 0]][None], axis=2)
-        free = free[(dmin > near[idx >= 0][None]).all(1)]
+        A, B = Y[free], Y[idx[idx >= 0]]
+        d2 = sum((A[:, None, k] - B[None, :, k]) ** 2 for k in range(3))
+        free = free[(d2 > (near[idx >= 0] ** 2)[None]).all(1)]
     if not len(free):
         for m in lost:
             cand.pop(int(m), None)
@@ -237,8 +238,9 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
     taken_back = []  # (marker, first frame) of each marker taken back by _reidentify
     vel = np.zeros((M, 3))
     cache = {}  # the shape's posterior per pattern of markers seen (fit_pose)
+    fin = np.isfinite(pts).all(2)
     for f in range(T):
-        ok = np.flatnonzero(np.isfinite(pts[f]).all(1))
+        ok = np.flatnonzero(fin[f])
         Y = pts[f, ok]
         if len(Y) < 3:
             fit = None
@@ -312,8 +314,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
         loc[f, seen] = (Y[idx[seen]] - fit.t) @ fit.R
         new = (Y[idx[seen]] - fit.t) @ fit.R - fit.S[seen]
         w = np.where(prev_seen[seen] & (last_seen[seen] == f - 1), SMOOTH, 1.0)[:, None]
-        off[seen] = (1.0 - w) * off[seen] + w * new  # the offsets' noise averaged out
-        off[:] = held(off, OFFSET_MAX_MM * mm)
+        off[seen] = held((1.0 - w) * off[seen] + w * new, OFFSET_MAX_MM * mm)  # noise averaged
         last_seen[seen] = f
         if last is not None:  # the model's own motion, damped, for the next prediction
             vel = 0.7 * (fit.place() - last.place())
