@@ -14,6 +14,8 @@ from jaxface.capture.label import build_template, label_take
 from jaxface.datasets.corrupt import corrupt
 from jaxface.viz.labelreport import label_report
 
+pytestmark = pytest.mark.xdist_group("labelreport")  # one worker labels the take once
+
 
 @pytest.fixture(scope="module")
 def labelled():
