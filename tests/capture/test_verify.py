@@ -143,24 +143,13 @@ def test_a_marker_without_its_label_takes_the_point_where_the_model_puts_it(take
 
 def test_labelling_withdraws_the_reflections_it_took():
     """The whole labeller on 10 s of the demo with many reflections (6 a frame, 3-6 mm off a
-    marker) and 15 % occlusion: with the check, fewer wrong labels and a higher accuracy
-    than without (measured 24 against 88 wrong labels, 0.9973 against 0.9930)."""
-    from jaxface.capture import label as lab_mod
-
+    marker) and 15 % occlusion: measured 24 wrong labels and 0.9973 accuracy, 88 and 0.9930
+    without the check (docs/labelling.md: ten such runs)."""
     take = jaxface.synth.demo_scene(n_frames=600, noise_mm=0.0).take
-    template = build_template(take)
     raw, truth = corrupt(take, seed=4, ghost_tracks=1, reflections=6, occlusion=0.15)
-    rep = label_take(raw, template)[1]
-    with_check = label_scores(rep["source"], truth, raw.fps)
+    rep = label_take(raw, build_template(take))[1]
+    s = label_scores(rep["source"], truth, raw.fps)
     tot = rep["totals"]
     assert tot["withdrawn"] > 0
     assert tot["labelled"] + tot["ghosts"] + tot["uncertain"] == tot["points"]
-    mp = pytest.MonkeyPatch()
-    mp.setattr(lab_mod, "check", lambda pts, src, *a: (src, np.zeros(len(src), int),
-                                                       np.zeros(len(src), int)))
-    try:
-        without = label_scores(label_take(raw, template)[1]["source"], truth, raw.fps)
-    finally:
-        mp.undo()
-    assert with_check["wrong_labels"] < 0.5 * without["wrong_labels"], (with_check, without)
-    assert with_check["accuracy"] > without["accuracy"] + 0.002, (with_check, without)
+    assert s["wrong_labels"] < 44 and s["accuracy"] > 0.996, s

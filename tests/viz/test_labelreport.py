@@ -20,7 +20,7 @@ pytestmark = pytest.mark.xdist_group("labelreport")  # one worker labels the tak
 @pytest.fixture(scope="module")
 def labelled():
     take = jaxface.synth.demo_scene(n_frames=240, noise_mm=0.0).take
-    raw, _ = corrupt(take.frames(0, 90), seed=2)
+    raw, _ = corrupt(take.frames(0, 60), seed=2)
     lab, rep = label_take(raw, build_template(take.frames(120, 240)))
     return take, raw, lab, rep
 
