@@ -10,19 +10,45 @@ import numpy as np
 import pytest
 
 import jaxface
-from jaxface.capture.label import build_template, label_take
-from jaxface.datasets.corrupt import corrupt
 from jaxface.viz.labelreport import label_report
 
-pytestmark = pytest.mark.xdist_group("labelreport")  # one worker labels the take once
+pytestmark = pytest.mark.xdist_group("labelreport")  # one worker draws the page once
 
 
 @pytest.fixture(scope="module")
 def labelled():
-    take = jaxface.synth.demo_scene(n_frames=240, noise_mm=0.0).take
-    raw, _ = corrupt(take.frames(0, 60), seed=2)
-    lab, rep = label_take(raw, build_template(take.frames(120, 240)))
-    return take, raw, lab, rep
+    """A labelling's take and report as ``label_take`` returns them, made by hand (the command's
+    own test runs the labeller and writes the page): 41 markers, 300 frames at 60 fps, markers
+    missing in runs, ghosts, uncertain and mended labels, two frames registered afresh."""
+    rng = np.random.default_rng(0)
+    T, M = 300, 41
+    names = tuple(f"M{m:02d}" for m in range(M))
+    src = np.tile(np.arange(M), (T, 1))
+    for m in range(M):
+        for _ in range(2):
+            a = int(rng.integers(0, T - 40))
+            src[a:a + int(rng.integers(5, 40)), m] = -1
+    markers = np.where((src >= 0)[..., None], rng.normal(0, 30, (1, M, 3)), np.nan)
+    take = jaxface.Take(markers.astype(np.float32), names, 60.0, "mm")
+    labelled = (src >= 0).sum(1)
+    ghosts = rng.integers(3, 8, T)
+    report = {"source": src, "labelled": labelled, "ghosts": ghosts, "missing": M - labelled,
+              "uncertain": rng.integers(0, 2, T), "relabelled": rng.integers(0, 3, T),
+              "withdrawn": rng.integers(0, 2, T), "registered": np.isin(np.arange(T), [0, 150]),
+              "uncertain_kept": False}
+    report["totals"] = {k: int(np.sum(report[k])) for k in
+                        ("labelled", "ghosts", "missing", "uncertain", "relabelled",
+                         "withdrawn", "registered")}
+    report["totals"]["points"] = int(labelled.sum() + ghosts.sum() + report["uncertain"].sum())
+    return take, report
+
+
+@pytest.fixture(scope="module")
+def page(labelled, tmp_path_factory):
+    take, report = labelled
+    out = tmp_path_factory.mktemp("labelreport") / "labels.html"
+    held = label_report(out, take, report, title="raw.c3d", template="rom.trc")
+    return out, held
 
 
 def _images(page):
@@ -32,14 +58,14 @@ def _images(page):
             for b in re.findall(r'src="data:image/png;base64,([^"]+)"', page)]
 
 
-def test_the_page_shows_the_labelling(labelled, tmp_path):
-    take, raw, lab, rep = labelled
-    out = tmp_path / "labels.html"
-    held = label_report(out, lab, rep, title="raw.c3d", template="rom.trc")
+def test_the_page_shows_the_labelling(labelled, page):
+    lab, rep = labelled
+    out, held = page
     assert held["sections"] == ["Summary", "Frame by frame", "Markers", "Frames to look at"]
     page = out.read_text()
     tot = rep["totals"]
     assert f"{tot['labelled']:,}" in page and "rom.trc" in page and "<title>raw.c3d" in page
+    assert f"{tot['withdrawn']:,}" in page
     # the markers' table names every marker, the worst frame is listed
     assert all(n in page for n in lab.names)
     worst = int(np.argmax(rep["missing"]))
@@ -67,15 +93,14 @@ def _browser():
 
 @pytest.mark.skipif(_browser() is None, reason="Debian's chromium + chromium-driver and "
                     "selenium are needed (.ci/run installs them)")
-def test_the_page_opens_in_a_real_browser(labelled, tmp_path):
+def test_the_page_opens_in_a_real_browser(labelled, page, tmp_path):
     """Headless Chromium (Debian's; nothing is downloaded): no console errors, both pictures
     decode, the tables are there, and the screenshot is not blank."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
-    _, _, lab, rep = labelled
-    out = tmp_path / "labels.html"
-    label_report(out, lab, rep, title="raw.c3d")
+    lab, _ = labelled
+    out, _ = page
     chromium, driver = _browser()
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
