@@ -142,14 +142,14 @@ def test_a_marker_without_its_label_takes_the_point_where_the_model_puts_it(take
 
 
 def test_labelling_withdraws_the_reflections_it_took():
-    """The whole labeller on 10 s of the demo with many reflections (6 a frame, 3-6 mm off a
-    marker) and 15 % occlusion: measured 24 wrong labels and 0.9973 accuracy, 88 and 0.9930
+    """The whole labeller on 7 s of the demo with many reflections (6 a frame, 3-6 mm off a
+    marker) and 15 % occlusion: measured 4 wrong labels and 0.9993 accuracy, 47 and 0.9942
     without the check (docs/labelling.md: ten such runs)."""
-    take = jaxface.synth.demo_scene(n_frames=600, noise_mm=0.0).take
+    take = jaxface.synth.demo_scene(n_frames=420, noise_mm=0.0).take
     raw, truth = corrupt(take, seed=4, ghost_tracks=1, reflections=6, occlusion=0.15)
     rep = label_take(raw, build_template(take))[1]
     s = label_scores(rep["source"], truth, raw.fps)
     tot = rep["totals"]
     assert tot["withdrawn"] > 0
     assert tot["labelled"] + tot["ghosts"] + tot["uncertain"] == tot["points"]
-    assert s["wrong_labels"] < 44 and s["accuracy"] > 0.996, s
+    assert s["wrong_labels"] < 24 and s["accuracy"] > 0.997, s
