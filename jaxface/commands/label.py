@@ -45,8 +45,11 @@ def run(a) -> int:
 
     from ..capture.label import label_take
     from ..io import load_take, save_take
-    from ..utils.outputs import atomic_output
+    from ..utils.outputs import atomic_output, check_output
 
+    for what, path in (("--output", a.output), ("--json", a.json), ("--report", a.report)):
+        if path:  # refused before the labelling, not after it
+            check_output(path, what=what)
     raw = read_take_args(a.input, a)
     template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,

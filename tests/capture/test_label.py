@@ -123,6 +123,12 @@ def test_label_command(take, tmp_path, capsys):
     doc = json.loads((tmp_path / "l.json").read_text())
     assert len(doc["frames"]["labelled"]) == 120 and doc["markers"] == list(take.names)
     assert doc["totals"]["labelled"] == int((~np.isnan(lab.markers[..., 0])).sum())
+    # a page that cannot be written is refused before the labelling, and nothing is written
+    for bad, msg in ((tmp_path / "no" / "p.html", "--report: folder does not exist"),
+                     (tmp_path / "p.png", "--report: ")):
+        assert main(["label", str(tmp_path / "raw.c3d"), "--template", str(tmp_path / "rom.trc"),
+                     "-o", str(tmp_path / "y.trc"), "--report", str(bad)]) == 2
+        assert msg in capsys.readouterr().err and not (tmp_path / "y.trc").exists()
     # a missing template is named as the flag
     assert main(["label", str(tmp_path / "raw.c3d"), "--template", str(tmp_path / "no.trc"),
                  "-o", str(tmp_path / "x.trc")]) == 2
