@@ -134,7 +134,7 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
     checked = [(m, s, e) for m, s, e in segs if e - s < short and m in usable]
     posed = np.isfinite(rot).all((1, 2))
     half = int(round(WINDOW_S * fps))
-    pred = np.full((T, M, 3), np.nan)  # every marker from the others' long segments
+    pred = np.full((T, M, 3), np.nan)  # every marker from its frame's other labels
     seen = np.isfinite(H[:, use]).all(2)  # every label (the model learnt from the long ones)
     P = leave_one_out(model.mean, model.basis, model.scale**2, model.noise**2,
                       np.nan_to_num(H[:, use]), seen)
@@ -170,7 +170,7 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
             withdrawn[s:e, m] = True
     out, _ = extend(out, tracklets, min_labels)
     # markers still without a label: the free point where the model puts them
-    at = np.where(np.isfinite(rot).all((1, 2))[:, None, None],
+    at = np.where(posed[:, None, None],
                   np.einsum("tmj,tij->tmi", pred + off, np.nan_to_num(rot)) + shift[:, None],
                   np.nan)
     ft, fm = np.nonzero((out < 0) & np.isfinite(at).all(2))

@@ -4,12 +4,11 @@ mended and withdrawn, frame by frame and marker by marker, and the frames to loo
 
 from __future__ import annotations
 
-import html
 import os
 
 import numpy as np
 
-from .report import CSS, _plt, _png, _table
+from .report import _plt, _png, _table, write_page
 
 
 def _runs(mask):
@@ -22,8 +21,6 @@ def label_report(out, take, report: dict, *, title: str | None = None,
     """Write the page to ``out`` for ``take`` (the labelled take) and ``report`` (from
     :func:`jaxface.capture.label.label_take`). Returns what it holds (``sections``,
     ``path``)."""
-    from ..io import atomic_output
-
     plt = _plt()
     T, M = take.n_frames, take.n_markers
     fps = float(take.fps)
@@ -89,12 +86,6 @@ def label_report(out, take, report: dict, *, title: str | None = None,
                      "missing", "left out", "registered afresh")) if look else
                      "<p>Every marker is labelled in every frame.</p>")))
 
-    name = title or os.path.basename(os.fspath(out))
-    page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
-            f"<title>{html.escape(name)}: jaxface labelling</title><style>{CSS}</style>"
-            f"</head><body><h1>{html.escape(name)}</h1><p class=muted>jaxface labelling "
-            "report</p>" + "".join(f"<h2>{html.escape(h)}</h2>{b}" for h, b in sections) +
-            "</body></html>")
-    with atomic_output(out) as tmp, open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(page)
+    write_page(out, title or os.path.basename(os.fspath(out)), "labelling",
+               "jaxface labelling report", sections)
     return {"sections": [h for h, _ in sections], "path": os.fspath(out)}

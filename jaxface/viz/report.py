@@ -53,6 +53,19 @@ def _table(rows, head=None) -> str:
     return f"<table>{h}{body}</table>"
 
 
+def write_page(out, name: str, kind: str, subtitle: str, sections) -> None:
+    """Write a self-contained page to ``out`` (atomically): ``name`` its heading (the title:
+    ``name: jaxface kind``), ``sections`` (heading, HTML) pairs."""
+    from ..io import atomic_output
+
+    page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
+            f"<title>{html.escape(name)}: jaxface {kind}</title><style>{CSS}</style></head>"
+            f"<body><h1>{html.escape(name)}</h1><p class=muted>{html.escape(subtitle)}</p>" +
+            "".join(f"<h2>{html.escape(h)}</h2>{b}" for h, b in sections) + "</body></html>")
+    with atomic_output(out) as t, open(t, "w", encoding="utf-8") as fh:
+        fh.write(page)
+
+
 def _plt():
     import matplotlib
 
@@ -104,7 +117,6 @@ def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 4
 
     ``markers``: names of the markers whose trajectories are plotted (default: the four that
     move most). ``truth``: a dense truth file; adds the error tables and error maps."""
-    from ..io import atomic_output
     from ..io.h5 import open_result
     from .render import render_result
     from .takeview import ResultView
@@ -315,14 +327,8 @@ def build_report(result, out, *, truth=None, markers=None, peaks=5, size=(420, 4
                 f"{ev['worst_frame_covered_mean_mm']:.3f} mm). Error maps at frames {efr}:</p>"
                 f'<img alt="error maps" src="{_img_file(err)}">'))
             held["error_mm"] = ev["summary_mm"]
-        name = title or os.path.basename(os.fspath(result))
-        page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8>"
-                f"<title>{html.escape(name)}: jaxface report</title><style>{CSS}</style></head>"
-                f"<body><h1>{html.escape(name)}</h1><p class=muted>jaxface capture report"
-                "</p>" + "".join(f"<h2>{html.escape(h)}</h2>{b}" for h, b in sections) +
-                "</body></html>")
-        with atomic_output(out) as t, open(t, "w", encoding="utf-8") as fh:
-            fh.write(page)
+        write_page(out, title or os.path.basename(os.fspath(result)), "report",
+                   "jaxface capture report", sections)
     held["sections"] = [h for h, _ in sections]
     held["path"] = os.fspath(out)
     return held

@@ -4,13 +4,14 @@ and the page in a real headless browser."""
 import base64
 import io
 import re
-import shutil
 
 import numpy as np
 import pytest
 
 import jaxface
 from jaxface.viz.labelreport import label_report
+
+from .browser import REASON, browser, chrome
 
 pytestmark = pytest.mark.xdist_group("labelreport")  # one worker draws the page once
 
@@ -81,37 +82,13 @@ def test_the_page_shows_the_labelling(labelled, page):
     assert green.sum() > 200
 
 
-def _browser():
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    driver = shutil.which("chromedriver")
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        return None
-    return (chromium, driver) if chromium and driver else None
-
-
-@pytest.mark.skipif(_browser() is None, reason="Debian's chromium + chromium-driver and "
-                    "selenium are needed (.ci/run installs them)")
+@pytest.mark.skipif(browser() is None, reason=REASON)
 def test_the_page_opens_in_a_real_browser(labelled, page, tmp_path):
     """Headless Chromium (Debian's; nothing is downloaded): no console errors, both pictures
     decode, the tables are there, and the screenshot is not blank."""
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
     lab, _ = labelled
     out, _ = page
-    chromium, driver = _browser()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--disable-background-networking", "--disable-component-update",
-              "--disable-sync", "--no-first-run", "--window-size=1200,900",
-              f"--user-data-dir={tmp_path / 'profile'}"):
-        opts.add_argument(a)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    d = webdriver.Chrome(service=Service(executable_path=driver), options=opts)
-    try:
+    with chrome(tmp_path / "profile") as d:
         d.get(out.as_uri())
         assert d.execute_script("return document.readyState") == "complete"
         imgs = d.execute_script("return Array.from(document.images).map(i => [i.complete, "
@@ -122,8 +99,6 @@ def test_the_page_opens_in_a_real_browser(labelled, page, tmp_path):
         assert not [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
         assert "raw.c3d" in d.title
         png = d.get_screenshot_as_png()
-    finally:
-        d.quit()
     import imageio.v2 as imageio
 
     shot = imageio.imread(io.BytesIO(png))[..., :3].astype(float)

@@ -14,6 +14,7 @@ from jaxface.io.h5 import write_arrays
 from jaxface.viz.takeview import ResultView, pick_peaks
 
 from ..conftest import needs_render
+from .browser import REASON, browser, chrome
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 W, H = 320, 360  # panel size used here (small: fast)
@@ -278,43 +279,17 @@ def test_report_is_self_contained(res, tmp_path):
     assert not (tmp_path / "x.html").exists()
 
 
-def _browser():
-    import shutil
-
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    driver = shutil.which("chromedriver")
-    try:
-        import selenium  # noqa: F401
-    except ImportError:
-        return None
-    return (chromium, driver) if chromium and driver else None
-
-
 @needs_render
-@pytest.mark.skipif(_browser() is None, reason="Debian's chromium + chromium-driver and "
-                    "selenium are needed (.ci/run installs them)")
+@pytest.mark.skipif(browser() is None, reason=REASON)
 def test_report_opens_in_a_real_browser(res, tmp_path):
     """The report in headless Chromium (Debian's; nothing is downloaded): it loads with no
     console errors, every image decodes, and a screenshot of it is not blank."""
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
     from jaxface.viz.report import build_report
 
     (tmp_path / "demo.h5").symlink_to(res["result"])
     out = tmp_path / "report.html"
     build_report(tmp_path / "demo.h5", out, size=(W, H))
-    chromium, driver = _browser()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--disable-background-networking", "--disable-component-update",
-              "--disable-sync", "--no-first-run", "--window-size=1200,900",
-              f"--user-data-dir={tmp_path / 'profile'}"):
-        opts.add_argument(a)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    d = webdriver.Chrome(service=Service(executable_path=driver), options=opts)
-    try:
+    with chrome(tmp_path / "profile") as d:
         d.get(out.as_uri())
         assert d.execute_script("return document.readyState") == "complete"
         imgs = d.execute_script(
@@ -326,8 +301,6 @@ def test_report_opens_in_a_real_browser(res, tmp_path):
         assert not errors, errors
         assert "demo.h5" in d.title
         png = d.get_screenshot_as_png()
-    finally:
-        d.quit()
     import io
 
     import imageio.v2 as imageio
