@@ -108,7 +108,8 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
     3), t (T, 3)) each frame's head pose (NaN: none), ``mm`` take units per mm (``units``
     their name); ``min_labels``: of a tracklet that carries its label after a withdrawal
     (:func:`~jaxface.capture.tracklets.extend`). Returns the
-    new ``src`` and per-frame counts of labels withdrawn and labels added."""
+    new ``src`` and per-frame counts of labels withdrawn and labels added (carried along a
+    tracklet again, or given by the model)."""
     T, M = src.shape
     none = np.zeros(T, np.int64)
     rot, shift = pose
@@ -168,13 +169,13 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
         if all(np.isfinite(q).all() and np.linalg.norm(dev - q) > DEPART_MM * mm for q in refs):
             out[s:e, m] = -1
             withdrawn[s:e, m] = True
-    out, _ = extend(out, tracklets, min_labels)
+    out, carried = extend(out, tracklets, min_labels)
     # markers still without a label: the free point where the model puts them
     at = np.where(posed[:, None, None],
                   np.einsum("tmj,tij->tmi", pred + off, np.nan_to_num(rot)) + shift[:, None],
                   np.nan)
     ft, fm = np.nonzero((out < 0) & np.isfinite(at).all(2))
-    added = np.zeros(T, np.int64)
+    added = carried.astype(np.int64)
     if len(ft):
         taken = np.zeros(pts.shape[:2], bool)
         t2, m2 = np.nonzero(out >= 0)
@@ -193,5 +194,5 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
         u, c = np.unique(key, return_counts=True)
         once = np.isin(key, u[c == 1])
         out[ft[once], fm[once]] = p[once]
-        added = np.bincount(ft[once], minlength=T)
+        added = added + np.bincount(ft[once], minlength=T)
     return out, withdrawn.sum(1), added

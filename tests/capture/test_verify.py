@@ -85,6 +85,20 @@ def test_a_reflection_that_took_a_hidden_markers_label_is_withdrawn(take):
         assert withdrawn.sum() == (15 if gone else 0) and added.sum() == 0
 
 
+def test_a_reflection_beside_its_marker_gives_the_label_back_to_the_marker(take):
+    """The marker seen throughout, but its label on a reflection 4 mm off for 15 frames: the
+    reflection's labels are withdrawn, and the marker's own tracklet (labelled on both sides)
+    carries the label back to its point; both are counted."""
+    m = int(np.argmax(np.ptp(take.markers, axis=0).max(1)))
+    pts, src, chain, pose = _labelled(take)
+    P = pts.shape[1] - 1
+    pts[110:125, P] = take.markers[110:125, m] + np.array([4.0, 0.0, 0.0])
+    src[110:125, m] = P
+    out, withdrawn, added = _check(pts, src, chain, pose)
+    np.testing.assert_array_equal(out[:, m], m)
+    assert withdrawn.sum() == 15 and added.sum() == 15
+
+
 def test_a_segment_without_long_segments_on_both_sides_gets_no_verdict(take):
     """The same reflection, but the marker hidden from frame 100 to the end: the model has
     not seen the marker after the segment (it may be an expression the marker was never seen
