@@ -12,8 +12,8 @@ left out is right), macro F1 over the markers, wrong labels, swaps per minute an
 against a naive tracker in the same run (given the true labels of frame 0, then a Hungarian
 assignment to each marker's last position with a 5 mm gate). Then single frames 0.5 s apart,
 each turned up to 30 deg and moved up to 50 mm (``--independent``). And the wall time of
-``jaxface label`` against ``jaxface convert`` of the same file, start-up included (median of
-5, the two commands alternating).
+``jaxface label`` (on every core, and with ``--workers 1``) against ``jaxface convert`` of the
+same file, start-up included (median of 5, the commands alternating).
 """
 
 from __future__ import annotations
@@ -124,13 +124,14 @@ def main(argv=None):
                     return time.perf_counter() - t0
 
                 # the two commands alternate, so that the machine's load changes both alike
-                pairs = [(once(["label", rp, "--template", tp, "-o",
-                                os.path.join(tmp, "l.trc")]),
-                          once(["convert", rp, os.path.join(tmp, "c.trc")]))
-                         for _ in range(5)]
-                lab, conv = (float(np.median(x)) for x in zip(*pairs, strict=True))
+                lab = ["label", rp, "--template", tp, "-o", os.path.join(tmp, "l.trc")]
+                runs = [(once(lab), once([*lab, "--workers", "1"]),
+                         once(["convert", rp, os.path.join(tmp, "c.trc")])) for _ in range(5)]
+                lab, one, conv = (float(np.median(x)) for x in zip(*runs, strict=True))
                 timing.append({"take": name, "frames": take.n_frames, "label_s": lab,
-                               "convert_s": conv, "ratio": lab / conv})
+                               "label_one_worker_s": one, "convert_s": conv,
+                               "ratio": lab / conv, "ratio_one_worker": one / conv,
+                               "cores": os.cpu_count()})
     print("### The take setting (15 % occlusion in runs, ~6 ghosts a frame, 0.5 mm noise)\n")
     print("| take | seed | method | accuracy | macro F1 | wrong labels | ghosts labelled | "
           "swaps / min | frames/s |")
@@ -147,12 +148,15 @@ def main(argv=None):
         print(f"| {r['take']} | {r['frames']} | {r['accuracy']:.4f} | {r['macro_f1']:.4f} | "
               f"{r['wrong_labels']} |")
     if timing:
-        print("\n### Wall time, start-up included (median of 5, alternating)\n")
-        print("| take | frames | jaxface label (s) | jaxface convert (s) | ratio |")
-        print("|---|---|---|---|---|")
+        print(f"\n### Wall time, start-up included (median of 5, alternating; "
+              f"{os.cpu_count()} cores)\n")
+        print("| take | frames | jaxface label (s) | label --workers 1 (s) | "
+              "jaxface convert (s) | ratio | ratio, one worker |")
+        print("|---|---|---|---|---|---|---|")
         for r in timing:
-            print(f"| {r['take']} | {r['frames']} | {r['label_s']:.2f} | {r['convert_s']:.2f} | "
-                  f"{r['ratio']:.2f} |")
+            print(f"| {r['take']} | {r['frames']} | {r['label_s']:.2f} | "
+                  f"{r['label_one_worker_s']:.2f} | {r['convert_s']:.2f} | {r['ratio']:.2f} | "
+                  f"{r['ratio_one_worker']:.2f} |")
     os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
     with open(a.json, "w") as fh:
         json.dump({"take": rows, "single": single, "timing": timing}, fh, indent=1)

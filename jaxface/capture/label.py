@@ -41,6 +41,7 @@ from ..units import scale_factor
 from .fitting import Fit, assign, fit_pose
 from .reentry import beside, doubtful_starts, held, neighbour_guess, neighbours_say, unconfirmed
 from .rigid import turn_starts
+from .spans import agree_on, run_spans
 from .take import Take
 from .template import Template, build_template, refit_template
 from .tracklets import chains, extend, vote
@@ -98,6 +99,10 @@ LOST = 0.5
 #: frame, within this (mm), and clearly nearer than the second nearest (ratio)
 LINK_MM = 3.0
 LINK_RATIO = 2.0
+#: the take's spans are tracked side by side (:mod:`~jaxface.capture.spans`); a span whose
+#: labels agree with the span before it less than this in the frames both tracked is tracked
+#: again, on from where that one started
+SPAN_AGREE = 0.95
 EXTEND_LABELS = 10  # a tracklet labelled this often, all one marker, labels all its frames
 
 
@@ -328,7 +333,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
 
 def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
                model=None, max_turn_deg: float = 40.0,
-               refit: bool = True) -> tuple[Take, dict]:
+               refit: bool = True, workers: int | None = None) -> tuple[Take, dict]:
     """Label the points of ``raw`` (any names, any number of slots) with the markers of
     ``template`` (a labelled :class:`Take` of the same actor and marker set, or a
     :class:`Template`). Returns the labelled take (the template's names, ``raw``'s rate and
@@ -339,19 +344,22 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     ``independent``: every frame registered on its own (frames far apart, not a take), and
     (``refit``) labelled a second time from the template refitted with the first labelling
     (:func:`~jaxface.capture.template.refit_template`);
-    ``keep_uncertain``: keep doubtful labels instead of leaving gaps."""
+    ``keep_uncertain``: keep doubtful labels instead of leaving gaps;
+    ``workers``: processes that track the take's spans side by side (default: the cores; the
+    labels are the same with any number, :mod:`~jaxface.capture.spans`)."""
     if not isinstance(raw, Take):
         raise JaxfaceError(f"raw: expected a Take, got {type(raw).__name__}")
     tpl = template if isinstance(template, Template) else build_template(template, model)
     if independent and refit:
         first, _ = label_take(raw, tpl, independent=True, max_turn_deg=max_turn_deg,
-                              refit=False)
+                              refit=False, workers=workers)
         tpl = refit_template(tpl, first)  # what those frames show that the template lacks
     mm = scale_factor("mm", tpl.units)  # template units per mm
     pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
         raw.markers.astype(np.float64)
-    src, uncertain, registered, where, pose = _track(pts, tpl, mm, raw.fps, independent,
-                                                     max_turn_deg)
+    src, uncertain, registered, where, pose = run_spans(  # spans of the take side by side
+        "jaxface.capture.label:_track", pts, (tpl, mm, raw.fps, independent, max_turn_deg),
+        raw.fps, workers, align=agree_on(0, SPAN_AGREE))
     T, M = src.shape
     tracklets = chains(pts, LINK_MM * mm, LINK_RATIO)
     src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO, tracklets)

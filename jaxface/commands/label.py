@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..registry import take_extensions
-from ._args import _sub, _take_args
+from ._args import POS_INT, _sub, _take_args
 from ._common import read_take_args
 
 
@@ -28,6 +28,9 @@ def add_parser(sub) -> None:
     p.add_argument("--keep-uncertain", action="store_true",
                    help="keep doubtful labels (default: left as gaps; a wrong label is worse "
                         "than a gap)")
+    p.add_argument("--workers", type=POS_INT, default=None, metavar="N",
+                   help="processes that track the take side by side (default: the cores; "
+                        "the labels are the same with any number)")
     p.add_argument("--json", default=None, metavar="PATH",
                    help="write the per-frame summary (labelled, ghosts, missing, uncertain, "
                         "relabelled, withdrawn) as JSON")
@@ -44,16 +47,18 @@ def run(a) -> int:
     import numpy as np
 
     from ..capture.label import label_take
+    from ..capture.spans import warm
     from ..io import load_take, save_take
     from ..utils.outputs import atomic_output, check_output
 
     for what, path in (("--output", a.output), ("--json", a.json), ("--report", a.report)):
         if path:  # refused before the labelling, not after it
             check_output(path, what=what)
+    warm(a.workers)  # the workers start while the takes are read
     raw = read_take_args(a.input, a)
     template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,
-                           keep_uncertain=a.keep_uncertain)
+                           keep_uncertain=a.keep_uncertain, workers=a.workers)
     save_take(a.output, take)
     tot = rep["totals"]
     T = take.n_frames

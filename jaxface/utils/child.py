@@ -7,6 +7,9 @@ Each request is one JSON line on the child's stdin: the reader's code (a script 
 child runs the code and answers one line: ``ok`` or ``fail``. What the code prints goes to a
 log file beside it, read back only when it fails. A child that crashed (no answer) or ran past
 the time allowed (killed) is replaced at the next request.
+
+:func:`worker` starts the same kind of child for work beside this process (the labeller's
+frame spans, :mod:`jaxface.capture.spans`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import warnings
 
 _SERVER = r"""
 import json, os, signal, sys, traceback
@@ -62,27 +66,40 @@ class _Child:
         os.close(fd)
         self.log = open(name, "a+b")  # noqa: SIM115 - held for the child's lifetime
         os.unlink(name)
-        self.p = subprocess.Popen([sys.executable, "-c", _SERVER], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, stderr=self.log, env=env,
-                                  text=True, bufsize=1)
+        with warnings.catch_warnings():  # JAX's warning on fork: an exec follows at once
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+            self.p = subprocess.Popen([sys.executable, "-c", _SERVER], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, stderr=self.log, env=env,
+                                      text=True, bufsize=1)
 
     def alive(self) -> bool:
         return self.p.poll() is None
 
     def run(self, code: str, path: str, out: str, timeout: float) -> tuple[bool, str]:
         """(read, the log of this request)."""
-        import selectors
+        self.send(code, path, out)
+        return self.receive(timeout)
 
+    def send(self, code: str, path: str, out: str) -> None:
+        """Start a request; :meth:`receive` waits for its answer."""
         self.log.truncate(0)
         self.p.stdin.write(json.dumps({"code": code, "path": path, "out": out}) + "\n")
         self.p.stdin.flush()
-        sel = selectors.DefaultSelector()
-        sel.register(self.p.stdout, selectors.EVENT_READ)
-        ready = sel.select(timeout)
-        sel.close()
-        if not ready:
-            self.close()
-            raise ChildTimeout()
+
+    def receive(self, timeout: float | None) -> tuple[bool, str]:
+        """(done, the log of the request sent). Without a ``timeout`` it waits as long as
+        the child works: one line read, whether or not an answer before it was read with it
+        into the pipe's buffer (a wait on the pipe itself would not see that line)."""
+        if timeout is not None:  # one request at a time: nothing waits in the buffer
+            import selectors
+
+            sel = selectors.DefaultSelector()
+            sel.register(self.p.stdout, selectors.EVENT_READ)
+            ready = sel.select(timeout)
+            sel.close()
+            if not ready:
+                self.close()
+                raise ChildTimeout()
         answer = self.p.stdout.readline().strip()
         if not answer:  # the child ended: a crash
             rc = self.p.wait()
@@ -159,6 +176,19 @@ def run_reader(code: str, path: str, out: str, timeout: float) -> tuple[bool, st
             c.close()
             _child = None
             raise
+
+
+def worker(threads: int = 1):
+    """A child of its own for work beside this process (not the readers' child), or None where
+    pipes cannot be waited on (not POSIX): ``send`` a request, ``receive`` its answer later,
+    ``close`` it when done. Its numerical libraries run ``threads`` threads."""
+    if not _POSIX:
+        return None
+    env = {k: v for k, v in os.environ.items() if k not in _IGNORED_ENV}
+    env["PYTHONWARNINGS"] = "ignore"
+    for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[k] = str(threads)
+    return _Child(env)
 
 
 def close() -> None:

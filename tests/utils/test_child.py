@@ -90,3 +90,27 @@ def test_one_child_per_file_where_pipes_cannot_be_waited_on(tmp_path, monkeypatc
         read_in_child("import os, signal; os.kill(os.getpid(), signal.SIGSEGV)", f, "thing")
     with pytest.raises(FileFormatError, match=r"took over 0.5 s"):
         read_in_child("import time; time.sleep(60)", f, "thing", timeout=0.5)
+
+
+def test_a_worker_answers_requests_sent_one_after_another():
+    """A worker's answers can arrive together and be read into the pipe's buffer at once
+    (the labeller's warm-up and its first span): the second is read from there, not waited
+    for on the pipe (it would wait for ever)."""
+    import threading
+    import time
+
+    w = child.worker()
+    try:
+        w.send("print('one')", "", "")
+        w.send("import sys; sys.exit('two failed')", "", "")
+        time.sleep(1.0)  # both answered
+        got = []
+        t = threading.Thread(target=lambda: got.extend([w.receive(None), w.receive(None)]),
+                             daemon=True)
+        t.start()
+        t.join(20.0)
+        assert not t.is_alive(), "the second answer was waited for on the pipe"
+        assert got[0][0] is True and got[1][0] is False
+        assert "two failed" in got[1][1]
+    finally:
+        w.close()

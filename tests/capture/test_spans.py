@@ -1,0 +1,94 @@
+"""A take's frames worked in spans side by side (:mod:`jaxface.capture.spans`): the split
+depends on the frames alone, the stitched result is the one call's where the work has no
+memory, the labels are the same with one worker or two, and a worker that fails or crashes
+is replaced by this process's own work, with a warning."""
+
+import numpy as np
+import pytest
+
+import jaxface
+from jaxface.capture import label as L
+from jaxface.capture import spans
+from jaxface.capture.label import build_template, label_take
+from jaxface.datasets.corrupt import corrupt, label_scores
+
+
+def test_the_split_depends_on_the_frames_alone():
+    assert spans.split(1199, 60.0) == [(0, 1199)]  # under two spans of 10 s: one
+    s = spans.split(1590, 60.0)
+    assert s == [(0, 795), (795, 1590)]
+    for T in (2400, 3000, 36000, 10**6):
+        s = spans.split(T, 60.0)
+        n = len(s)
+        assert n & (n - 1) == 0 and n <= spans.MAX_SPANS  # a power of two
+        assert s[0][0] == 0 and s[-1][1] == T
+        assert all(b == c for (_a, b), (c, _d) in zip(s[:-1], s[1:], strict=True))
+        assert max(b - a for a, b in s) - min(b - a for a, b in s) <= 1
+    assert len(spans.split(36000, 60.0)) == 16
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_spans_stitch_to_the_whole(workers):
+    """numpy's divmod over the frames, span by span (nested results, the overlaps cut off):
+    the same as over all of them, with any number of workers."""
+    x = np.arange(4000.0).reshape(1000, 2, 2)
+    q, r = spans.run_spans("numpy:divmod", x, (7.0,), 10.0, workers=workers,
+                           spans=[(0, 300), (300, 520), (520, 1000)])
+    np.testing.assert_array_equal(q, x // 7.0)
+    np.testing.assert_array_equal(r, x % 7.0)
+
+
+@pytest.mark.parametrize("code, message", [
+    ("raise SystemExit('no luck in the child')", "no luck in the child"),
+    ("import os; os._exit(3)", "ChildCrash 3"),
+])
+def test_a_failed_worker_is_replaced_by_this_process(monkeypatch, code, message):
+    monkeypatch.setattr(spans, "_CODE", code)
+    x = np.arange(300.0)[:, None]
+    with pytest.warns(RuntimeWarning, match=f"a worker process failed .*{message}"):
+        out = spans.run_spans("numpy:negative", x, (), 10.0, workers=2,
+                              spans=[(0, 100), (100, 300)])
+    np.testing.assert_array_equal(out, -x)
+
+
+def _demo(n_frames, seed):
+    take = jaxface.synth.demo_scene(n_frames=n_frames, noise_mm=0.0).take
+    raw, truth = corrupt(take, seed=seed, turn_deg=10.0, move_mm=20.0, ghost_tracks=1,
+                         reflections=6, occlusion=0.15)
+    return raw, truth, build_template(take)
+
+
+def test_labels_are_the_same_with_one_worker_or_two(monkeypatch):
+    """10 s of the demo face in two spans of 5 s, kept (they agree where both tracked: two
+    tracking runs, none again): in this process alone, and with a worker (warmed first, as
+    the CLI does), the same labels."""
+    raw, truth, tpl = _demo(600, 0)
+    monkeypatch.setattr(spans, "SPAN_S", 4.9)
+    assert len(spans.split(raw.n_frames, raw.fps)) == 2
+    runs = []
+    track = L._track
+    monkeypatch.setattr(L, "_track", lambda pts, *a: runs.append(len(pts)) or track(pts, *a))
+    _, one = label_take(raw, tpl, workers=1)
+    assert runs == [300 + 60, 300 + 120]  # each span, with its tail or its warm-up
+    spans.warm(2)
+    _, two = label_take(raw, tpl, workers=2)
+    np.testing.assert_array_equal(one["source"], two["source"])
+    np.testing.assert_array_equal(one["predicted"], two["predicted"])
+    assert len(runs) == 3  # the worker tracked the second
+
+
+def test_a_span_that_starts_wrong_is_tracked_again(monkeypatch):
+    """6 s of the demo face in two spans of 3 s: the second starts mid-expression, where its
+    first registration mistakes close lip markers for each other, and its labels agree with
+    the first span's less than :data:`~jaxface.capture.label.SPAN_AGREE` where both tracked.
+    It is tracked again on from the first frame: the labels are one span's (0.9864). Kept,
+    they would be worse (0.9698)."""
+    raw, truth, tpl = _demo(360, 1)
+    _, whole = label_take(raw, tpl)
+    monkeypatch.setattr(spans, "SPAN_S", 2.5)
+    _, two = label_take(raw, tpl, workers=2)
+    np.testing.assert_array_equal(two["source"], whole["source"])
+    monkeypatch.setattr(L, "SPAN_AGREE", 0.0)
+    _, kept = label_take(raw, tpl, workers=2)
+    acc = [label_scores(r["source"], truth, raw.fps)["accuracy"] for r in (kept, whole)]
+    assert acc[0] < acc[1] - 0.01, acc
