@@ -47,15 +47,16 @@ def run(a) -> int:
     import numpy as np
 
     from ..capture.label import label_take
-    from ..capture.spans import warm
+    from ..capture.spans import split, warm
     from ..io import load_take, save_take
     from ..utils.outputs import atomic_output, check_output
 
     for what, path in (("--output", a.output), ("--json", a.json), ("--report", a.report)):
         if path:  # refused before the labelling, not after it
             check_output(path, what=what)
-    warm(a.workers)  # the workers start while the takes are read
     raw = read_take_args(a.input, a)
+    if len(split(raw.n_frames, raw.fps)) > 1:  # spans to track side by side: the workers
+        warm(a.workers)  # start while the template is read and learnt
     template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,
                            keep_uncertain=a.keep_uncertain, workers=a.workers)

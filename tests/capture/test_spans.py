@@ -58,37 +58,29 @@ def _demo(n_frames, seed):
     return raw, truth, build_template(take)
 
 
-def test_labels_are_the_same_with_one_worker_or_two(monkeypatch):
-    """10 s of the demo face in two spans of 5 s, kept (they agree where both tracked: two
-    tracking runs, none again): in this process alone, and with a worker (warmed first, as
-    the CLI does), the same labels."""
-    raw, truth, tpl = _demo(600, 0)
-    monkeypatch.setattr(spans, "SPAN_S", 4.9)
+def test_a_span_that_starts_wrong_is_tracked_again_and_workers_do_not_matter(monkeypatch):
+    """6 s of the demo face in two spans of 3 s: the second starts mid-expression, where its
+    first registration mistakes close lip markers for each other, and its labels agree with
+    the first span's less than :data:`~jaxface.capture.label.SPAN_AGREE` where both tracked.
+    It is tracked again on from the first frame: the labels are one span's. Kept (no least
+    agreement), they differ (0.9698 accurate against 0.9864), and are the same whether this
+    process tracks both spans or a worker (warmed first, as the CLI does) the second."""
+    raw, truth, tpl = _demo(360, 1)
+    _, whole = label_take(raw, tpl)
+    monkeypatch.setattr(spans, "SPAN_S", 2.5)
     assert len(spans.split(raw.n_frames, raw.fps)) == 2
     runs = []
     track = L._track
     monkeypatch.setattr(L, "_track", lambda pts, *a: runs.append(len(pts)) or track(pts, *a))
+    _, again = label_take(raw, tpl, workers=1)
+    assert runs == [180 + 60, 180 + 120, 360]  # each span (its tail, its warm-up), again
+    np.testing.assert_array_equal(again["source"], whole["source"])
+    monkeypatch.setattr(L, "SPAN_AGREE", 0.0)
     _, one = label_take(raw, tpl, workers=1)
-    assert runs == [300 + 60, 300 + 120]  # each span, with its tail or its warm-up
     spans.warm(2)
     _, two = label_take(raw, tpl, workers=2)
+    assert len(runs) == 6  # the worker tracked the second span
     np.testing.assert_array_equal(one["source"], two["source"])
     np.testing.assert_array_equal(one["predicted"], two["predicted"])
-    assert len(runs) == 3  # the worker tracked the second
-
-
-def test_a_span_that_starts_wrong_is_tracked_again(monkeypatch):
-    """6 s of the demo face in two spans of 3 s: the second starts mid-expression, where its
-    first registration mistakes close lip markers for each other, and its labels agree with
-    the first span's less than :data:`~jaxface.capture.label.SPAN_AGREE` where both tracked.
-    It is tracked again on from the first frame: the labels are one span's (0.9864). Kept,
-    they would be worse (0.9698)."""
-    raw, truth, tpl = _demo(360, 1)
-    _, whole = label_take(raw, tpl)
-    monkeypatch.setattr(spans, "SPAN_S", 2.5)
-    _, two = label_take(raw, tpl, workers=2)
-    np.testing.assert_array_equal(two["source"], whole["source"])
-    monkeypatch.setattr(L, "SPAN_AGREE", 0.0)
-    _, kept = label_take(raw, tpl, workers=2)
-    acc = [label_scores(r["source"], truth, raw.fps)["accuracy"] for r in (kept, whole)]
+    acc = [label_scores(r["source"], truth, raw.fps)["accuracy"] for r in (two, whole)]
     assert acc[0] < acc[1] - 0.01, acc
