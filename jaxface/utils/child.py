@@ -188,6 +188,9 @@ def worker(threads: int = 1):
     env["PYTHONWARNINGS"] = "ignore"
     for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env[k] = str(threads)
+    # the same jaxface as this process's, wherever it was imported from
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env["PYTHONPATH"] = os.pathsep.join([here, *filter(None, [env.get("PYTHONPATH")])])
     return _Child(env)
 
 
