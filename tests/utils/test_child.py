@@ -103,7 +103,7 @@ def test_a_worker_answers_requests_sent_one_after_another():
     try:
         w.send("print('one')", "", "")
         w.send("import sys; sys.exit('two failed')", "", "")
-        time.sleep(1.0)  # both answered
+        time.sleep(0.5)  # both answered (each within milliseconds)
         got = []
         t = threading.Thread(target=lambda: got.extend([w.receive(None), w.receive(None)]),
                              daemon=True)
