@@ -18,6 +18,8 @@ import warnings
 
 import numpy as np
 
+from ..errors import JaxfaceError
+
 #: the shortest span (s): a take shorter than two of them is worked as one
 SPAN_S = 10.0
 #: at most this many spans (a power of two, as every count of spans is: work split evenly
@@ -148,6 +150,10 @@ def run_spans(target: str, frames: np.ndarray, args: tuple, fps: float,
     result (``cur``) checked against the one before it (``sp``, ``sc``: the frames both
     worked, in each result): kept as it returns it, or, where it returns None, worked again
     here from where the span before it started, as one with it (:func:`agree_on`)."""
+    if workers is not None and (isinstance(workers, bool) or
+                                not isinstance(workers, (int, np.integer)) or workers < 1):
+        raise JaxfaceError(f"workers: expected a positive whole number (or None: every core), "
+                           f"got {workers!r}")
     T = len(frames)
     spans = split(T, fps) if spans is None else spans
     warm, tail = int(round(WARM_S * fps)), int(round(TAIL_S * fps))

@@ -11,6 +11,7 @@ from jaxface.capture import label as L
 from jaxface.capture import spans
 from jaxface.capture.label import build_template, label_take
 from jaxface.datasets.corrupt import corrupt, label_scores
+from jaxface.errors import JaxfaceError
 
 
 def test_the_split_depends_on_the_frames_alone():
@@ -36,6 +37,13 @@ def test_spans_stitch_to_the_whole(workers):
                            spans=[(0, 300), (300, 520), (520, 1000)])
     np.testing.assert_array_equal(q, x // 7.0)
     np.testing.assert_array_equal(r, x % 7.0)
+
+
+@pytest.mark.parametrize("workers", [0, -2, 1.5, True, "2"])
+def test_workers_are_checked(workers):
+    take = jaxface.synth.demo_scene(n_frames=30, noise_mm=0.0).take
+    with pytest.raises(JaxfaceError, match=r"workers: expected a positive whole number .*got"):
+        label_take(take, take, workers=workers)
 
 
 @pytest.mark.parametrize("code, message", [
