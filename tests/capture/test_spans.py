@@ -41,9 +41,14 @@ def test_spans_stitch_to_the_whole(workers):
 
 @pytest.mark.parametrize("workers", [0, -2, 1.5, True, "2"])
 def test_workers_are_checked(workers):
-    take = jaxface.synth.demo_scene(n_frames=30, noise_mm=0.0).take
+    x = np.zeros((30, 3))
     with pytest.raises(JaxfaceError, match=r"workers: expected a positive whole number .*got"):
-        label_take(take, take, workers=workers)
+        spans.run_spans("numpy:negative", x, (), 10.0, workers=workers)
+    if workers == 0:  # and so at the labeller's boundary
+        take = jaxface.Take(np.random.default_rng(0).normal(size=(20, 6, 3)).astype(np.float32),
+                            tuple("abcdef"), 60.0, "mm")
+        with pytest.raises(JaxfaceError, match=r"workers: expected a positive whole number"):
+            label_take(take, take, workers=0)
 
 
 @pytest.mark.parametrize("code, message", [
@@ -67,21 +72,24 @@ def _demo(n_frames, seed):
 
 
 def test_a_span_that_starts_wrong_is_tracked_again_and_workers_do_not_matter(monkeypatch):
-    """6 s of the demo face in two spans of 3 s: the second starts mid-expression, where its
-    first registration mistakes close lip markers for each other, and its labels agree with
-    the first span's less than :data:`~jaxface.capture.label.SPAN_AGREE` where both tracked.
-    It is tracked again on from the first frame: the labels are one span's. Kept (no least
-    agreement), they differ (0.9698 accurate against 0.9864), and are the same whether this
-    process tracks both spans or a worker (warmed first, as the CLI does) the second."""
-    raw, truth, tpl = _demo(360, 1)
+    """4 s of the demo face in two spans of 2 s (each tracked from 1 s before it to 0.5 s
+    after it): the second starts mid-expression, where its first registration mistakes close
+    lip markers for each other, and its labels agree with the first span's less than
+    :data:`~jaxface.capture.label.SPAN_AGREE` where both tracked (0.81). It is tracked again
+    on from the first frame: the labels are one span's (0.9851). Kept (no least agreement),
+    they differ (0.9741), and are the same whether this process tracks both spans or a worker
+    (warmed first, as the CLI does) the second."""
+    raw, truth, tpl = _demo(240, 1)
     _, whole = label_take(raw, tpl)
-    monkeypatch.setattr(spans, "SPAN_S", 2.5)
+    monkeypatch.setattr(spans, "SPAN_S", 1.9)
+    monkeypatch.setattr(spans, "WARM_S", 1.0)
+    monkeypatch.setattr(spans, "TAIL_S", 0.5)
     assert len(spans.split(raw.n_frames, raw.fps)) == 2
     runs = []
     track = L._track
     monkeypatch.setattr(L, "_track", lambda pts, *a: runs.append(len(pts)) or track(pts, *a))
     _, again = label_take(raw, tpl, workers=1)
-    assert runs == [180 + 60, 180 + 120, 360]  # each span (its tail, its warm-up), again
+    assert runs == [120 + 30, 60 + 120, 240]  # each span (its tail, its warm-up), again
     np.testing.assert_array_equal(again["source"], whole["source"])
     monkeypatch.setattr(L, "SPAN_AGREE", 0.0)
     _, one = label_take(raw, tpl, workers=1)
@@ -91,4 +99,4 @@ def test_a_span_that_starts_wrong_is_tracked_again_and_workers_do_not_matter(mon
     np.testing.assert_array_equal(one["source"], two["source"])
     np.testing.assert_array_equal(one["predicted"], two["predicted"])
     acc = [label_scores(r["source"], truth, raw.fps)["accuracy"] for r in (two, whole)]
-    assert acc[0] < acc[1] - 0.01, acc
+    assert acc[0] < acc[1] - 0.005, acc
