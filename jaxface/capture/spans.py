@@ -90,7 +90,6 @@ class _Worker:
 
 
 _pool: list[_Worker] = []
-_WARM = "import jaxface.capture.label, jaxface.capture.verify"
 
 
 def _workers(n: int) -> list[_Worker]:
@@ -107,13 +106,14 @@ def _workers(n: int) -> list[_Worker]:
     return _pool[:n]
 
 
-def warm(workers: int | None = None) -> None:
-    """Start the pool's children now and let them import the labeller, so that a take read
-    meanwhile finds them ready (the CLI does this before it reads)."""
+def warm(module: str, workers: int | None = None) -> None:
+    """Start the pool's children now and let them import ``module`` (the one a later
+    :func:`run_spans` target is in), so that what this process does meanwhile (the labeller
+    reads and learns its template) overlaps their start-up."""
     n = (workers or os.cpu_count() or 1) - 1
     for w in _workers(n):
         if not w.pending:
-            w.send(_WARM, "", "")
+            w.send(f"import {module}", "", "")
 
 
 def close() -> None:

@@ -56,7 +56,7 @@ def run(a) -> int:
             check_output(path, what=what)
     raw = read_take_args(a.input, a)
     if len(split(raw.n_frames, raw.fps)) > 1:  # spans to track side by side: the workers
-        warm(a.workers)  # start while the template is read and learnt
+        warm("jaxface.capture.label", a.workers)  # start while the template is learnt
     template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,
                            keep_uncertain=a.keep_uncertain, workers=a.workers)

@@ -93,7 +93,7 @@ def test_a_span_that_starts_wrong_is_tracked_again_and_workers_do_not_matter(mon
     np.testing.assert_array_equal(again["source"], whole["source"])
     monkeypatch.setattr(L, "SPAN_AGREE", 0.0)
     _, one = label_take(raw, tpl, workers=1)
-    spans.warm(2)
+    spans.warm("jaxface.capture.label", 2)
     _, two = label_take(raw, tpl, workers=2)
     assert len(runs) == 6  # the worker tracked the second span
     np.testing.assert_array_equal(one["source"], two["source"])
