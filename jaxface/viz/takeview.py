@@ -36,21 +36,32 @@ def parse_frames(spec: str | None, T: int) -> list[int]:
     return frames
 
 
+def local_maxima(x) -> np.ndarray:
+    """Indices of the local maxima of ``x`` (n,), a flat top counted once at its middle
+    (rounded down) and the first and last samples never (as ``scipy.signal.find_peaks``, whose
+    import would cost a command most of a second)."""
+    x = np.asarray(x, np.float64)
+    if x.size < 3:
+        return np.zeros(0, np.int64)
+    starts = np.r_[0, np.flatnonzero(np.diff(x) != 0) + 1]  # runs of equal samples
+    ends = np.r_[starts[1:], x.size] - 1
+    v = x[starts]
+    k = np.flatnonzero((v[1:-1] > v[:-2]) & (v[1:-1] > v[2:])) + 1
+    return (starts[k] + ends[k]) // 2
+
+
 def pick_peaks(signal, k: int, min_separation: int | None = None,
                min_height: float = 0.1) -> list[int]:
     """Up to ``k`` frames where ``signal`` (T,) peaks, at least ``min_separation`` frames apart
     (default T / (2k)), the highest first chosen, returned in time order. Peaks lower
     than ``min_height`` times the largest are left out (noise, not expressions), so a take
     with fewer expressions gives fewer frames; there is always at least the largest."""
-    from scipy.signal import find_peaks
-
     s = np.nan_to_num(np.asarray(signal, np.float64), nan=0.0)
     T = s.size
     if T == 0 or k <= 0:
         return []
     sep = max(1, int(min_separation if min_separation is not None else T // (2 * k)))
-    idx, _ = find_peaks(np.concatenate([[-np.inf], s, [-np.inf]]), distance=sep)
-    idx = idx - 1
+    idx = local_maxima(np.concatenate([[-np.inf], s, [-np.inf]])) - 1
     order = idx[np.argsort(-s[idx], kind="stable")]  # the highest first
     chosen: list[int] = []
     floor = min_height * float(s.max()) if s.max() > 0 else np.inf

@@ -11,7 +11,7 @@ import pytest
 
 import jaxface
 from jaxface.io.h5 import write_arrays
-from jaxface.viz.takeview import ResultView, pick_peaks
+from jaxface.viz.takeview import ResultView, local_maxima, pick_peaks
 
 from ..conftest import needs_render
 from .browser import REASON, browser, chrome
@@ -63,6 +63,20 @@ def test_pick_peaks():
     assert pick_peaks(s, 1) == [50]
     assert len(pick_peaks(np.zeros(10), 3)) == 1  # a still take still gives one frame
     assert pick_peaks(s, 5, min_height=0.0) == [50, 120, 200]
+
+
+def test_local_maxima_are_scipy_s():
+    """The peaks the pictures pick are SciPy's local maxima (flat tops at their middle, the
+    ends never), found without importing scipy.signal in the command."""
+    from scipy.signal import find_peaks
+
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 2, 3, 4, 7, 50, 400):
+        for _ in range(20):  # integers: many flat tops and flat valleys
+            x = rng.integers(0, 4, n).astype(float)
+            np.testing.assert_array_equal(local_maxima(x), find_peaks(x)[0])
+    x = np.array([0, 1, 1, 1, 1, 0, 2, 2, 3, 3, 0, 5, 5])
+    assert local_maxima(x).tolist() == [2, 8]  # the middle, rounded down; a rising end is none
 
 
 def test_result_view_markers_and_motion(res, demo):
