@@ -53,8 +53,10 @@ EDGE_FRAMES = 1
 #: straight line between the edges)
 DECAY_S = 2.0
 #: the fit learns from at most this many frames, spread evenly over the takes (linear in T
-#: beyond: only the fill then visits every frame)
+#: beyond: only the fill then visits every frame); a marker seen in fewer than RARE_ROWS of
+#: them learns from the frames that see it too
 FIT_FRAMES = 2000
+RARE_ROWS = 10
 #: a take's own model learns the markers it sees in at least this many frames
 MIN_SEEN = 10
 #: EM iterations of the fit (it stops earlier when the filled values settle)
@@ -206,7 +208,14 @@ def fit_model(takes, rank: int | None = None, energy: float = ENERGY,
     X = np.concatenate(blocks)
     frames = len(X)
     if len(X) > FIT_FRAMES:  # a long take: frames spread over all of it teach the same model
-        X = X[np.unique(np.linspace(0, len(X) - 1, FIT_FRAMES).round().astype(int))]
+        rows = np.unique(np.linspace(0, len(X) - 1, FIT_FRAMES).round().astype(int))
+        seen = np.isfinite(X).all(2)
+        few = seen[rows].sum(0) < RARE_ROWS  # and the frames of a marker seen for a moment
+        if few.any():
+            more = np.flatnonzero(seen[:, few].any(1))
+            rows = np.union1d(rows, more[np.unique(np.linspace(
+                0, len(more) - 1, min(len(more), FIT_FRAMES // 10)).round().astype(int))])
+        X = X[rows]
     T, M, _ = X.shape
     miss = ~np.isfinite(X).all(2)
     seen = (~miss).sum(0)

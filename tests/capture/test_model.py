@@ -342,6 +342,23 @@ def test_a_take_s_own_model_leaves_markers_it_barely_sees():
     assert out.missing[100:200, 2].all()  # the long gap waits for the reconstruction
 
 
+def test_a_marker_seen_for_a_moment_of_a_long_take_is_learned(monkeypatch):
+    """A long take (the model learns from every 10th frame here; a 10-minute take's 2,000
+    frames are every 18th) with a marker seen in 12 frames only: it is learned from the
+    frames that see it too (it raised that the marker was seen in fewer than 2 frames)."""
+    import jaxface.capture.model as model_mod
+
+    full = _low_rank_take(T=3000)
+    X = full.markers.copy()
+    X[:, 3] = np.nan
+    X[1503:1515, 3] = full.markers[1503:1515, 3]
+    X[2000:2100, 6] = np.nan
+    monkeypatch.setattr(model_mod, "FIT_FRAMES", 300)
+    out, rep = fill_gaps(Take(X, full.names, 60.0, "mm"), "auto")
+    assert rep["model"].names == full.names and rep["filled"][2000:2100, 6].all()
+    np.testing.assert_allclose(out.markers[2000:2100, 6], full.markers[2000:2100, 6], atol=0.2)
+
+
 def test_batch_manifest_fills_with_a_model(demo, tmp_path):
     from jaxface.batch import run_batch
 
