@@ -370,7 +370,7 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     if not independent:  # a marker lost while its point went on, unambiguously, takes it
         final, extended = extend(final, tracklets, EXTEND_LABELS)
         final, withdrawn, added = check(pts, final, tracklets, pose, mm, raw.fps, tpl.units,
-                                        EXTEND_LABELS)  # short segments, by the take's own face
+                                        EXTEND_LABELS, tpl)  # by the take's own face
         relabelled = relabelled + extended + added
     tt, mm_ = np.nonzero(final >= 0)
     taken = np.zeros(pts.shape[:2], bool)

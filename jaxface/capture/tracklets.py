@@ -107,6 +107,27 @@ def vote(pts, src, link, ratio: float = 2.0, tracklets=None):
     return out, changed
 
 
+def one_marker(src, tracklets, share: float = 0.6):
+    """A tracklet is one point, so one marker: where a chain's labels name two markers or more
+    and one of them holds ``share`` of its named frames, the others' labels on it are
+    withdrawn. Returns the new ``src`` (T, M) and the (T, M) mask of labels withdrawn."""
+    chain, n = tracklets
+    M = src.shape[1]
+    label, votes = _labels(src, tracklets)
+    named = votes[:, :M]
+    top = named.argmax(1)
+    total = named.sum(1)
+    mixed = ((named > 0).sum(1) >= 2) & (named[np.arange(n), top] >= share * total)
+    f, p = np.nonzero((chain >= 0) & (label >= 0))
+    c = chain[f, p]
+    bad = mixed[c] & (label[f, p] != top[c])
+    out = src.copy()
+    gone = np.zeros(src.shape, bool)
+    gone[f[bad], label[f[bad], p[bad]]] = True
+    out[gone] = -1
+    return out, gone
+
+
 def extend(src, tracklets, min_labels: int = 10):
     """Labels carried along their tracklets: a chain whose labelled frames (at least
     ``min_labels``) all name one marker gives that marker its point in the chain's frames

@@ -36,8 +36,9 @@ import numpy as np
 
 from .model import fit_model
 from .ppca import leave_one_out
+from .rivals import contest
 from .take import Take
-from .tracklets import extend
+from .tracklets import extend, one_marker
 
 #: segments at least this long (s) teach the model; shorter ones are checked
 SHORT_S = 0.5
@@ -64,10 +65,11 @@ SNAP_RATIO = 1.5
 #: the model: this many components, EM iterations (the gap fill's kind of model, its noise
 #: held at 1 % of a coordinate's variance: the conditionals' ridge), learnt from at most
 #: FIT_FRAMES frames spread over the take; markers with fewer long-segment frames than
-#: MIN_FRAMES are not checked
+#: MIN_FRAMES, or fewer than MIN_ROWS among those the model learns from, are not checked
 RANK = 20
 ITERATIONS = 8
 MIN_FRAMES = 20
+MIN_ROWS = 5
 FIT_FRAMES = 1000
 
 
@@ -101,7 +103,7 @@ def _window_mean(R, rows, T, half):
 
 
 def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
-          min_labels: int = 10):
+          min_labels: int = 10, template=None):
     """Withdraw the short segments of ``src`` (T, M) that the take's own model says are not
     their marker, and label markers where the model finds their point. ``pts`` (T, P, 3) the
     points, ``tracklets`` their :func:`~jaxface.capture.tracklets.chains`, ``pose`` (R (T, 3,
@@ -124,11 +126,12 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
         if e - s >= short:
             trust[s:e, m] = True
     trust &= np.isfinite(H).all(2)
-    use = np.flatnonzero(trust.sum(0) >= MIN_FRAMES)
+    rows = np.unique(np.linspace(0, T - 1, min(T, FIT_FRAMES)).round().astype(int))
+    # a marker seen for a moment of a long take may fall between the frames the model learns
+    use = np.flatnonzero((trust.sum(0) >= MIN_FRAMES) & (trust[rows].sum(0) >= MIN_ROWS))
     if len(use) < 4:
         return src, none, none
     X = np.where(trust[:, use, None], H[:, use], np.nan)
-    rows = np.unique(np.linspace(0, T - 1, min(T, FIT_FRAMES)).round().astype(int))
     model = fit_model(Take(X[rows].astype(np.float32), tuple(str(m) for m in use), fps, units),
                       rank=min(RANK, 3 * len(use) - 1), iterations=ITERATIONS)
     usable = set(use.tolist())
@@ -169,13 +172,21 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
         if all(np.isfinite(q).all() and np.linalg.norm(dev - q) > DEPART_MM * mm for q in refs):
             out[s:e, m] = -1
             withdrawn[s:e, m] = True
+    given = np.zeros(T, np.int64)
+    if template is not None:  # segments a free point beside them rivals
+        out, gone, given = contest(pts, out, chain, pose, H, template, trust, rows, use,
+                                   segments(out, chain), mm, fps, units, RANK, ITERATIONS,
+                                   MIN_FRAMES, 2)
+        withdrawn |= gone
+    out, split = one_marker(out, tracklets)  # a tracklet that names two markers names one
+    withdrawn |= split
     out, carried = extend(out, tracklets, min_labels)
     # markers still without a label: the free point where the model puts them
     at = np.where(posed[:, None, None],
                   np.einsum("tmj,tij->tmi", pred + off, np.nan_to_num(rot)) + shift[:, None],
                   np.nan)
     ft, fm = np.nonzero((out < 0) & np.isfinite(at).all(2))
-    added = carried.astype(np.int64)
+    added = carried.astype(np.int64) + given
     if len(ft):
         taken = np.zeros(pts.shape[:2], bool)
         t2, m2 = np.nonzero(out >= 0)

@@ -209,8 +209,11 @@ def test_a_ghost_seen_beside_a_marker_does_not_take_its_label(take, template, mo
     """A ghost that moves with a marker 10 mm off it, seen all along: when the marker is
     hidden for 2.3 s the ghost is the nearest point to its guess, but it was there beside the
     marker's own point, so it is never the marker; the marker back from its gap is labelled.
-    Without the rule the ghost takes the label and keeps it after the marker is back."""
+    Without the rule the ghost takes the label, and the check of a labelled segment against
+    the free point beside it gives the label back to the marker once it is back; without
+    both the ghost keeps it."""
     from jaxface.capture import label as lab_mod
+    from jaxface.capture import verify
 
     X = take.markers.astype(np.float64).copy()
     m = 20
@@ -223,6 +226,10 @@ def test_a_ghost_seen_beside_a_marker_does_not_take_its_label(take, template, mo
     assert not (src == X.shape[1]).any()  # the ghost is no marker
     assert (src[200:, m] == m).all() and (src[:60, m] == m).all()
     monkeypatch.setattr(lab_mod, "beside", lambda *a, **k: False)
+    src = label_take(raw, template)[1]["source"]
+    assert not (src[200:] == X.shape[1]).any() and (src[210:, m] == m).all()
+    monkeypatch.setattr(verify, "contest", lambda pts, src, *a, **k: (
+        src, np.zeros(src.shape, bool), np.zeros(len(src), np.int64)))
     src = label_take(raw, template)[1]["source"]
     assert (src[60:200, m] == X.shape[1]).mean() > 0.9 and (src[200:, m] != m).all()
 

@@ -56,6 +56,19 @@ def test_leave_one_out_is_each_markers_conditional_without_it():
         np.testing.assert_allclose(got[:, m], want, atol=1e-9)
 
 
+def test_a_marker_seen_for_a_moment_of_a_long_take_gets_no_verdict(take, monkeypatch):
+    """A marker seen for 35 frames where the model learns from every 48th frame (a 10-minute
+    take's 1,000 frames): it is left out of the model and keeps its labels, and the check
+    does not fail (it raised that the marker was seen in fewer than 2 frames)."""
+    pts, src, chain, pose = _labelled(take)
+    pts[:, 7] = np.nan
+    pts[100:135, 7] = take.markers[100:135, 7]
+    src[:, 7] = np.where(np.isfinite(pts[:, 7]).all(1), 7, -1)
+    monkeypatch.setattr(verify, "FIT_FRAMES", 6)
+    out, withdrawn, _ = _check(pts, src, chain, pose)
+    assert (out[100:135, 7] == 7).all() and not withdrawn.any()
+
+
 def test_segments_are_runs_of_one_tracklet():
     src = np.array([[0, -1], [0, 1], [2, 1], [2, -1], [-1, 1]])
     chain = np.array([[5, 6, 7], [5, 6, 7], [8, 6, 7], [8, 9, 7], [8, 9, 7]])
