@@ -73,16 +73,22 @@ def test_em_with_the_posterior_covariance_learns_the_covariance_through_gaps():
     np.testing.assert_allclose(mean, 3.0 + 0 * mean, atol=0.15)
 
 
-@needs_animface
-def test_the_ridge_model_beats_the_plain_pca_on_long_gaps_of_a_real_take():
-    """Three markers each lose 5 s of a stabilised real take: the fill's model (noise held at
-    the ridge, EM with the posterior covariance) misses by well under the template's plain
-    PCA (whose small leftover noise lets a conditional trust every marker fully)."""
+@pytest.fixture(scope="module")
+def stabilised_jaw():
+    """JawMoCap in its head frame (auto stabilisers, neutral frame 0)."""
     from jaxface.capture.stabilize import auto_stabilizers, stabilize
     from jaxface.io import load_take
 
     take = load_take(ANIMFACE / "JawMoCap.trc")
-    st = stabilize(take, auto_stabilizers(take), 0).take
+    return stabilize(take, auto_stabilizers(take), 0).take
+
+
+@needs_animface
+def test_the_ridge_model_beats_the_plain_pca_on_long_gaps_of_a_real_take(stabilised_jaw):
+    """Three markers each lose 5 s of a stabilised real take: the fill's model (noise held at
+    the ridge, EM with the posterior covariance) misses by well under the template's plain
+    PCA (whose small leftover noise lets a conditional trust every marker fully)."""
+    st = stabilised_jaw
     truth = st.markers.astype(np.float64)
     rng = np.random.default_rng(0)
     errs = {None: [], 0.01: []}
@@ -205,12 +211,8 @@ def test_model_errors(tmp_path):
 
 
 @needs_animface
-def test_real_take_long_gaps_model_beats_cubic():
-    from jaxface.capture.stabilize import auto_stabilizers, stabilize
-    from jaxface.io import load_take
-
-    take = load_take(ANIMFACE / "JawMoCap.trc")
-    st = stabilize(take, auto_stabilizers(take), 0).take
+def test_real_take_long_gaps_model_beats_cubic(stabilised_jaw):
+    st = stabilised_jaw
     rng = np.random.default_rng(0)
     spans = [(int(m), int(rng.integers(60, 1400)), 0) for m in rng.choice(41, 6, False)]
     spans = [(m, s, s + 120) for m, s, _ in spans]  # 2 s
