@@ -154,6 +154,16 @@ LONGEST_FIRST = (
     "tests/commands/test_cli.py::test_installed_command_persists_compiled_code",
     "tests/batch/test_batch.py::test_process_pool_and_dask_give_the_same_files",
     "tests/io/test_hostile.py::test_disk_full_is_one_line_and_leaves_nothing",
+    "tests/capture/test_spans.py::"
+    "test_a_span_that_starts_wrong_is_tracked_again_and_workers_do_not_matter",
+    "tests/io/test_exports.py::test_inspection_scripts",
+    "tests/io/test_hostile.py::test_sigterm_ends_cleanly",
+    "tests/solve/test_solve.py::test_native_iterations_equal_the_xla_iterations",
+    "tests/capture/test_model.py::"
+    "test_the_ridge_model_beats_the_plain_pca_on_long_gaps_of_a_real_take",
+    "tests/capture/test_rivals.py::"
+    "test_a_ghost_that_held_a_real_markers_label_for_seconds_gives_it_back",
+    "tests/io/test_exports.py::test_blender_and_gltf_validator_read_the_exports",
 )
 
 
