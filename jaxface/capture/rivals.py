@@ -27,9 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import fit_model
 from .ppca import leave_one_out
-from .take import Take
 
 #: segments at least this long (s) are judged
 MIN_S = 0.5
@@ -48,10 +46,6 @@ COVER = 0.2
 JUDGE_FRAMES = 24
 #: the template's conditionals: a noise of this fraction of its mean variance per coordinate
 TEMPLATE_NOISE = 0.01
-
-
-def _head(pts, rot, shift, f):
-    return np.einsum("nj,nji->ni", pts - shift[f], rot[f])
 
 
 def rivals(pts, src, chain, pose, segs, use, mm: float, fps: float, chunk: int = 256):
@@ -86,13 +80,14 @@ def rivals(pts, src, chain, pose, segs, use, mm: float, fps: float, chunk: int =
     f, m, p = (np.concatenate(x) for x in zip(*found, strict=True))
     if not len(f):
         return []
-    key = sid[f, m].astype(np.int64) * (int(chain.max()) + 1) + chain[f, p]
+    n_chains = int(chain.max()) + 1
+    key = sid[f, m].astype(np.int64) * n_chains + chain[f, p]
     order = np.argsort(key, kind="stable")
     f, m, p, key = f[order], m[order], p[order], key[order]
     u, start, cnt = np.unique(key, return_index=True, return_counts=True)
     out = []
     for k, a, n in zip(u, start, cnt, strict=True):
-        mk, s, e = segs[int(k // (int(chain.max()) + 1))]
+        mk, s, e = segs[int(k // n_chains)]
         if n >= max(2, minf // 2, COVER * (e - s)):
             out.append((mk, s, e, f[a:a + n], p[a:a + n]))
     return out
@@ -103,31 +98,29 @@ def _spread(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, JUDGE_FRAMES)).round().astype(int))
 
 
-def _closer(pts, src, pose, pred, m, g, p, ratio, margin):
+def _closer(pts, H, pose, pred, m, g, p, ratio, margin):
     """Whether ``pred`` (T, M, 3) puts marker ``m`` nearer the rival points ``p`` in frames
-    ``g`` than its labelled points there (medians, head frame)."""
+    ``g`` than its labelled points there (``H``; medians, head frame)."""
     rot, shift = pose
     q = pred[g, m]
     ok = np.isfinite(q).all(1)
     if ok.sum() < 2:
         return False
     g, p, q = g[ok], p[ok], q[ok]
-    ex = np.median(np.linalg.norm(_head(pts[g, src[g, m]], rot, shift, g) - q, axis=1))
-    ey = np.median(np.linalg.norm(_head(pts[g, p], rot, shift, g) - q, axis=1))
+    ex = np.median(np.linalg.norm(H[g, m] - q, axis=1))
+    ey = np.median(np.linalg.norm(np.einsum("nj,nji->ni", pts[g, p] - shift[g], rot[g]) - q,
+                                  axis=1))
     return bool(ey < ratio * ex and ex - ey > margin)
 
 
-def contest(pts, src, chain, pose, H, template, trust, rows, use, segs, mm: float,
-            fps: float, units: str, rank: int, iterations: int, min_frames: int,
-            min_rows: int):
+def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps: float,
+            learn):
     """Judge every labelled segment against the free tracklets beside it (module docstring).
     ``H`` (T, M, 3) the labelled points in the head frame, ``template`` the labelling
-    :class:`~jaxface.capture.template.Template`, ``trust`` (T, M) the labels that taught
-    the take's model (learnt from frames ``rows``, markers ``use``, with ``rank`` components
-    and ``iterations``; a marker with fewer than ``min_frames`` of them left, or
-    ``min_rows`` among the frames it learns, is not judged).
-    Returns the new ``src``, the (T, M) labels withdrawn and the (T,) count of labels
-    given."""
+    :class:`~jaxface.capture.template.Template`, ``trust`` (T, M) the labels that taught the
+    take's model of the markers ``use``; ``learn(trusted, markers)`` learns that model again
+    from other labels (the model and the markers it learnt; None: too few). Returns the new
+    ``src``, the (T, M) labels withdrawn and the (T,) count of labels given."""
     T, M = src.shape
     none = src, np.zeros((T, M), bool), np.zeros(T, np.int64)
     cands = rivals(pts, src, chain, pose, segs, set(use.tolist()), mm, fps)
@@ -142,7 +135,7 @@ def contest(pts, src, chain, pose, H, template, trust, rows, use, segs, mm: floa
     tp[need] = leave_one_out(mean, np.asarray(template.basis, np.float64), s2,
                              TEMPLATE_NOISE * s2.sum() / len(mean),
                              np.nan_to_num(H[need]), seen[need])
-    contested = [c for c in judged if _closer(pts, src, pose, tp, c[0], c[3][c[5]],
+    contested = [c for c in judged if _closer(pts, H, pose, tp, c[0], c[3][c[5]],
                                               c[4][c[5]], PRE_RATIO, PRE_MM * mm)]
     if not contested:
         return none
@@ -150,13 +143,10 @@ def contest(pts, src, chain, pose, H, template, trust, rows, use, segs, mm: floa
     for m, s, e, *_ in contested:  # the take's model, without what is contested
         t2[s:e, m] = False
         seen[s:e, m] = False
-    use = use[(t2[:, use].sum(0) >= min_frames) & (t2[rows][:, use].sum(0) >= min_rows)]
+    model, use = learn(t2, use)  # a marker left without labels gets no verdict
     contested = [c for c in contested if c[0] in set(use.tolist())]
-    if len(use) < 4 or not contested:
+    if model is None or not contested:
         return none
-    X = np.where(t2[:, use, None], H[:, use], np.nan)
-    model = fit_model(Take(X[rows].astype(np.float32), tuple(str(m) for m in use), fps, units),
-                      rank=min(rank, 3 * len(use) - 1), iterations=iterations)
     need = np.unique(np.concatenate([g[j] for *_, g, _, j in contested]))
     pred = np.full((T, M, 3), np.nan)
     pred[need[:, None], use[None, :]] = leave_one_out(
@@ -169,7 +159,7 @@ def contest(pts, src, chain, pose, H, template, trust, rows, use, segs, mm: floa
     tt, mm_ = np.nonzero(src >= 0)
     taken[tt, src[tt, mm_]] = True
     for m, s, e, g, p, j in contested:
-        if not _closer(pts, src, pose, pred, m, g[j], p[j], RATIO, MARGIN_MM * mm):
+        if not _closer(pts, H, pose, pred, m, g[j], p[j], RATIO, MARGIN_MM * mm):
             continue
         seg = np.arange(s, e)
         mine = out[seg, m] == src[seg, m]  # the segment's labels not yet moved

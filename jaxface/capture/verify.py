@@ -127,13 +127,23 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
             trust[s:e, m] = True
     trust &= np.isfinite(H).all(2)
     rows = np.unique(np.linspace(0, T - 1, min(T, FIT_FRAMES)).round().astype(int))
-    # a marker seen for a moment of a long take may fall between the frames the model learns
-    use = np.flatnonzero((trust.sum(0) >= MIN_FRAMES) & (trust[rows].sum(0) >= MIN_ROWS))
-    if len(use) < 4:
+
+    def learn(trusted, markers):
+        """The take's model of its ``trusted`` labels (T, M) of ``markers``, and the markers
+        it learnt (None: fewer than 4). A marker seen for a moment of a long take may fall
+        between the frames the model learns: it is left out."""
+        use = markers[(trusted[:, markers].sum(0) >= MIN_FRAMES)
+                      & (trusted[rows][:, markers].sum(0) >= MIN_ROWS)]
+        if len(use) < 4:
+            return None, use
+        X = np.where(trusted[:, use, None], H[:, use], np.nan)
+        return fit_model(Take(X[rows].astype(np.float32), tuple(str(m) for m in use), fps,
+                              units), rank=min(RANK, 3 * len(use) - 1),
+                         iterations=ITERATIONS), use
+
+    model, use = learn(trust, np.arange(M))
+    if model is None:
         return src, none, none
-    X = np.where(trust[:, use, None], H[:, use], np.nan)
-    model = fit_model(Take(X[rows].astype(np.float32), tuple(str(m) for m in use), fps, units),
-                      rank=min(RANK, 3 * len(use) - 1), iterations=ITERATIONS)
     usable = set(use.tolist())
     checked = [(m, s, e) for m, s, e in segs if e - s < short and m in usable]
     posed = np.isfinite(rot).all((1, 2))
@@ -174,9 +184,8 @@ def check(pts, src, tracklets, pose, mm: float, fps: float, units: str = "mm",
             withdrawn[s:e, m] = True
     given = np.zeros(T, np.int64)
     if template is not None:  # segments a free point beside them rivals
-        out, gone, given = contest(pts, out, chain, pose, H, template, trust, rows, use,
-                                   segments(out, chain), mm, fps, units, RANK, ITERATIONS,
-                                   MIN_FRAMES, 2)
+        out, gone, given = contest(pts, out, chain, pose, H, template, trust, use,
+                                   segments(out, chain), mm, fps, learn)
         withdrawn |= gone
     out, split = one_marker(out, tracklets)  # a tracklet that names two markers names one
     withdrawn |= split
