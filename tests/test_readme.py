@@ -170,7 +170,7 @@ def test_readme_blocks_run_as_written(checkout):
     for name in ("demo/surface.h5", "demo/peaks.png", "demo/surface.html", "demo/surface.pc2",
                  "demo/api.h5", "demo/take.mp4", "demo/surface.glb", "day/batch_summary.json"):
         assert (checkout / name).is_file(), name
-    assert len(list((checkout / "demo" / "frames").glob("*.obj"))) == 600
+    assert len(list((checkout / "demo" / "frames").glob("*.obj"))) == 60  # --frames 0::10
 
 
 def test_readme_blocks_on_real_data_run_as_written(checkout):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..errors import JaxfaceError
 from ..registry import EXPORT_FORMATS
 from ._args import NONNEG_FLOAT, _listing, _sub
 from ._common import write_curves
@@ -30,6 +31,10 @@ def add_parser(sub) -> None:
                         "interpolated residual's targets (what a rig's shape keys carry)")
     p.add_argument("--names", choices=["model", "arkit"], default="model",
                    help="curves: columns named as the model's shapes (default) or ARKit's 52")
+    p.add_argument("--frames", default=None, metavar="A:B:STEP",
+                   help="obj and vtk: the frames to write, as A:B:STEP (B exclusive, each part "
+                        "optional: 0::10 is every tenth frame), N or N,M,...; each file keeps "
+                        "its frame number (default: every frame)")
     p.add_argument("--head-units", choices=["rad", "deg"], default="rad",
                    help="livelink: the head angles' unit (default rad)")
     p.set_defaults(func="export")
@@ -58,8 +63,19 @@ def run(a) -> int:
         write_curves(a.output, w, names, fps, "livelink", head=head, head_units=a.head_units,
                      start_s=start)
         return 0
+    frames = None
+    if a.frames is not None:
+        if a.format not in ("obj", "vtk"):
+            raise JaxfaceError(f"--frames: only the obj and vtk series export a choice of "
+                               f"frames, not --format {a.format} (its file holds the whole take)")
+        from ..io.h5 import open_result
+        from ..viz.takeview import parse_frames
+
+        with open_result(a.result) as r:
+            T = r.vertices.shape[0]
+        frames = sorted(set(parse_frames(a.frames, T)))
     info = export(a.result, a.format, a.output, up=a.up, start_frame=a.start_frame,
-                  shapes_only=a.shapes_only)
+                  shapes_only=a.shapes_only, frames=frames)
     extra = ""
     if a.format == "gltf":
         extra = (f"; in metres; {info['targets']} morph targets ({info['basis']} basis), "

@@ -155,6 +155,44 @@ def test_obj_vtk_series_and_unused_vertices(tmp_path):
     assert info["basis"] == "svd" and info["max_abs_error"] < 1e-6
 
 
+def test_series_of_chosen_frames_keep_their_numbers(tmp_path, monkeypatch):
+    rest = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    anim = rest[None] + np.arange(12)[:, None, None] * [0, 0, 0.1]
+    write_arrays(tmp_path / "r.h5", vertices=anim, rest_vertices=rest, faces=[[0, 1, 2]],
+                 units="cm", fps=30.0)
+    from jaxface.cli import main
+    from jaxface.io.export import source
+
+    # chunks of 2 frames: the chosen frames are read across chunks
+    monkeypatch.setattr(source._Source.__init__, "__defaults__", ("y", 2))
+    assert main(["export", str(tmp_path / "r.h5"), "--format", "obj", "-o",
+                 str(tmp_path / "seq"), "--frames", "1::4"]) == 0
+    info = export(tmp_path / "r.h5", "vtk", tmp_path / "vtk", frames=[3, 4, 11])
+    assert sorted(os.listdir(tmp_path / "seq")) == [
+        "frame_00001.obj", "frame_00005.obj", "frame_00009.obj"]
+    for t in (1, 5, 9):
+        f = jaxface.load_mesh(tmp_path / "seq" / f"frame_{t:05d}.obj")
+        np.testing.assert_allclose(f.vertices, anim[t], atol=1e-6)
+        assert (tmp_path / "seq" / f"frame_{t:05d}.obj").read_text().startswith(f"# frame {t},")
+    assert info["files"] == 3 and info["frames"] == 3
+    pvd = (tmp_path / "vtk" / "frame.pvd").read_text()
+    assert re.findall(r'timestep="([^"]+)" part="0" file="frame_(\d+).vtp"', pvd) == [
+        ("0.1", "00003"), ("0.133333333", "00004"), ("0.366666667", "00011")]
+    import pyvista as pv
+
+    np.testing.assert_allclose(pv.read(tmp_path / "vtk" / "frame_00011.vtp").points, anim[11],
+                               atol=1e-6)
+    for bad, match in (([4, 3], "increasing"), ([0, 12], r"0\.\.11"), ([], "non-empty"),
+                       ([0.5], "integers")):
+        with pytest.raises(jaxface.JaxfaceError, match=match):
+            export(tmp_path / "r.h5", "obj", tmp_path / "bad", frames=bad)
+    with pytest.raises(jaxface.JaxfaceError, match="only the obj and vtk series"):
+        export(tmp_path / "r.h5", "pc2", tmp_path / "r.pc2", frames=[1])
+    assert main(["export", str(tmp_path / "r.h5"), "--format", "mdd", "-o",
+                 str(tmp_path / "r.mdd"), "--frames", "0:2"]) == 2
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "r.mdd").exists()
+
+
 def test_export_errors(result, tmp_path, capsys):
     with pytest.raises(ValueError, match="unknown export format 'fbx'"):
         export(result, "fbx", tmp_path / "x.fbx")

@@ -11,7 +11,8 @@ All exports write the same vertices in the same order: the vertices used by at l
   stored (``--up y``: Y up, the ICT / Maya convention of jaxface meshes) or turned to Z up
   (``--up z``: (x, y, z) -> (x, -z, y), Blender's convention).
 * **OBJ** sequence (``NAME_00000.obj`` = frame 0, ...) and the mesh alone (``--format obj-mesh``).
-* Every series is numbered from 0, as the frames of a result file are.
+* Every series is numbered from 0, as the frames of a result file are; a series of chosen
+  frames (``frames=``) keeps each frame's number.
 * **VTK** series: one ``.vtp`` per frame and a ``.pvd`` collection for ParaView.
 * **glTF 2.0** binary (``.glb``): a base mesh, one morph target per basis vector of the
   take's displacement subspace, and the per-frame weights (all in [0, 1], so importers that
@@ -25,6 +26,8 @@ All exports write the same vertices in the same order: the vertices used by at l
 from __future__ import annotations
 
 import os
+
+import numpy as np
 
 from ...errors import JaxfaceError
 from ...registry import EXPORT_FORMATS
@@ -42,8 +45,10 @@ __all__ = ["FORMATS", "export", "gltf_basis", "read_glb", "read_mdd", "read_pc2"
 
 
 def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0,
-           shapes_only: bool = False) -> dict:
-    """Export ``result`` (a jaxface .h5) as ``fmt`` to ``out``; returns a summary dict."""
+           shapes_only: bool = False, frames=None) -> dict:
+    """Export ``result`` (a jaxface .h5) as ``fmt`` to ``out``; returns a summary dict.
+    ``frames``: for the ``obj`` and ``vtk`` series, the frame numbers to write (each file
+    keeps its number); every frame by default."""
     curves = ("curves", "livelink")  # jaxface.io.curves, jaxface.io.livelink
     if fmt not in FORMATS or fmt in curves:
         raise JaxfaceError(f"format: unknown export format {fmt!r}; expected one of "
@@ -55,9 +60,15 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0,
     if same_file(result, out):
         raise JaxfaceError(f"out: {os.fspath(out)} is the result being exported; writing it "
                            "would destroy it, choose another file name")
+    if frames is not None and fmt not in ("obj", "vtk"):
+        raise JaxfaceError(f"frames: only the obj and vtk series export a choice of frames, "
+                           f"not {fmt!r} (whose files hold the whole take)")
     src = _Source(result, up=up)
     try:
-        info = {"format": fmt, "frames": src.T, "vertices": int(src.keep.size),
+        if frames is not None:
+            frames = _frame_list(frames, src.T)
+        info = {"format": fmt, "frames": src.T if frames is None else len(frames),
+                "vertices": int(src.keep.size),
                 "dropped_unused_vertices": int(src.vset.shape[1] - src.keep.size), "up": up}
         series = fmt in ("obj", "vtk")
         _check_out(out, is_dir=series)
@@ -69,9 +80,9 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0,
             elif fmt == "obj-mesh":
                 write_obj_mesh(src, tmp)
             elif fmt == "obj":
-                info["files"] = write_obj_sequence(src, tmp)
+                info["files"] = write_obj_sequence(src, tmp, frames=frames)
             elif fmt == "vtk":
-                info["files"] = write_vtk_series(src, tmp)
+                info["files"] = write_vtk_series(src, tmp, frames=frames)
             elif fmt == "usd":
                 info.update(write_usd(src, tmp))
             elif os.fspath(out).lower().endswith(".gltf"):  # JSON and its .bin, both atomic
@@ -85,3 +96,21 @@ def export(result, fmt: str, out, up: str = "y", start_frame: float = 0.0,
         return info
     finally:
         src.close()
+
+
+def _frame_list(frames, T: int) -> list[int]:
+    """``frames`` as a list of increasing frame numbers of a ``T``-frame result, checked."""
+    try:
+        f = np.asarray(list(frames))
+    except TypeError:
+        raise JaxfaceError(f"frames: expected a sequence of frame numbers, got {frames!r}") \
+            from None
+    if f.ndim != 1 or f.size == 0 or not np.issubdtype(f.dtype, np.integer):
+        raise JaxfaceError(f"frames: expected a non-empty sequence of frame numbers (integers), "
+                           f"got {frames!r}")
+    if f.min() < 0 or f.max() >= T:
+        raise JaxfaceError(f"frames: expected numbers in 0..{T - 1} (the result's frames), got "
+                           f"{int(f.min())}..{int(f.max())}")
+    if (np.diff(f) <= 0).any():
+        raise JaxfaceError("frames: expected increasing frame numbers, each once")
+    return [int(x) for x in f]

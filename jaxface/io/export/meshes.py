@@ -39,23 +39,23 @@ def write_obj_mesh(src: _Source, path):
         fh.write(_obj_text(src.rest, src.faces))
 
 
-def write_obj_sequence(src: _Source, folder, stem="frame"):
+def write_obj_sequence(src: _Source, folder, stem="frame", frames=None):
     """One OBJ per frame, ``NAME_00000.obj`` = take frame 0 (numbered from 0, as the VTK
-    series and the result file count frames), each with its own vertex normals."""
+    series and the result file count frames), each with its own vertex normals; ``frames``:
+    the frame numbers to write (increasing; all by default)."""
     n = 0
     ftext = _obj_faces(src.faces)
     tris = _triangles(src.faces)
-    for s, block in src.frames():
-        for i, P in enumerate(block):
-            with open(os.path.join(folder, f"{stem}_{s + i:05d}.obj"), "w") as fh:
-                fh.write(f"# frame {s + i}, t = {(s + i) / src.fps:.6g} s\n# units {src.r.units}\n")
-                fh.write(_obj_vertices(P, tris))
-                fh.write(ftext)
-            n += 1
+    for t, P in src.numbered(frames):
+        with open(os.path.join(folder, f"{stem}_{t:05d}.obj"), "w") as fh:
+            fh.write(f"# frame {t}, t = {t / src.fps:.6g} s\n# units {src.r.units}\n")
+            fh.write(_obj_vertices(P, tris))
+            fh.write(ftext)
+        n += 1
     return n
 
 
-def write_vtk_series(src: _Source, folder, stem="frame"):
+def write_vtk_series(src: _Source, folder, stem="frame", frames=None):
     from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
 
     from ...face.mesh import to_polydata
@@ -69,16 +69,14 @@ def write_vtk_series(src: _Source, folder, stem="frame"):
     writer.SetDataModeToAppended()
     writer.EncodeAppendedDataOff()
     writer.SetCompressorTypeToNone()
-    for s, block in src.frames():
-        for i, P in enumerate(block):
-            name = f"{stem}_{s + i:05d}.vtp"
-            poly.points = np.asarray(P, np.float32)
-            writer.SetFileName(os.path.join(folder, name))
-            writer.Modified()
-            if not writer.Write():
-                raise OSError(f"could not write {os.path.join(folder, name)}")
-            entries.append(f'    <DataSet timestep="{(s + i) / src.fps:.9g}" part="0" '
-                           f'file="{name}"/>')
+    for t, P in src.numbered(frames):
+        name = f"{stem}_{t:05d}.vtp"
+        poly.points = np.asarray(P, np.float32)
+        writer.SetFileName(os.path.join(folder, name))
+        writer.Modified()
+        if not writer.Write():
+            raise OSError(f"could not write {os.path.join(folder, name)}")
+        entries.append(f'    <DataSet timestep="{t / src.fps:.9g}" part="0" file="{name}"/>')
     with open(os.path.join(folder, f"{stem}.pvd"), "w") as fh:
         fh.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
                  "  <Collection>\n" + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")

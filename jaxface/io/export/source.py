@@ -58,6 +58,22 @@ class _Source:
                 block = block[:, self.keep]
             yield s, _axis(block.astype(np.float32), self.up)
 
+    def numbered(self, frames=None):
+        """``(frame number, vertices)`` for ``frames`` (increasing numbers; all by default),
+        read chunk by chunk."""
+        if frames is None:
+            for s, block in self.frames():
+                yield from zip(range(s, s + block.shape[0]), block, strict=True)
+            return
+        from ..h5 import finite_frames
+
+        for s in range(0, len(frames), self.chunk):
+            idx = list(frames[s : s + self.chunk])
+            block = finite_frames(self.vset[idx], idx, f"{self.r.path}: /animation/vertices")
+            if not self.all_used:
+                block = block[:, self.keep]
+            yield from zip(idx, _axis(block.astype(np.float32), self.up), strict=True)
+
     def close(self):
         self.r.close()
 
