@@ -56,10 +56,11 @@ GATE_PREDICTED_MM = 2.5
 #: reflection
 GATE_REID_MM = 15.0
 REID_FRAMES = 10
-#: a point followed back (each frame's step within this, mm, and unambiguous) to a frame where
-#: it was there beside the marker's own is not that marker (a ghost that sat near a marker
-#: does not take its label when the marker is hidden)
+#: a point followed back (each frame's step within BESIDE_LINK_MM, and unambiguous, for at most
+#: BESIDE_S seconds) to a frame where it was there beside the marker's own is not that marker
+#: (a ghost that sat near a marker does not take its label when the marker is hidden)
 BESIDE_LINK_MM = 2.0
+BESIDE_S = 2.0
 REFLECTION_MM = 6.5
 #: a marker taken back that way, or one that moved to a new point with an uncertain label,
 #: stays labelled only if its point then lasts this long (s): a reflection off a hidden marker
@@ -106,7 +107,7 @@ SPAN_AGREE = 0.95
 EXTEND_LABELS = 10  # a tracklet labelled this often, all one marker, labels all its frames
 
 
-def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, banned):
+def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, fps, banned):
     """Markers still without a point, matched to the points nobody took (within
     ``GATE_REID_MM`` of their guess, not a reflection of a labelled point): a match that
     continues the marker's candidate of the previous frames (within ``LINK_MM``) for
@@ -150,7 +151,7 @@ def _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, bann
             if b < 0 or checked[a, b] or m in cand:  # a candidate continues its own chain
                 continue
             checked[a, b] = True
-            if beside(pts, src, f, Y[free[b]], m, link, LINK_RATIO, REID_FRAMES):
+            if beside(pts, src, f, Y[free[b]], m, link, LINK_RATIO, int(round(BESIDE_S * fps))):
                 forbid[a, b] = found = True
                 banned[m] = Y[free[b]]
         if not found:
@@ -312,7 +313,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
                 fit = nf
         seen = idx >= 0
         if not independent and not seen.all() and len(Y) > seen.sum():
-            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts,
+            _reidentify(f, Y, ok, idx, guess, near, cand, src, mm, taken_back, pts, fps,
                         banned)
             seen = idx >= 0
         where[f], rot[f], shift[f] = guess, fit.R, fit.t

@@ -234,6 +234,39 @@ def test_a_ghost_seen_beside_a_marker_does_not_take_its_label(take, template, mo
     assert (src[60:200, m] == X.shape[1]).mean() > 0.9 and (src[200:, m] != m).all()
 
 
+def test_a_ghost_that_sat_beside_a_marker_is_not_it_when_it_comes_near_later(take, template,
+                                                                            monkeypatch):
+    """A ghost that moved with a marker 25 mm off it (beyond the gate a lost marker is looked
+    for in) while the marker was seen drifts to 8 mm off it half a second after the marker is
+    hidden: followed back, it was there beside the marker's own point, so it never takes the
+    marker's label. Followed back over a sixth of a second only (ten frames at 60 fps, what
+    the labeller did), it is taken for the marker for the rest of the gap and after it. (The
+    check that gives a labelled segment's points to a free tracklet beside it is off, so
+    that the tracker is seen alone: here it would mend the labels once the marker is back.)"""
+    from jaxface.capture import label as lab_mod
+    from jaxface.capture import verify
+
+    monkeypatch.setattr(verify, "contest", lambda pts, src, *a, **k: (
+        src, np.zeros(src.shape, bool), np.zeros(len(src), np.int64)))
+
+    X = take.markers.astype(np.float64).copy()
+    m = 20
+    off = np.zeros((len(X), 3))
+    off[:, 2] = np.interp(np.arange(len(X)), [0, 90, 120, len(X)], [25.0, 25.0, 8.0, 8.0])
+    ghost = X[:, m:m + 1] + off[:, None]
+    X[60:200, m] = np.nan
+    pts = np.concatenate([X, ghost], axis=1)
+    slots = tuple(f"Unlabeled {i}" for i in range(pts.shape[1]))
+    raw = jaxface.Take(pts.astype(np.float32), slots, take.fps, take.units)
+    got = []
+    for beside_s in (lab_mod.BESIDE_S, 10 / take.fps):
+        monkeypatch.setattr(lab_mod, "BESIDE_S", beside_s)
+        got.append(label_take(raw, template)[1]["source"])
+    assert not (got[0] == X.shape[1]).any()  # the ghost is no marker
+    assert (got[0][200:, m] == m).all() and (got[0][:60, m] == m).all()
+    assert (got[1][120:, m] == X.shape[1]).mean() > 0.9
+
+
 def test_a_refitted_template_learns_what_the_labelled_frames_show(take):
     """A template of the first half refitted with frames of the second half: those frames'
     shapes are in its shape space (the fit's residual drops), the first half's stay, and
