@@ -494,7 +494,7 @@ def test_unfinished_movies_are_refused(tmp_path):
 def test_sigterm_ends_cleanly(files, tmp_path, demo):
     """SIGTERM (``timeout``, schedulers) at a moment the output is being written: exit 143,
     one line, no partial and no output."""
-    long = jaxface.Take(np.tile(demo.take.markers, (60, 1, 1)), demo.take.names,
+    long = jaxface.Take(np.tile(demo.take.markers, (20, 1, 1)), demo.take.names,
                         demo.take.fps, demo.take.units)
     save_take(tmp_path / "long.h5", long)
     out = tmp_path / "o.h5"
