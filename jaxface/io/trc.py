@@ -130,7 +130,13 @@ def write_trc(path: str | os.PathLike, take: Take, name: str | None = None) -> N
                  f"{T}\n")
         fh.write("Frame#\tTime\t" + "\t".join(f"{n}\t\t" for n in take.names) + "\n")
         fh.write("\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, M + 1)) + "\n\n")
-        for t in range(T):
-            vals = take.markers[t].ravel()
-            txt = ["" if np.isnan(v) else f"{v:.9g}" for v in vals]
-            fh.write(f"{t + 1}\t{times[t]:.6f}\t" + "\t".join(txt) + "\n")
+        row = "%d\t%.6f" + "\t%.9g" * (3 * M) + "\n"  # NaN formats as nan: an empty cell
+        vals = take.markers.reshape(T, 3 * M).astype(np.float64)
+        for a in range(0, T, 1024):  # a block of rows formatted at once
+            b = min(T, a + 1024)
+            cols = np.column_stack([np.arange(a + 1, b + 1), times[a:b], vals[a:b]])
+            flat = [v for r in cols.tolist() for v in r]
+            for k in range(0, len(flat), 2 + 3 * M):
+                flat[k] = int(flat[k])
+            text = (row * (b - a)) % tuple(flat)
+            fh.write(text.replace("\tnan", "\t"))

@@ -109,6 +109,17 @@ def test_trc_roundtrip_with_gaps(tmp_path):
     assert t2.names == take.names and t2.fps == 120.0 and t2.units == "mm"
     np.testing.assert_array_equal(np.isnan(t2.markers), np.isnan(m))
     np.testing.assert_array_equal(np.nan_to_num(t2.markers), np.nan_to_num(m))
+    # a gap is empty cells, never the text "nan"; rows are written in blocks: a take longer
+    # than one block comes back whole, frame numbers and times included
+    long = np.tile(m, (300, 1, 1))  # 2,100 frames
+    write_trc(p, jaxface.Take(long, take.names, 120.0, "mm"))
+    text = p.read_text()
+    assert "nan" not in text.lower()
+    rows = text.splitlines()[6:]
+    assert len(rows) == 2100 and rows[-1].startswith("2100\t17.491667\t")
+    assert rows[2].split("\t")[5:8] == ["", "", ""]  # frame 2's B
+    t3 = jaxface.load_take(p)
+    np.testing.assert_array_equal(np.nan_to_num(t3.markers), np.nan_to_num(long))
 
 
 def test_trc_truncated_and_invalid(tmp_path):
