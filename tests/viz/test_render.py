@@ -252,15 +252,23 @@ def test_render_without_egl_fails_cleanly(res, tmp_path):
     assert not list(tmp_path.glob("*.png")) and not list(tmp_path.glob("*.html"))
 
 
+@pytest.fixture(scope="module")
+def report(res, tmp_path_factory):
+    """The report of the demo take with its truth (the page and what build_report returned)."""
+    from jaxface.viz.report import build_report
+
+    out = tmp_path_factory.mktemp("report") / "r.html"
+    return out, build_report(res["result"], out, truth=res["truth"], size=(W, H))
+
+
 @needs_render
-def test_report_is_self_contained(res, tmp_path):
+def test_report_is_self_contained(res, report, tmp_path):
     import base64
     import re
 
     from jaxface.viz.report import build_report
 
-    out = tmp_path / "r.html"
-    rep = build_report(res["result"], out, truth=res["truth"], size=(W, H))
+    out, rep = report
     assert rep["peaks"] == [27, 66]
     assert {"Run", "Checks", "Gaps", "Stabilisation", "Rig fit", "Motion", "Peaks",
             "Error against the truth"} <= set(rep["sections"])
@@ -295,14 +303,10 @@ def test_report_is_self_contained(res, tmp_path):
 
 @needs_render
 @pytest.mark.skipif(browser() is None, reason=REASON)
-def test_report_opens_in_a_real_browser(res, tmp_path):
+def test_report_opens_in_a_real_browser(report, tmp_path):
     """The report in headless Chromium (Debian's; nothing is downloaded): it loads with no
     console errors, every image decodes, and a screenshot of it is not blank."""
-    from jaxface.viz.report import build_report
-
-    (tmp_path / "demo.h5").symlink_to(res["result"])
-    out = tmp_path / "report.html"
-    build_report(tmp_path / "demo.h5", out, size=(W, H))
+    out, _ = report
     with chrome(tmp_path / "profile") as d:
         d.get(out.as_uri())
         assert d.execute_script("return document.readyState") == "complete"
