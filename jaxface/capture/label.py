@@ -334,7 +334,7 @@ def _track(pts, tpl, mm, fps, independent, max_turn_deg):
 
 def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent: bool = False,
                model=None, max_turn_deg: float = 40.0,
-               refit: bool = True, workers: int | None = None) -> tuple[Take, dict]:
+               refit: bool | None = None, workers: int | None = None) -> tuple[Take, dict]:
     """Label the points of ``raw`` (any names, any number of slots) with the markers of
     ``template`` (a labelled :class:`Take` of the same actor and marker set, or a
     :class:`Template`). Returns the labelled take (the template's names, ``raw``'s rate and
@@ -342,22 +342,22 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     ``ghosts``, ``missing``, ``uncertain``, ``relabelled``), the point each marker took
     (``source``, (T, M) slot index or -1) and totals.
 
-    ``independent``: every frame registered on its own (frames far apart, not a take), and
-    (``refit``) labelled a second time from the template refitted with the first labelling
-    (:func:`~jaxface.capture.template.refit_template`);
+    ``independent``: every frame registered on its own (frames far apart, not a take);
+    ``refit`` (default: ``independent``): labelled a second time from the template refitted
+    with the first labelling (:func:`~jaxface.capture.template.refit_template`): frames far
+    apart, or a template that lacks the take's expressions (its first seconds, say);
     ``keep_uncertain``: keep doubtful labels instead of leaving gaps;
     ``workers``: processes that track the take's spans side by side (default: the cores; the
     labels are the same with any number, :mod:`~jaxface.capture.spans`)."""
     if not isinstance(raw, Take):
         raise JaxfaceError(f"raw: expected a Take, got {type(raw).__name__}")
     tpl = template if isinstance(template, Template) else build_template(template, model)
-    if independent and refit:
-        first, _ = label_take(raw, tpl, independent=True, max_turn_deg=max_turn_deg,
+    if independent if refit is None else refit:
+        first, _ = label_take(raw, tpl, independent=independent, max_turn_deg=max_turn_deg,
                               refit=False, workers=workers)
         tpl = refit_template(tpl, first)  # what those frames show that the template lacks
     mm = scale_factor("mm", tpl.units)  # template units per mm
-    pts = raw.to_units(tpl.units).markers.astype(np.float64) if raw.units != tpl.units else \
-        raw.markers.astype(np.float64)
+    pts = raw.to_units(tpl.units).markers.astype(np.float64)
     src, uncertain, registered, where, pose = run_spans(  # spans of the take side by side
         "jaxface.capture.label:_track", pts, (tpl, mm, raw.fps, independent, max_turn_deg),
         raw.fps, workers, align=agree_on(0, SPAN_AGREE))

@@ -25,6 +25,11 @@ def add_parser(sub) -> None:
                    help="register every frame on its own (frames far apart, not a take), and "
                         "label the frames twice: the second time from the template refitted "
                         "with what the first labelling found")
+    p.add_argument("--refit", action="store_true",
+                   help="label the take twice: the second time from the template refitted with "
+                        "what the first labelling found (for a template that lacks the take's "
+                        "expressions, such as its first seconds labelled by hand; twice the "
+                        "time; --independent always does)")
     p.add_argument("--keep-uncertain", action="store_true",
                    help="keep doubtful labels (default: left as gaps; a wrong label is worse "
                         "than a gap)")
@@ -59,7 +64,8 @@ def run(a) -> int:
         warm("jaxface.capture.label", a.workers)  # start while the template is learnt
     template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,
-                           keep_uncertain=a.keep_uncertain, workers=a.workers)
+                           keep_uncertain=a.keep_uncertain, workers=a.workers,
+                           refit=True if a.refit else None)
     save_take(a.output, take)
     tot = rep["totals"]
     T = take.n_frames

@@ -267,6 +267,34 @@ def test_a_ghost_that_sat_beside_a_marker_is_not_it_when_it_comes_near_later(tak
     assert (got[1][120:, m] == X.shape[1]).mean() > 0.9
 
 
+def test_refit_labels_again_from_what_a_short_template_lacked(tmp_path):
+    """A template of the take's first half second (at rest) lacks the expressions that follow:
+    labelled once, many points are missed; ``--refit`` labels the take again from the
+    template refitted with the first labelling, and finds them (measured when the test was
+    written: 0.973 of the points right and 86 wrong labels, against 0.9999 and none)."""
+    from jaxface.cli import main
+    from jaxface.io import save_take
+
+    take = jaxface.synth.demo_scene(n_frames=360, noise_mm=0.0).take
+    save_take(tmp_path / "tpl.trc", take.frames(0, 30))
+    raw, truth = corrupt(take.frames(30, None), seed=1)
+    save_take(tmp_path / "raw.h5", raw)
+    got = []
+    for extra in ([], ["--refit"]):
+        assert main(["label", str(tmp_path / "raw.h5"), "--template", str(tmp_path / "tpl.trc"),
+                     "-o", str(tmp_path / "out.h5"), *extra]) == 0
+        lab = jaxface.load_take(tmp_path / "out.h5").markers
+        slot = np.full(lab.shape[:2], -1)  # each marker's true slot, frame by frame
+        tt, pp = np.nonzero(truth >= 0)
+        slot[tt, truth[tt, pp]] = pp
+        true = np.take_along_axis(raw.markers, np.maximum(slot, 0)[..., None], 1)
+        named = np.isfinite(lab).all(2)
+        wrong = named & ((slot < 0) | (np.linalg.norm(lab - true, axis=2) > 1e-3))
+        got.append((int((named & ~wrong).sum()), int(wrong.sum())))
+    (right1, wrong1), (right2, wrong2) = got
+    assert right2 > 1.02 * right1 and wrong2 < 0.2 * wrong1, got
+
+
 def test_a_refitted_template_learns_what_the_labelled_frames_show(take):
     """A template of the first half refitted with frames of the second half: those frames'
     shapes are in its shape space (the fit's residual drops), the first half's stay, and
