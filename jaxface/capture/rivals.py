@@ -144,7 +144,8 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
         t2[s:e, m] = False
         seen[s:e, m] = False
     model, use = learn(t2, use)  # a marker left without labels gets no verdict
-    contested = [c for c in contested if c[0] in set(use.tolist())]
+    learnt = set(use.tolist())
+    contested = [c for c in contested if c[0] in learnt]
     if model is None or not contested:
         return none
     need = np.unique(np.concatenate([g[j] for *_, g, _, j in contested]))

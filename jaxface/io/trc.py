@@ -135,8 +135,5 @@ def write_trc(path: str | os.PathLike, take: Take, name: str | None = None) -> N
         for a in range(0, T, 1024):  # a block of rows formatted at once
             b = min(T, a + 1024)
             cols = np.column_stack([np.arange(a + 1, b + 1), times[a:b], vals[a:b]])
-            flat = [v for r in cols.tolist() for v in r]
-            for k in range(0, len(flat), 2 + 3 * M):
-                flat[k] = int(flat[k])
-            text = (row * (b - a)) % tuple(flat)
+            text = (row * (b - a)) % tuple(cols.ravel().tolist())  # %d takes the float frame
             fh.write(text.replace("\tnan", "\t"))

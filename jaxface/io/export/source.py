@@ -50,13 +50,7 @@ class _Source:
 
     def frames(self):
         for s in range(0, self.T, self.chunk):
-            from ..h5 import finite_frames
-
-            block = finite_frames(self.vset[s : s + self.chunk], s,
-                                  f"{self.r.path}: /animation/vertices")
-            if not self.all_used:
-                block = block[:, self.keep]
-            yield s, _axis(block.astype(np.float32), self.up)
+            yield s, self._read(slice(s, s + self.chunk), s)
 
     def numbered(self, frames=None):
         """``(frame number, vertices)`` for ``frames`` (increasing numbers; all by default),
@@ -65,14 +59,19 @@ class _Source:
             for s, block in self.frames():
                 yield from zip(range(s, s + block.shape[0]), block, strict=True)
             return
-        from ..h5 import finite_frames
-
         for s in range(0, len(frames), self.chunk):
             idx = list(frames[s : s + self.chunk])
-            block = finite_frames(self.vset[idx], idx, f"{self.r.path}: /animation/vertices")
-            if not self.all_used:
-                block = block[:, self.keep]
-            yield from zip(idx, _axis(block.astype(np.float32), self.up), strict=True)
+            yield from zip(idx, self._read(idx, idx), strict=True)
+
+    def _read(self, sel, numbers):
+        """The frames ``sel`` (a slice or increasing indices; ``numbers``: the first frame's
+        number or each one's, for the error a damaged frame gives), used vertices, float32."""
+        from ..h5 import finite_frames
+
+        block = finite_frames(self.vset[sel], numbers, f"{self.r.path}: /animation/vertices")
+        if not self.all_used:
+            block = block[:, self.keep]
+        return _axis(block.astype(np.float32), self.up)
 
     def close(self):
         self.r.close()
