@@ -151,6 +151,7 @@ LONGEST_FIRST = (
     "tests/test_readme.py::test_readme_blocks_run_as_written",
     "tests/test_readme.py::test_readme_blocks_on_real_data_run_as_written",
     "tests/batch/test_batch.py::test_batch_runs_resumes_and_reports_failures",
+    "tests/capture/test_label.py::test_refit_labels_again_from_what_a_short_template_lacked",
     "tests/commands/test_cli.py::test_installed_command_persists_compiled_code",
     "tests/batch/test_batch.py::test_process_pool_and_dask_give_the_same_files",
     "tests/io/test_hostile.py::test_disk_full_is_one_line_and_leaves_nothing",
