@@ -358,11 +358,12 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
         tpl = refit_template(tpl, first)  # what those frames show that the template lacks
     mm = scale_factor("mm", tpl.units)  # template units per mm
     pts = raw.to_units(tpl.units).markers.astype(np.float64)
-    src, uncertain, registered, where, pose = run_spans(  # spans of the take side by side
+    got = []  # the take's spans tracked side by side; its tracklets chained meanwhile
+    src, uncertain, registered, where, pose = run_spans(
         "jaxface.capture.label:_track", pts, (tpl, mm, raw.fps, independent, max_turn_deg),
-        raw.fps, workers, align=agree_on(0, SPAN_AGREE))
-    T, M = src.shape
-    tracklets = chains(pts, LINK_MM * mm, LINK_RATIO)
+        raw.fps, workers, align=agree_on(0, SPAN_AGREE),
+        meanwhile=lambda: got.append(chains(pts, LINK_MM * mm, LINK_RATIO)))
+    (T, M), tracklets = src.shape, got[0]
     src, relabelled = vote(pts, src, LINK_MM * mm, LINK_RATIO, tracklets)
     uncertain &= src >= 0
     keep = (src >= 0) & ~uncertain if not keep_uncertain else src >= 0
@@ -395,6 +396,4 @@ def label_take(raw: Take, template, *, keep_uncertain: bool = False, independent
     report["totals"]["points"] = int(present.sum())
     labelled_take = Take(out.astype(np.float32), tpl.names, raw.fps, tpl.units,
                          {**raw.meta, "labelled_from": "template"})
-    if raw.units != tpl.units:
-        labelled_take = labelled_take.to_units(raw.units)
-    return labelled_take, report
+    return labelled_take.to_units(raw.units) if raw.units != tpl.units else labelled_take, report

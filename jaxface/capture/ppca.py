@@ -42,6 +42,8 @@ def em_ppca(X: np.ndarray, obs: np.ndarray, start: np.ndarray, rank: int, n2: fl
     n_d = obsf.sum(0)
     sx = Xz.sum(0)
     eye = np.eye(K + 1)[None] * 1e-9
+    counts = np.zeros((len(obs_u), D))  # rows of each pattern that have coordinate d
+    np.add.at(counts, inv, obsf)
     scale = max(float(np.sqrt(ev.sum() / D)), 1e-12)
     for _ in range(max(1, iterations)):
         WW = (W[:, :, None] * W[:, None, :]).reshape(D, K * K)
@@ -52,7 +54,7 @@ def em_ppca(X: np.ndarray, obs: np.ndarray, start: np.ndarray, rank: int, n2: fl
         # M-step, per coordinate d over the rows that have it: [W_d, mean_d] solve
         # [sum(c c^T + S), sum c; sum c^T, n_d] [W_d; mean_d] = [sum x c; sum x]
         Ecc = (obsf.T @ (c[:, :, None] * c[:, None, :]).reshape(T, K * K)
-               + _pattern_sum(obsf, inv, S)).reshape(D, K, K)
+               + counts.T @ S.reshape(len(S), -1)).reshape(D, K, K)
         sc = obsf.T @ c
         Aug = np.empty((D, K + 1, K + 1))
         Aug[:, :K, :K] = Ecc
@@ -69,15 +71,6 @@ def em_ppca(X: np.ndarray, obs: np.ndarray, start: np.ndarray, rank: int, n2: fl
     return W, mean
 
 
-def _pattern_sum(obsf: np.ndarray, inv: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """sum over the rows that have coordinate d of their pattern's posterior covariance, for
-    every d: (D, K*K), as counts of each pattern per coordinate times the patterns' S."""
-    P = len(S)
-    counts = np.zeros((P, obsf.shape[1]))
-    np.add.at(counts, inv, obsf)
-    return counts.T @ S.reshape(P, -1)
-
-
 def system(mean, U, s2, n2, X, obs, trust):
     """The normal equations of the PPCA posterior of each row of X (T, D) given the coordinates
     ``obs`` (T, D): ``A`` (T, K, K) = U^T diag(w) U / n2 + diag(1/s2) and ``b`` (T, K), with
@@ -91,11 +84,12 @@ def system(mean, U, s2, n2, X, obs, trust):
     return A, (Xc @ U) / n2
 
 
-def pattern_inverses(U, s2, n2, obs, trust, chunk: int = 4096):
+def pattern_inverses(U, s2, n2, obs, trust, chunk: int = 4096, patterns=None):
     """The posterior precision's inverse once per distinct pattern of ``obs`` (T, D): rows
-    that see the same coordinates share it. Returns (inverses (P, K, K), row -> pattern)."""
+    that see the same coordinates share it. Returns (inverses (P, K, K), row -> pattern).
+    ``patterns``: ``obs``'s :func:`pattern_index`, where the caller has it."""
     D, K = U.shape
-    obs_u, inv = pattern_index(obs)
+    obs_u, inv = pattern_index(obs) if patterns is None else patterns
     w_u = obs_u if trust is None else obs_u * trust[None]
     Ainv = np.empty((len(obs_u), K, K))
     UU = (U[:, :, None] * U[:, None, :]).reshape(D, K * K)
@@ -106,12 +100,13 @@ def pattern_inverses(U, s2, n2, obs, trust, chunk: int = 4096):
     return Ainv, inv
 
 
-def conditional(mean, U, s2, n2, X, obs, variance, trust=None):
+def conditional(mean, U, s2, n2, X, obs, variance, trust=None, patterns=None):
     """PPCA conditional mean of rows X (T, D) given the coordinates ``obs`` (T, D), and the
-    posterior variance of each coordinate (with the noise) when ``variance``."""
+    posterior variance of each coordinate (with the noise) when ``variance``; ``patterns``:
+    ``obs``'s :func:`pattern_index`, where the caller has it."""
     n2 = max(float(n2), 1e-12)
     if not variance:  # the precision once per pattern of coordinates seen
-        Ainv, inv = pattern_inverses(U, s2, n2, obs, trust)
+        Ainv, inv = pattern_inverses(U, s2, n2, obs, trust, patterns=patterns)
         Xc = np.where(obs, X - mean, 0.0) * (1.0 if trust is None else trust[None])
         c = np.einsum("nkl,nl->nk", Ainv[inv], (Xc @ U) / n2)
         return c @ U.T + mean, None
@@ -129,6 +124,8 @@ def imputed(Xo, obs, Xf, K, iterations, tol):
     T, D = Xo.shape
     Xf = Xf.copy()
     gap_rows = np.nonzero(~obs.all(1))[0]
+    chunks = [gap_rows[a:a + 2048] for a in range(0, gap_rows.size, 2048)]
+    patterns = [pattern_index(obs[r]) for r in chunks]  # the same every iteration
     for _ in range(max(1, iterations)):
         mean = Xf.mean(0)
         Xc = Xf - mean
@@ -139,9 +136,8 @@ def imputed(Xo, obs, Xf, K, iterations, tol):
         # E-step: each gap frame's missing coordinates from its own samples only (a fill
         # that fed on its own values would keep the interpolation's artefacts)
         change = 0.0
-        for a0 in range(0, gap_rows.size, 2048):
-            r = gap_rows[a0:a0 + 2048]
-            p, _ = conditional(mean, U[:, :K], s2, n2, Xo[r], obs[r], False)
+        for r, pat in zip(chunks, patterns, strict=True):
+            p, _ = conditional(mean, U[:, :K], s2, n2, Xo[r], obs[r], False, patterns=pat)
             new = np.where(obs[r], Xo[r], p)
             change = max(change, float(np.abs(new - Xf[r]).max()))
             Xf[r] = new
@@ -164,7 +160,10 @@ def leave_one_out(mean, U, s2, n2, X, present, chunk: int = 2048):
     obs = np.repeat(np.asarray(present, bool), 3, axis=1)
     Ainv, inv = pattern_inverses(U, s2, n2, obs, None, chunk)
     Um = U.reshape(M, 3, K)
-    Qp = np.einsum("mak,pkl,mbl->pmab", Um, Ainv, Um, optimize=True)  # per pattern
+    # U_m A^-1 U_m^T per pattern and marker: A^-1 U^T as one batched GEMM, then each
+    # marker's 3 x 3 block (5x faster than einsum's own contraction order here)
+    AU = (Ainv @ U.T).reshape(-1, K, M, 3)
+    Qp = np.einsum("mak,pkmb->pmab", Um, AU)
     Xc = np.where(obs, X.reshape(T, -1) - mean, 0.0)
     b = (Xc @ U) / n2
     out = np.empty((T, M, 3))
@@ -172,7 +171,7 @@ def leave_one_out(mean, U, s2, n2, X, present, chunk: int = 2048):
     for a in range(0, T, chunk):
         sl = slice(a, a + chunk)
         c = np.einsum("nkl,nl->nk", Ainv[inv[sl]], b[sl])
-        z = np.einsum("mak,nk->nma", Um, c)
+        z = (c @ U.T).reshape(-1, M, 3)
         Q = Qp[inv[sl]]
         rhs = n2 * z - np.einsum("nmab,nmb->nma", Q, Xc[sl].reshape(-1, M, 3))
         loo = np.linalg.solve(eye - Q, rhs[..., None])[..., 0]

@@ -142,14 +142,17 @@ def agree_on(identity: int, least: float):
 
 
 def run_spans(target: str, frames: np.ndarray, args: tuple, fps: float,
-              workers: int | None = None, spans: list | None = None, align=None):
+              workers: int | None = None, spans: list | None = None, align=None,
+              meanwhile=None):
     """``target`` ("module:function", called as ``f(frames[lo:hi], *args)``, returning arrays
     by frame, nested in tuples) over the spans of ``frames`` (by default :func:`split`), on
     ``workers`` processes (this one among them; default: the cores); the results stitched as
     one call over all frames would return them. ``align(prev, cur, sp, sc)``: each span's
     result (``cur``) checked against the one before it (``sp``, ``sc``: the frames both
     worked, in each result): kept as it returns it, or, where it returns None, worked again
-    here from where the span before it started, as one with it (:func:`agree_on`)."""
+    here from where the span before it started, as one with it (:func:`agree_on`).
+    ``meanwhile``: a function of nothing, called here once this process's own spans are
+    worked, while the workers finish theirs (what the caller needs next and can do alone)."""
     if workers is not None and (isinstance(workers, bool) or
                                 not isinstance(workers, (int, np.integer)) or workers < 1):
         raise JaxfaceError(f"workers: expected a positive whole number (or None: every core), "
@@ -180,6 +183,8 @@ def run_spans(target: str, frames: np.ndarray, args: tuple, fps: float,
             for w, group in enumerate(groups):  # this process's own, and any not started
                 if w == 0 or w not in started:
                     results[w] = work(group)
+            if meanwhile is not None:
+                meanwhile()
             for w, child in sent:
                 ok, log = False, ""
                 try:

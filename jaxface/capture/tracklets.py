@@ -20,9 +20,8 @@ def _links(pts, fin, link, ratio, chunk: int = 256):
     link2, ratio2 = link * link, ratio * ratio
     for a in range(0, T - 1, chunk):
         b = min(a + chunk, T - 1)
-        with np.errstate(invalid="ignore"):
-            diff = X[a:b, :, None] - X[a + 1:b + 1, None]
-            D = np.einsum("fijk,fijk->fij", diff, diff)  # squared distances (inf: none)
+        with np.errstate(invalid="ignore"):  # squared distances (inf: none), per coordinate
+            D = sum((X[a:b, :, None, k] - X[a + 1:b + 1, None, :, k]) ** 2 for k in range(3))
         D[np.isnan(D)] = np.inf
         f = np.arange(b - a)[:, None]
         k = D.argmin(2)  # each point's nearest in the next frame

@@ -54,14 +54,21 @@ def run(a) -> int:
     from ..capture.label import label_take
     from ..capture.spans import split, warm
     from ..io import load_take, save_take
+    from ..io.takes import declared_seconds
     from ..utils.outputs import atomic_output, check_output
 
     for what, path in (("--output", a.output), ("--json", a.json), ("--report", a.report)):
         if path:  # refused before the labelling, not after it
             check_output(path, what=what)
+    # spans to track side by side: the workers start while the takes are read and the
+    # template is learnt (known from the header where it says, else from the take)
+    secs = declared_seconds(a.input) if a.workers != 1 else None
+    early = secs is not None and len(split(int(secs * 1000), 1000.0)) > 1
+    if early:
+        warm("jaxface.capture.label", a.workers)
     raw = read_take_args(a.input, a)
-    if len(split(raw.n_frames, raw.fps)) > 1:  # spans to track side by side: the workers
-        warm("jaxface.capture.label", a.workers)  # start while the template is learnt
+    if not early and len(split(raw.n_frames, raw.fps)) > 1:
+        warm("jaxface.capture.label", a.workers)
     template = load_take(a.template, what="--template")
     take, rep = label_take(raw, template, independent=a.independent,
                            keep_uncertain=a.keep_uncertain, workers=a.workers,

@@ -34,6 +34,37 @@ def load_take(path: str | os.PathLike, what: str = "take", **kwargs) -> Take:
     return _fn(ext, 0)(path, **kwargs)
 
 
+def declared_seconds(path: str | os.PathLike) -> float | None:
+    """How long a take file says it is (s), from its header alone, without reading the take:
+    C3D (frames and rate in its first 512 bytes) and TRC (NumFrames and DataRate on line 3);
+    None for other formats and for a header that does not say (work that only needs to know
+    early, such as starting worker processes, waits for the take instead)."""
+    import struct
+
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(512 if ext == ".c3d" else 4096)
+        if ext == ".c3d" and len(head) == 512 and head[1] == 0x50:
+            from .c3d import c3d_header_frames
+
+            with open(path, "rb") as fh:  # the processor type: IEEE floats (Intel, MIPS) only
+                fh.seek(max(0, head[0] - 1) * 512)
+                proc = fh.read(4)[3:4]
+            order = {b"T": "<", b"V": ">"}.get(proc)
+            rate = struct.unpack(order + "f", head[20:24])[0] if order else 0.0
+            return c3d_header_frames(path) / rate if rate > 0 else None
+        if ext == ".trc":
+            keys, vals = head.decode("utf-8", "replace").splitlines()[1:3]
+            h = dict(zip(keys.split("\t"), vals.split("\t"), strict=False))
+            return int(h["NumFrames"]) / float(h.get("DataRate") or h["CameraRate"])
+    except (OSError, ValueError, KeyError, IndexError, ZeroDivisionError, struct.error,
+            JaxfaceError):
+        pass
+    return None
+
+
 def read_take(path: str | os.PathLike, *, units: str | None = None, fps: float | None = None
               ) -> tuple[Take, str | None]:
     """Read a take with ``units`` and ``fps`` that give what the file lacks and override what

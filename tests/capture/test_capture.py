@@ -39,6 +39,22 @@ def test_convert_round_trip_exact(tmp_path, ext):
     np.testing.assert_array_equal(np.nan_to_num(r.markers), np.nan_to_num(t.markers))
 
 
+def test_the_header_says_how_long_a_take_is(tmp_path):
+    """C3D and TRC headers give a take's length before it is read (the labeller starts its
+    workers on it); other formats, and a file that is no take, say nothing."""
+    from jaxface.io.takes import declared_seconds
+
+    t = _take(T=300)  # 2.5 s at 120 fps
+    for ext in ("c3d", "trc", "csv", "h5"):
+        save_take(tmp_path / f"t.{ext}", t)
+        got = declared_seconds(tmp_path / f"t.{ext}")
+        assert got == (pytest.approx(2.5) if ext in ("c3d", "trc") else None), ext
+    (tmp_path / "bad.c3d").write_bytes(b"\x02\x50" + bytes(100))
+    (tmp_path / "bad.trc").write_text("PathFileType\t4\nDataRate\nx\n")
+    for name in ("bad.c3d", "bad.trc", "missing.c3d"):
+        assert declared_seconds(tmp_path / name) is None
+
+
 def test_a_c3d_keeps_its_own_clock(tmp_path, capsys):
     """A C3D cut from a longer capture (its first frame is not 1) reads with its frames' times;
     a cut of it keeps its place, in C3D (header and TRIAL:ACTUAL_START_FIELD) and in TRC; one

@@ -39,6 +39,18 @@ def test_spans_stitch_to_the_whole(workers):
     np.testing.assert_array_equal(r, x % 7.0)
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_meanwhile_runs_here_once_while_the_workers_work(workers):
+    import os
+
+    x = np.arange(600.0)[:, None]
+    ran = []
+    q = spans.run_spans("numpy:negative", x, (), 10.0, workers=workers,
+                        spans=[(0, 300), (300, 600)], meanwhile=lambda: ran.append(os.getpid()))
+    np.testing.assert_array_equal(q, -x)
+    assert ran == [os.getpid()]
+
+
 @pytest.mark.parametrize("workers", [0, -2, 1.5, True, "2"])
 def test_workers_are_checked(workers):
     x = np.zeros((30, 3))
