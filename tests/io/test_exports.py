@@ -268,8 +268,6 @@ def test_blender_and_gltf_validator_read_the_exports(result, tmp_path):
 
 def test_inspection_scripts(tmp_path):
     """scripts/ keeps small inspection tools built on the same functions; they run."""
-    import sys
-
     take = jaxface.Take(np.random.default_rng(0).normal(size=(30, 5, 3)).astype(np.float32),
                         tuple("ABCDE"), 60.0, "mm")
     m = take.markers.copy()
@@ -279,10 +277,17 @@ def test_inspection_scripts(tmp_path):
     if RENDER_PROBLEM is None:  # compare_methods renders with PyVista
         runs.append(["compare_methods.py", "-o", str(tmp_path / "c.png"), "--methods",
                      "rbf,surface"])
-    for args in runs:
-        p = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", args[0]), *args[1:]],
-                           capture_output=True, text=True)
-        assert p.returncode == 0, p.stderr[-2000:]
+    import contextlib
+    import importlib.util
+    import io
+
+    for args in runs:  # its main(), in this process (start-up and compiled code shared)
+        spec = importlib.util.spec_from_file_location(
+            "script_" + args[0][:-3], os.path.join(ROOT, "scripts", args[0]))
+        script = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(script)
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert script.main(args[1:]) in (None, 0)
     import imageio.v2 as imageio
 
     for r in runs:  # pictures, not blank canvases

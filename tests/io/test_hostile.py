@@ -420,11 +420,10 @@ def test_disk_full_is_one_line_and_leaves_nothing(files, tmp_path):
     assert main([str(a) for a in args]) == 0  # the size a full run writes (no limit: here)
     size = out.stat().st_size
     out.write_bytes(b"old")
-    for short in (size // 2, size - 1):
-        p = _limited(short, *args)
-        line = _one_clear_line(p)
-        assert "o.h5 needs about" in line and "file size limit" in line, line
-        assert out.read_bytes() == b"old" and _leftovers(tmp_path) == []
+    p = _limited(size - 1, *args)  # a byte short: refused before writing (the estimate holds)
+    line = _one_clear_line(p)
+    assert "o.h5 needs about" in line and "file size limit" in line, line
+    assert out.read_bytes() == b"old" and _leftovers(tmp_path) == []
     series = tmp_path / "objs"
     p = _limited(20_000, "export", files / "ok.h5", "--format", "obj", "-o", series)
     _one_clear_line(p)
