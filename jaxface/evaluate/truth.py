@@ -141,10 +141,12 @@ def evaluate_arrays(Rv, Gv, mesh: Mesh, cp, units: str = "cm", truth_units: str 
     X = mesh.vertices
     lab = None
     if "eyes" in masks and "lips" in masks:
-        edges = edge_list(mesh.adjacency)  # once, not per chunk
         lab = np.zeros(mesh.n_vertices, np.int64)
         lab[masks["eyes"]] = 1
         lab[masks["lips"]] = 2
+        i, j = edge_list(mesh.adjacency)  # once, not per chunk: the rest|eyes border's alone
+        cross = (lab[i] != lab[j]) & (lab[i] != 2) & (lab[j] != 2)  # (the only step reported)
+        edges = (i[cross], j[cross])
     for s in range(0, sel.size, chunk):
         fr = sel[s : s + chunk]
         P = finite_frames(Rv[fr[0] : fr[-1] + 1][fr - fr[0]].astype(np.float64), fr,

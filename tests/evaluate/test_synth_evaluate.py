@@ -130,6 +130,19 @@ def test_synth_reconstruct_evaluate_cli_on_demo(tmp_path, capsys):
     assert 0.05 < cov["mean"] < 2.0
     assert r["upper_lip_drag_mm"] is not None and r["lip_gap_error_mm"]["mean"] >= 0
     assert r["mask_sizes"]["lips"] > 50 and r["mask_sizes"]["eyes"] > 50
+    # the step across the rest|eyes border: border_steps over every edge of the mesh
+    from jaxface.evaluate.metrics import border_steps
+    from jaxface.evaluate.truth import auto_regions
+
+    with jaxface.open_result(res) as R, jaxface.open_result(truth) as G:
+        P, Q, X = R.vertices[()], G.vertices[()], R.rest_vertices
+        masks = auto_regions(jaxface.Mesh(X, R.faces), 1.2)  # 12 mm in cm
+        lab = np.zeros(len(X), np.int64)
+        lab[masks["eyes"]], lab[masks["lips"]] = 1, 2
+        full = border_steps(model.mesh.adjacency, lab, P - X, ["rest", "eyes", "lips"],
+                            reference=Q - X)
+    assert full["rest|eyes"] > 0
+    assert r["border_step_mm"]["rest|eyes"] == pytest.approx(10.0 * full["rest|eyes"], rel=1e-6)
     if png:  # the heat map spans its colour range on the face (pale to dark red)
         import imageio.v2 as imageio
 
