@@ -3,6 +3,7 @@ read), never a traceback, crash, hang or silently wrong output, and nothing is l
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -435,27 +436,39 @@ def test_disk_full_is_one_line_and_leaves_nothing(files, tmp_path):
 
 _SMALL_FS = r"""
 set -u
-mount -t tmpfs -o size={kb}k tmpfs {mnt} || exit 77
-echo old > {mnt}/o.h5
-{py} -m jaxface.cli reconstruct {take} --mesh {mesh} --rig {rig} -o {mnt}/o.h5 --no-progress
-echo "rc=$?"
-ls -a {mnt}
-cat {mnt}/o.h5 2>/dev/null | head -c 3
+for kb in {sizes}; do
+    mkdir -p {base}/$kb && mount -t tmpfs -o size=${{kb}}k tmpfs {base}/$kb || exit 77
+    echo old > {base}/$kb/o.h5
+done
+{py} - <<'EOF'
+import sys
+from jaxface.cli import main
+for kb in "{sizes}".split():  # one process: one start-up for the three
+    print(f"== {{kb}}", file=sys.stderr, flush=True)
+    rc = main(["reconstruct", "{take}", "--mesh", "{mesh}", "--rig", "{rig}", "-o",
+               f"{base}/{{kb}}/o.h5", "--no-progress"])
+    print(f"rc={{rc}}", flush=True)
+EOF
+for kb in {sizes}; do
+    echo "== $kb"
+    ls -a {base}/$kb
+    head -c 3 {base}/$kb/o.h5
+    echo
+done
 """
 
 
-@pytest.mark.parametrize("kb", [600, 1940, 1968])
-def test_a_real_full_disk(files, tmp_path, kb):
-    """A small tmpfs in a private mount namespace: a full disk refused before writing (HDF5
-    crashes when its closing metadata write fails; these sizes crashed it before)."""
+def test_a_real_full_disk(files, tmp_path):
+    """Small tmpfs mounts in a private mount namespace: a full disk refused before writing
+    (HDF5 crashes when its closing metadata write fails; these sizes crashed it before)."""
     import shutil
 
     if not shutil.which("unshare"):
         pytest.skip("no unshare")
-    mnt = tmp_path / "mnt"
-    mnt.mkdir()
-    script = _SMALL_FS.format(kb=kb, mnt=mnt, py=sys.executable, take=files / "take.trc",
-                              mesh=files / "face.obj", rig=files / "rig.json")
+    sizes = (600, 1940, 1968)
+    script = _SMALL_FS.format(sizes=" ".join(map(str, sizes)), base=tmp_path, py=sys.executable,
+                              take=files / "take.trc", mesh=files / "face.obj",
+                              rig=files / "rig.json")
     for cmd in (["unshare", "-m"], ["unshare", "-rm"]):
         p = subprocess.run([*cmd, "sh", "-c", script], capture_output=True, text=True,
                            cwd=ROOT, env={**os.environ})
@@ -463,12 +476,17 @@ def test_a_real_full_disk(files, tmp_path, kb):
             break
     else:
         pytest.skip(f"cannot mount a tmpfs here ({p.stderr.strip()[-100:]})")
-    assert "rc=2" in p.stdout, p.stdout + p.stderr
-    line = p.stderr.strip().splitlines()[-1]
-    assert line.startswith("jaxface reconstruct: error: --output: not enough disk space in "), line
-    assert " MiB free" in line and " MB" not in line  # 2**20 bytes are MiB
-    listing = p.stdout.split("rc=2", 1)[1].split()
-    assert sorted(listing[:3]) == [".", "..", "o.h5"] and listing[3] == "old", p.stdout
+    out, err = p.stdout.split("\n== "), p.stderr.split("== ")[1:]
+    assert re.findall(r"^rc=\d+$", out[0], re.M) == ["rc=2"] * len(sizes), p.stdout + p.stderr
+    assert len(err) == len(sizes), p.stderr
+    for kb, listing, msg in zip(sizes, out[1:], err, strict=True):
+        line = msg.strip().splitlines()[-1]
+        assert line.startswith("jaxface reconstruct: error: --output: not enough disk space "
+                               "in "), (kb, line)
+        assert " MiB free" in line and " MB" not in line  # 2**20 bytes are MiB
+        words = listing.split()
+        assert words[0] == str(kb) and sorted(words[1:4]) == [".", "..", "o.h5"], listing
+        assert words[4] == "old", listing
 
 
 def test_unfinished_movies_are_refused(tmp_path):
