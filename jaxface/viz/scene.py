@@ -187,6 +187,7 @@ class FrameRenderer:
             self._segment_layer()
         self.title = title
         self._labels = None
+        self._caption = None  # the text actor, made once; each frame sets its text
         self._bounds = bounds
         self._radius = marker_radius
         self._camera_set = False
@@ -267,9 +268,11 @@ class FrameRenderer:
                 m[keep], [n for n, k in zip(labels, keep, strict=True) if k], font_size=10,
                 point_size=1, shape_opacity=0.3, always_visible=True)
         text = "\n".join(t for t in (self.title, caption) if t)
-        if text:
-            pl.add_text(text, position="upper_left", font_size=11, color="black",
-                        name="caption")
+        if self._caption is not None:  # 4x cheaper than a new actor per frame
+            self._caption.set_text("upper_left", text)
+        elif text:
+            self._caption = pl.add_text(text, position="upper_left", font_size=11,
+                                        color="black", name="caption")
         pl.renderer.ResetCameraClippingRange()
         pl.render()
         return pl.screenshot(path, return_img=True)

@@ -206,6 +206,29 @@ def test_camera_is_fixed(demo):
 
 
 @needs_render
+def test_each_frame_shows_its_own_caption(demo):
+    """The caption's text changes from frame to frame (one text actor, its text set anew):
+    the same face with another caption differs in the top-left corner only, and a frame
+    with the first caption again is the first picture."""
+    from jaxface.viz.scene import FrameRenderer
+
+    Vx = demo.mesh.vertices
+    fr = FrameRenderer(demo.mesh.faces, len(Vx), window_size=(W, H))
+    try:
+        a = fr.render(Vx, caption="frame 1").astype(int)
+        b = fr.render(Vx, caption="frame 2222   37.03 s").astype(int)
+        c = fr.render(Vx, caption="frame 1").astype(int)
+        d = fr.render(Vx).astype(int)  # no caption: none drawn
+    finally:
+        fr.close()
+    rows, cols = np.nonzero(np.abs(a - b).sum(-1))
+    assert len(rows) > 50 and rows.max() < 0.15 * H and cols.max() < 0.5 * W
+    np.testing.assert_array_equal(a, c)
+    top = (slice(0, int(0.15 * H)), slice(0, W // 2))
+    assert (np.abs(d[top] - 255).sum(-1) > 30).sum() < (np.abs(a[top] - 255).sum(-1) > 30).sum()
+
+
+@needs_render
 def test_compare_has_a_difference_panel(res):
     from jaxface.viz.render import render_result
 
