@@ -15,7 +15,10 @@ in at least half of :data:`MIN_S` of its frames):
 2. the take's own model learnt again without the contested segments: where it puts the
    marker nearer the free points too (by :data:`RATIO` and :data:`MARGIN_MM`), with the
    free tracklet beside the segment in at least :data:`COVER` of its frames, the segment's
-   labels are withdrawn and the free points take the marker's label.
+   labels are withdrawn and the free points take the marker's label. Where the template's
+   verdict is strong (:data:`STRONG_RATIO` times as far, :data:`STRONG_MM` farther), it is
+   enough that this model does not put the marker nearer the labels: a take's model that
+   never saw the marker in the segment's expression has no verdict of its own.
 
 Either model alone errs: the template misses expressions it never saw by 5-13 mm, and a
 true marker's segment can have a ghost beside it that the template puts nearer; the take's
@@ -42,6 +45,10 @@ PRE_MM = 2.0
 RATIO = 0.5
 MARGIN_MM = 2.0
 COVER = 0.2
+#: where the template's verdict is this strong (STRONG_RATIO times as far, STRONG_MM
+#: farther), it is enough that the take's model does not put the marker nearer the labels
+STRONG_RATIO = 0.3
+STRONG_MM = 4.0
 #: each rival is judged on at most this many of its frames, spread over them
 JUDGE_FRAMES = 24
 #: the template's conditionals: a noise of this fraction of its mean variance per coordinate
@@ -98,19 +105,27 @@ def _spread(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, JUDGE_FRAMES)).round().astype(int))
 
 
-def _closer(pts, H, pose, pred, m, g, p, ratio, margin):
-    """Whether ``pred`` (T, M, 3) puts marker ``m`` nearer the rival points ``p`` in frames
-    ``g`` than its labelled points there (``H``; medians, head frame)."""
+def _distances(pts, H, pose, pred, m, g, p):
+    """(labelled, rival): the median distances from where ``pred`` (T, M, 3) puts marker
+    ``m`` in frames ``g`` to its labelled points there (``H``, head frame) and to the rival
+    points ``p``; None where ``pred`` has fewer than 2 of those frames."""
     rot, shift = pose
     q = pred[g, m]
     ok = np.isfinite(q).all(1)
     if ok.sum() < 2:
-        return False
+        return None
     g, p, q = g[ok], p[ok], q[ok]
     ex = np.median(np.linalg.norm(H[g, m] - q, axis=1))
     ey = np.median(np.linalg.norm(np.einsum("nj,nji->ni", pts[g, p] - shift[g], rot[g]) - q,
                                   axis=1))
-    return bool(ey < ratio * ex and ex - ey > margin)
+    return float(ex), float(ey)
+
+
+def _closer(pts, H, pose, pred, m, g, p, ratio, margin):
+    """Whether ``pred`` (T, M, 3) puts marker ``m`` nearer the rival points ``p`` in frames
+    ``g`` than its labelled points there (``H``; medians, head frame)."""
+    d = _distances(pts, H, pose, pred, m, g, p)
+    return d is not None and d[1] < ratio * d[0] and d[0] - d[1] > margin
 
 
 def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps: float,
@@ -135,8 +150,12 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
     tp[need] = leave_one_out(mean, np.asarray(template.basis, np.float64), s2,
                              TEMPLATE_NOISE * s2.sum() / len(mean),
                              np.nan_to_num(H[need]), seen[need])
-    contested = [c for c in judged if _closer(pts, H, pose, tp, c[0], c[3][c[5]],
-                                              c[4][c[5]], PRE_RATIO, PRE_MM * mm)]
+    contested = []
+    for c in judged:
+        d = _distances(pts, H, pose, tp, c[0], c[3][c[5]], c[4][c[5]])
+        if d is not None and d[1] < PRE_RATIO * d[0] and d[0] - d[1] > PRE_MM * mm:
+            strong = d[1] < STRONG_RATIO * d[0] and d[0] - d[1] > STRONG_MM * mm
+            contested.append((*c, strong))
     if not contested:
         return none
     t2 = trust.copy()
@@ -148,7 +167,7 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
     contested = [c for c in contested if c[0] in learnt]
     if model is None or not contested:
         return none
-    need = np.unique(np.concatenate([g[j] for *_, g, _, j in contested]))
+    need = np.unique(np.concatenate([c[3][c[5]] for c in contested]))
     pred = np.full((T, M, 3), np.nan)
     pred[need[:, None], use[None, :]] = leave_one_out(
         model.mean, model.basis, model.scale**2, model.noise**2,
@@ -159,8 +178,12 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
     taken = np.zeros(pts.shape[:2], bool)
     tt, mm_ = np.nonzero(src >= 0)
     taken[tt, src[tt, mm_]] = True
-    for m, s, e, g, p, j in contested:
-        if not _closer(pts, H, pose, pred, m, g[j], p[j], RATIO, MARGIN_MM * mm):
+    for m, s, e, g, p, j, strong in contested:
+        d = _distances(pts, H, pose, pred, m, g[j], p[j])
+        if d is None:
+            continue
+        closer = d[1] < RATIO * d[0] and d[0] - d[1] > MARGIN_MM * mm
+        if not (closer or (strong and d[1] <= d[0])):
             continue
         seg = np.arange(s, e)
         mine = out[seg, m] == src[seg, m]  # the segment's labels not yet moved

@@ -87,3 +87,22 @@ def test_a_ghost_that_held_a_real_markers_label_for_seconds_gives_it_back():
 
     wrong, right = counts(label_take(raw, tpl, workers=1)[1]["source"])
     assert wrong < 60 and right > 300, (wrong, right)
+
+
+@needs_animface
+def test_a_ghost_the_template_sees_through_gives_the_label_back():
+    """CheeksMoCap corrupted (seed 16), labelled from JawMoCap: a wandering ghost takes
+    Lcheek_Outside's label at its re-entry and keeps it for 8 s while the marker's own point
+    goes on 3-14 mm beside it. The template's model puts the marker 1.5 mm from its own point
+    and 6.5 mm from the ghost; the take's model, learnt without the segment, has not seen
+    the cheek in that expression and puts it 5.7 and 6.2 mm from them: no verdict of its own,
+    so the template's strong one stands (without it: 498 wrong labels and 722 right ones,
+    measured when the test was written)."""
+    cheeks = jaxface.load_take(ANIMFACE / "CheeksMoCap.trc")
+    tpl = build_template(jaxface.load_take(ANIMFACE / "JawMoCap.trc").select(cheeks.names))
+    raw, truth = corrupt(cheeks, seed=16)
+    m = cheeks.names.index("Lcheek_Outside")
+    src = label_take(raw, tpl, workers=1)[1]["source"]
+    on = src[:, m] >= 0
+    right = truth[np.arange(len(src)), np.maximum(src[:, m], 0)] == m
+    assert (on & ~right).sum() < 20 and (on & right).sum() > 850
