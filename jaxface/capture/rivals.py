@@ -17,8 +17,9 @@ in at least half of :data:`MIN_S` of its frames):
    free tracklet beside the segment in at least :data:`COVER` of its frames, the segment's
    labels are withdrawn and the free points take the marker's label. Where the template's
    verdict is strong (:data:`STRONG_RATIO` times as far, :data:`STRONG_MM` farther), it is
-   enough that this model does not put the marker nearer the labels: a take's model that
-   never saw the marker in the segment's expression has no verdict of its own.
+   enough that this model does not put the marker clearly nearer the labels (by
+   :data:`AGAINST`): a take's model that never saw the marker in the segment's expression
+   has no verdict of its own.
 
 Either model alone errs: the template misses expressions it never saw by 5-13 mm, and a
 true marker's segment can have a ghost beside it that the template puts nearer; the take's
@@ -46,9 +47,11 @@ RATIO = 0.5
 MARGIN_MM = 2.0
 COVER = 0.2
 #: where the template's verdict is this strong (STRONG_RATIO times as far, STRONG_MM
-#: farther), it is enough that the take's model does not put the marker nearer the labels
-STRONG_RATIO = 0.3
+#: farther), it is enough that the take's model does not put the marker clearly nearer the
+#: labels (their distance at least 1 / AGAINST of the rival's)
+STRONG_RATIO = 0.35
 STRONG_MM = 4.0
+AGAINST = 1.25
 #: each rival is judged on at most this many of its frames, spread over them
 JUDGE_FRAMES = 24
 #: the template's conditionals: a noise of this fraction of its mean variance per coordinate
@@ -183,7 +186,7 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
         if d is None:
             continue
         closer = d[1] < RATIO * d[0] and d[0] - d[1] > MARGIN_MM * mm
-        if not (closer or (strong and d[1] <= d[0])):
+        if not (closer or (strong and d[1] <= AGAINST * d[0])):
             continue
         seg = np.arange(s, e)
         mine = out[seg, m] == src[seg, m]  # the segment's labels not yet moved

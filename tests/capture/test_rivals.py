@@ -90,19 +90,24 @@ def test_a_ghost_that_held_a_real_markers_label_for_seconds_gives_it_back():
 
 
 @needs_animface
-def test_a_ghost_the_template_sees_through_gives_the_label_back():
-    """CheeksMoCap corrupted (seed 16), labelled from JawMoCap: a wandering ghost takes
-    Lcheek_Outside's label at its re-entry and keeps it for 8 s while the marker's own point
-    goes on 3-14 mm beside it. The template's model puts the marker 1.5 mm from its own point
-    and 6.5 mm from the ghost; the take's model, learnt without the segment, has not seen
-    the cheek in that expression and puts it 5.7 and 6.2 mm from them: no verdict of its own,
-    so the template's strong one stands (without it: 498 wrong labels and 722 right ones,
-    measured when the test was written)."""
-    cheeks = jaxface.load_take(ANIMFACE / "CheeksMoCap.trc")
-    tpl = build_template(jaxface.load_take(ANIMFACE / "JawMoCap.trc").select(cheeks.names))
-    raw, truth = corrupt(cheeks, seed=16)
-    m = cheeks.names.index("Lcheek_Outside")
+@pytest.mark.parametrize("take, template, seed, marker, right", [
+    ("CheeksMoCap", "JawMoCap", 16, "Lcheek_Outside", 850),
+    ("JawMoCap", "CheeksMoCap", 8, "Mouth_Up", 1150)])
+def test_a_ghost_the_template_sees_through_gives_the_label_back(take, template, seed, marker,
+                                                                right):
+    """A wandering ghost takes a marker's label at its re-entry and keeps it for 6-8 s while
+    the marker's own point goes on beside it (CheeksMoCap seed 16: Lcheek_Outside 3-14 mm
+    away; JawMoCap seed 8: Mouth_Up). The template's model puts the marker 1.5 mm from its
+    own point and 6.5 mm from the ghost (3.3 and 10.9 mm); the take's model, learnt without
+    the segment, has not seen the marker in that expression and puts it 5.7 and 6.2 mm from
+    them (14.4 and 12.0 mm): no verdict of its own, so the template's strong one stands.
+    Without that: 498 and 385 wrong labels, 722 and 1,013 right ones (measured when the test
+    was written)."""
+    tk = jaxface.load_take(ANIMFACE / f"{take}.trc")
+    tpl = build_template(jaxface.load_take(ANIMFACE / f"{template}.trc").select(tk.names))
+    raw, truth = corrupt(tk, seed=seed)
+    m = tk.names.index(marker)
     src = label_take(raw, tpl, workers=1)[1]["source"]
     on = src[:, m] >= 0
-    right = truth[np.arange(len(src)), np.maximum(src[:, m], 0)] == m
-    assert (on & ~right).sum() < 20 and (on & right).sum() > 850
+    ok = truth[np.arange(len(src)), np.maximum(src[:, m], 0)] == m
+    assert (on & ~ok).sum() < 20 and (on & ok).sum() > right
