@@ -124,11 +124,10 @@ def _distances(pts, H, pose, pred, m, g, p):
     return float(ex), float(ey)
 
 
-def _closer(pts, H, pose, pred, m, g, p, ratio, margin):
-    """Whether ``pred`` (T, M, 3) puts marker ``m`` nearer the rival points ``p`` in frames
-    ``g`` than its labelled points there (``H``; medians, head frame)."""
-    d = _distances(pts, H, pose, pred, m, g, p)
-    return d is not None and d[1] < ratio * d[0] and d[0] - d[1] > margin
+def _nearer(d, ratio: float, margin: float) -> bool:
+    """Whether distances ``d`` (labelled, rival) put the rival ``ratio`` times as near and
+    ``margin`` nearer."""
+    return d[1] < ratio * d[0] and d[0] - d[1] > margin
 
 
 def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps: float,
@@ -156,9 +155,8 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
     contested = []
     for c in judged:
         d = _distances(pts, H, pose, tp, c[0], c[3][c[5]], c[4][c[5]])
-        if d is not None and d[1] < PRE_RATIO * d[0] and d[0] - d[1] > PRE_MM * mm:
-            strong = d[1] < STRONG_RATIO * d[0] and d[0] - d[1] > STRONG_MM * mm
-            contested.append((*c, strong))
+        if d is not None and _nearer(d, PRE_RATIO, PRE_MM * mm):
+            contested.append((*c, _nearer(d, STRONG_RATIO, STRONG_MM * mm)))
     if not contested:
         return none
     t2 = trust.copy()
@@ -183,10 +181,8 @@ def contest(pts, src, chain, pose, H, template, trust, use, segs, mm: float, fps
     taken[tt, src[tt, mm_]] = True
     for m, s, e, g, p, j, strong in contested:
         d = _distances(pts, H, pose, pred, m, g[j], p[j])
-        if d is None:
-            continue
-        closer = d[1] < RATIO * d[0] and d[0] - d[1] > MARGIN_MM * mm
-        if not (closer or (strong and d[1] <= AGAINST * d[0])):
+        if d is None or not (_nearer(d, RATIO, MARGIN_MM * mm)
+                             or (strong and d[1] <= AGAINST * d[0])):
             continue
         seg = np.arange(s, e)
         mine = out[seg, m] == src[seg, m]  # the segment's labels not yet moved

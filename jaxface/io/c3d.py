@@ -27,6 +27,13 @@ def _ezc3d():
 def c3d_header_frames(path: str) -> int:
     """The frames a C3D file's 512-byte header declares (last - first + 1), after checking
     that the file holds the 3-D and analog data they take."""
+    return c3d_header(path)[0]
+
+
+def c3d_header(path: str) -> tuple[int, float | None]:
+    """(frames, frame rate) a C3D file's 512-byte header declares, the frames checked as
+    :func:`c3d_header_frames` does; the rate is None where the header's float is DEC's or
+    not a positive number."""
     size = os.path.getsize(path)
     with open(path, "rb") as fh:
         head = fh.read(512)
@@ -61,7 +68,8 @@ def c3d_header_frames(path: str) -> int:
             f"({data_start + data_bytes:,} bytes), the file has {size:,} bytes "
             f"(about {max(0, have)} frames)")
     check_elements((frames, n, 4), 8, f"{path}: C3D")
-    return frames
+    rate = None if proc == 85 else struct.unpack(order + "f", head[20:24])[0]
+    return frames, (float(rate) if rate is not None and rate > 0 else None)
 
 
 #: run in a child process (ezc3d crashes on some corrupt files); saves what read_c3d needs

@@ -39,28 +39,21 @@ def declared_seconds(path: str | os.PathLike) -> float | None:
     C3D (frames and rate in its first 512 bytes) and TRC (NumFrames and DataRate on line 3);
     None for other formats and for a header that does not say (work that only needs to know
     early, such as starting worker processes, waits for the take instead)."""
-    import struct
-
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(512 if ext == ".c3d" else 4096)
-        if ext == ".c3d" and len(head) == 512 and head[1] == 0x50:
-            from .c3d import c3d_header_frames
+        if ext == ".c3d":
+            from .c3d import c3d_header
 
-            with open(path, "rb") as fh:  # the processor type: IEEE floats (Intel, MIPS) only
-                fh.seek(max(0, head[0] - 1) * 512)
-                proc = fh.read(4)[3:4]
-            order = {b"T": "<", b"V": ">"}.get(proc)
-            rate = struct.unpack(order + "f", head[20:24])[0] if order else 0.0
-            return c3d_header_frames(path) / rate if rate > 0 else None
+            frames, rate = c3d_header(path)
+            return frames / rate if rate else None
         if ext == ".trc":
+            with open(path, "rb") as fh:
+                head = fh.read(4096)
             keys, vals = head.decode("utf-8", "replace").splitlines()[1:3]
             h = dict(zip(keys.split("\t"), vals.split("\t"), strict=False))
             return int(h["NumFrames"]) / float(h.get("DataRate") or h["CameraRate"])
-    except (OSError, ValueError, KeyError, IndexError, ZeroDivisionError, struct.error,
-            JaxfaceError):
+    except (OSError, ValueError, KeyError, IndexError, ZeroDivisionError, JaxfaceError):
         pass
     return None
 
